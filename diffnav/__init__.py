@@ -1,0 +1,1 @@
+"""diffnav: vision algorithms, controllers, dynamics, rollouts and tuning."""

@@ -1,0 +1,82 @@
+"""Small helpers shared inside ``rendering``: pytree dataclasses and input checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+TINY = 1e-12
+
+
+def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
+    """Make ``cls`` a frozen dataclass registered as a pytree.
+
+    Fields named in ``static`` are metadata (shapes, structural choices: part of the
+    compiled program); every other field is a traced leaf.
+    """
+
+    def wrap(c):
+        c = dataclasses.dataclass(frozen=True)(c)
+        names = [f.name for f in dataclasses.fields(c)]
+        data = [n for n in names if n not in static]
+        return jax.tree_util.register_dataclass(c, data_fields=data, meta_fields=list(static))
+
+    return wrap if cls is None else wrap(cls)
+
+
+def is_concrete(x: Any) -> bool:
+    """True when ``x`` holds values we can inspect now (not a tracer)."""
+    leaves = jax.tree_util.tree_leaves(x)
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
+
+
+def check_finite(name: str, value: Any) -> np.ndarray:
+    """Return ``value`` as a float array; raise ``ValueError`` naming ``name`` if not finite."""
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def check_positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as float; raise if it is not finite and > 0 (or >= 0)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        rng = "a finite number >= 0" if allow_zero else "a finite number > 0"
+        raise ValueError(f"{name} must be {rng}, got {value!r}")
+    return v
+
+
+def check_int(name: str, value: Any, *, minimum: int = 0) -> int:
+    """Return ``value`` as int; raise if it is not an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if int(value) < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def safe_div(num, den, *, eps: float = TINY):
+    """``num / den`` with the double-``where`` guard: finite value and gradient at ``den ~ 0``.
+
+    Where ``|den| < eps`` the result is ``num / (eps * sign(den))``.
+    """
+    small = jnp.abs(den) < eps
+    sign = jnp.where(den < 0, -1.0, 1.0)
+    den_safe = jnp.where(small, eps * sign, den)
+    return num / den_safe
+
+
+def safe_sqrt(x, *, eps: float = TINY):
+    """``sqrt(max(x, 0))`` with a finite gradient at and below zero."""
+    pos = x > eps
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)

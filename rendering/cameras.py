@@ -1,0 +1,185 @@
+"""Cameras: panoramic rings, pinholes, and rigs of several views.
+
+All cameras here are level (no pitch or roll), so every pixel column shares one azimuth:
+a camera is a grid of ``columns x rows`` rays given by per-column azimuths and per-ray
+elevation slopes, which lets the caster intersect vertical geometry once per column.
+
+Sign conventions: azimuth is measured counter-clockwise from the robot's heading
+(positive to the left); elevation is positive upwards. Integer sizes are static; angles,
+heights and offsets are traced leaves (differentiable, batchable).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._util import check_int, check_positive, pytree_dataclass, check_finite
+
+FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
+
+
+class RayGrid(NamedTuple):
+    """Rays of a camera in its own frame.
+
+    azimuth: (C,) rad; tan_el: (C, R) tangent of elevation; sigma_h, sigma_v: (C, R)
+    angular standard deviations (rad) of each ray's Gaussian footprint, horizontal and
+    vertical.
+    """
+
+    azimuth: jax.Array
+    tan_el: jax.Array
+    sigma_h: jax.Array
+    sigma_v: jax.Array
+
+
+@pytree_dataclass(static=("n_units", "samples"))
+class Ring:
+    """A panoramic ring of ``n_units`` photoreceptors around the horizon.
+
+    Unit ``i`` looks at azimuth ``2 pi i / n_units`` (unit 0 straight ahead, then
+    counter-clockwise: unit ``n/4`` looks left). Each unit has a Gaussian acceptance
+    function of full width at half maximum ``acceptance`` (rad) and integrates over an
+    elevation band of ``elevation_band`` (rad) about the horizon. ``samples`` rays per
+    unit spread across the acceptance function smooth occlusion edges (1: a single ray
+    whose texture lookup is filtered by the acceptance function). ``height`` (m) is the
+    ring's height above z = 0. Renders to shape ``(n_units,)``.
+    """
+
+    n_units: int = 250
+    samples: int = 1
+    acceptance: float = 2 * math.pi / 250
+    elevation_band: float = math.radians(1.0)
+    height: float = 0.15
+
+    def __post_init__(self):
+        check_int("n_units", self.n_units, minimum=1)
+        check_int("samples", self.samples, minimum=1)
+        if not isinstance(self.acceptance, jax.core.Tracer):
+            check_positive("acceptance", self.acceptance)
+            check_positive("elevation_band", self.elevation_band)
+            check_finite("height", self.height)
+
+    @property
+    def image_shape(self) -> tuple[int, ...]:
+        return (self.n_units,)
+
+    def grid(self) -> RayGrid:
+        n, s = self.n_units, self.samples
+        sig = jnp.asarray(self.acceptance) * FWHM_TO_SIGMA
+        base = jnp.arange(n, dtype=jnp.float32) * (2 * math.pi / n)
+        if s > 1:
+            off = jnp.linspace(-1.5, 1.5, s)  # in units of sigma
+            az = (base[:, None] + off[None, :] * sig).reshape(-1)
+            sig_h = sig * (3.0 / s) / math.sqrt(12.0) + jnp.zeros_like(az)
+        else:
+            az = base
+            sig_h = sig + jnp.zeros_like(az)
+        sig_v = jnp.asarray(self.elevation_band) / math.sqrt(12.0) + jnp.zeros_like(az)
+        return RayGrid(az, jnp.zeros_like(az)[:, None], sig_h[:, None], sig_v[:, None])
+
+    def combine(self, x: jax.Array) -> jax.Array:
+        """Reduce a (C, R) rendered grid to the image: acceptance-weighted over samples."""
+        if self.samples == 1:
+            return x[:, 0]
+        off = np.linspace(-1.5, 1.5, self.samples)
+        w = np.exp(-0.5 * off**2)
+        w = jnp.asarray(w / w.sum(), jnp.float32)
+        return x[:, 0].reshape(self.n_units, self.samples) @ w
+
+    def combine_ids(self, ids: jax.Array) -> jax.Array:
+        """Object ids of the unit's central sample (ids are not averaged)."""
+        return ids[:, 0].reshape(self.n_units, self.samples)[:, (self.samples - 1) // 2]
+
+
+@pytree_dataclass(static=("width", "height"))
+class Pinhole:
+    """A level pinhole camera of ``width x height`` pixels and horizontal ``fov`` (rad).
+
+    Image column 0 is the left edge, row 0 the top. Pixels are square; the focal length
+    is ``F = (width / 2) / tan(fov / 2)`` pixels. Each pixel's footprint is a Gaussian of
+    ``blur`` pixels standard deviation (0.5 by default, close to a box filter's).
+    ``mount_height`` (m) is the optical centre's height. Renders to ``(height, width)``.
+    """
+
+    width: int = 64
+    height: int = 48
+    fov: float = math.radians(60.0)
+    mount_height: float = 0.15
+    blur: float = 0.5
+
+    def __post_init__(self):
+        check_int("width", self.width, minimum=1)
+        check_int("height", self.height, minimum=1)
+        if not isinstance(self.fov, jax.core.Tracer):
+            f = float(self.fov)
+            if not (0 < f < math.pi):
+                raise ValueError(f"fov must be in (0, pi) rad, got {f!r}")
+            check_positive("blur", self.blur)
+            check_finite("mount_height", self.mount_height)
+
+    @property
+    def image_shape(self) -> tuple[int, ...]:
+        return (self.height, self.width)
+
+    @property
+    def focal(self):
+        """Focal length in pixels."""
+        return (self.width / 2) / jnp.tan(jnp.asarray(self.fov) / 2)
+
+    def grid(self) -> RayGrid:
+        F = self.focal
+        x = jnp.arange(self.width, dtype=jnp.float32) - (self.width - 1) / 2  # right
+        y = (self.height - 1) / 2 - jnp.arange(self.height, dtype=jnp.float32)  # up
+        rho = jnp.sqrt(x * x + F * F)
+        az = jnp.arctan2(-x, F)
+        tan_el = y[None, :] / rho[:, None]
+        sig_h = (self.blur * F / (rho * rho))[:, None] + jnp.zeros_like(tan_el)
+        sig_v = self.blur / rho[:, None] / (1 + tan_el**2)
+        return RayGrid(az, tan_el, sig_h, sig_v)
+
+    def combine(self, x: jax.Array) -> jax.Array:
+        """(C, R) = (width, height) grid to the (height, width) image."""
+        return x.T
+
+    combine_ids = combine
+
+
+@pytree_dataclass
+class Rig:
+    """Several copies of one camera mounted on the robot.
+
+    ``mounts`` (V, 3): per view ``(forward, left, yaw)`` in the robot frame (m, m, rad).
+    Renders to ``(V, *camera.image_shape)``.
+    """
+
+    camera: Ring | Pinhole
+    mounts: jax.Array
+
+    @property
+    def image_shape(self) -> tuple[int, ...]:
+        return (self.mounts.shape[0],) + self.camera.image_shape
+
+
+def lateral_pair(camera: Pinhole | None = None) -> Rig:
+    """Left- and right-looking views (yaw +90 and -90 deg) for viewing corridor walls."""
+    cam = camera or Pinhole()
+    return Rig(cam, jnp.array([[0.0, 0.0, math.pi / 2], [0.0, 0.0, -math.pi / 2]]))
+
+
+def paraxial_pair(baseline: float, camera: Pinhole | None = None) -> Rig:
+    """Two forward views ``baseline`` metres apart, left view first (virtual peering)."""
+    b = check_positive("baseline", baseline)
+    cam = camera or Pinhole()
+    return Rig(cam, jnp.array([[0.0, b / 2, 0.0], [0.0, -b / 2, 0.0]]))
+
+
+def ring_pair(separation: float, camera: Ring | None = None) -> Rig:
+    """Two rings ``separation`` metres apart on the fore-aft axis, rear ring first."""
+    L = check_positive("separation", separation)
+    cam = camera or Ring()
+    return Rig(cam, jnp.array([[-L / 2, 0.0, 0.0], [L / 2, 0.0, 0.0]]))

@@ -1,0 +1,1 @@
+"""tasks: the experiments of Srinivasan et al. 1999, their metrics and reference values."""
