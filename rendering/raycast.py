@@ -94,9 +94,9 @@ class _Hit(NamedTuple):
     tex: jax.Array  # (C, R) int32
     u: jax.Array
     v: jax.Array
-    normal: jax.Array  # (C, R, 3)
-    eu: jax.Array  # (C, R, 3)
-    ev: jax.Array  # (C, R, 3)
+    normal: tuple  # 3 arrays (C, R): unit surface normal (either side)
+    eu: tuple  # 3 arrays: unit direction of increasing u
+    ev: tuple  # 3 arrays: unit direction of increasing v
 
 
 def _cross2(ax, ay, bx, by):
@@ -104,10 +104,12 @@ def _cross2(ax, ay, bx, by):
 
 
 def _prisms(scene: Scene, c, d):
-    """Per-column 2-D intersections with walls, boxes and cylinders.
+    """Per-column 2-D entry and exit distances through walls, boxes and cylinders.
 
-    c: (2,) camera xy; d: (C, 2) unit column directions. Returns per (C, K) arrays and
-    per-prism (K,) attributes, K = walls + boxes + cylinders.
+    c: (2,) camera xy; d: (C, 2) unit column directions. Returns ``rin``, ``rout``, ``ok``
+    (C, K) and per-prism (K, ...) attributes (kind 0 wall, 1 box, 2 cylinder, and a
+    parameter row from which ``_prism_surface`` rebuilds the hit's frame), K = walls +
+    boxes + cylinders. Only the cheap distance tests are done per (column, prism).
     """
     cap = scene.capacity
     off = cap.offsets()
@@ -120,16 +122,13 @@ def _prisms(scene: Scene, c, d):
         ex, ey = e[:, 0], e[:, 1]
         wx, wy = w.p0[:, 0] - c[0], w.p0[:, 1] - c[1]
         den = _cross2(dx, dy, ex, ey)
-        rho = safe_div(_cross2(wx, wy, ex, ey), den)
-        sfrac = safe_div(_cross2(wx, wy, dx, dy), den)
+        inv = safe_div(1.0, den)
+        rho = _cross2(wx, wy, ex, ey) * inv
+        sfrac = _cross2(wx, wy, dx, dy) * inv
         ok = w.mask & (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
-        n2 = jnp.stack([ey / L, -ex / L], -1)
-        eu2 = jnp.stack([ex / L, ey / L], -1)
-        shp = rho.shape
-        parts.append(dict(rin=rho, rout=rho, ok=ok, u=sfrac * L,
-                          n2=jnp.broadcast_to(n2, shp + (2,)), eu2=jnp.broadcast_to(eu2, shp + (2,)),
-                          z=w.z, caps=jnp.zeros(cap.walls, bool), tex=w.tex,
-                          oid=off["walls"] + jnp.arange(cap.walls)))
+        prm = jnp.stack([w.p0[:, 0], w.p0[:, 1], ex / L, ey / L, L * 0, L * 0], -1)
+        parts.append((rho, rho, ok, w.z, jnp.zeros(cap.walls, bool), w.tex,
+                      off["walls"] + jnp.arange(cap.walls), jnp.zeros(cap.walls, jnp.int32), prm))
     if cap.boxes:
         b = scene.boxes
         cs, sn = jnp.cos(b.yaw), jnp.sin(b.yaw)
@@ -140,20 +139,12 @@ def _prisms(scene: Scene, c, d):
         ix, iy = safe_div(1.0, lx, eps=1e-9), safe_div(1.0, ly, eps=1e-9)
         t1x, t2x = (-hx - o_x) * ix, (hx - o_x) * ix
         t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
-        tminx, tmaxx = jnp.minimum(t1x, t2x), jnp.maximum(t1x, t2x)
-        tminy, tmaxy = jnp.minimum(t1y, t2y), jnp.maximum(t1y, t2y)
-        rin, rout = jnp.maximum(tminx, tminy), jnp.minimum(tmaxx, tmaxy)
+        rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
+        rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
         ok = b.mask & (rin < rout) & (rin > _NEAR)
-        xface = tminx > tminy
-        hitx, hity = o_x + rin * lx, o_y + rin * ly
-        u = jnp.where(xface, hity + hy, hitx + hx)
-        nlx = jnp.where(xface, -jnp.sign(lx), 0.0)
-        nly = jnp.where(xface, 0.0, -jnp.sign(ly))
-        tlx, tly = jnp.where(xface, 0.0, 1.0), jnp.where(xface, 1.0, 0.0)
-        rot = lambda vx, vy: jnp.stack([cs * vx - sn * vy, sn * vx + cs * vy], -1)  # noqa: E731
-        parts.append(dict(rin=rin, rout=rout, ok=ok, u=u, n2=rot(nlx, nly), eu2=rot(tlx, tly),
-                          z=b.z, caps=jnp.ones(cap.boxes, bool), tex=b.tex,
-                          oid=off["boxes"] + jnp.arange(cap.boxes)))
+        prm = jnp.stack([b.center[:, 0], b.center[:, 1], cs, sn, hx, hy], -1)
+        parts.append((rin, rout, ok, b.z, jnp.ones(cap.boxes, bool), b.tex,
+                      off["boxes"] + jnp.arange(cap.boxes), jnp.ones(cap.boxes, jnp.int32), prm))
     if cap.cylinders:
         cy = scene.cylinders
         fx, fy = c[0] - cy.center[:, 0], c[1] - cy.center[:, 1]
@@ -164,33 +155,59 @@ def _prisms(scene: Scene, c, d):
         sq = safe_sqrt(jnp.where(ok0, disc, 0.0))
         rin, rout = -bb - sq, -bb + sq
         ok = ok0 & (rin > _NEAR)
-        px, py = fx + rin * dx, fy + rin * dy  # hit relative to the axis
         r = cy.radius
-        nx, ny = px / r, py / r
-        ang = jnp.arctan2(jnp.where(ok, ny, 0.0), jnp.where(ok, nx, 1.0))
-        parts.append(dict(rin=rin, rout=rout, ok=ok, u=r * ang, n2=jnp.stack([nx, ny], -1),
-                          eu2=jnp.stack([-ny, nx], -1), z=cy.z, caps=jnp.ones(cap.cylinders, bool),
-                          tex=cy.tex, oid=off["cylinders"] + jnp.arange(cap.cylinders)))
+        prm = jnp.stack([cy.center[:, 0], cy.center[:, 1], r, r * 0, r * 0, r * 0], -1)
+        parts.append((rin, rout, ok, cy.z, jnp.ones(cap.cylinders, bool), cy.tex,
+                      off["cylinders"] + jnp.arange(cap.cylinders),
+                      jnp.full(cap.cylinders, 2, jnp.int32), prm))
     if not parts:
         return None
-    per_column = ("rin", "rout", "ok", "u", "n2", "eu2")  # (C, K, ...); the rest are (K, ...)
-    return {k: jnp.concatenate([p[k] for p in parts], axis=1 if k in per_column else 0)
-            for k in parts[0]}
+    names = ("rin", "rout", "ok", "z", "caps", "tex", "oid", "kind", "prm")
+    return {n: jnp.concatenate([p[i] for p in parts], axis=1 if i < 3 else 0)
+            for i, n in enumerate(names)}
+
+
+def _prism_surface(kind, prm, px, py):
+    """Side-surface frame of the chosen prism at hit point ``(px, py)``: u, normal, tangent."""
+    a0, a1, a2, a3, a4, a5 = (prm[..., i] for i in range(6))
+    rx, ry = px - a0, py - a1
+    # wall: a2, a3 = unit direction
+    u_w = rx * a2 + ry * a3
+    # box: a2, a3 = cos, sin of yaw; a4, a5 = half sizes
+    lx, ly = a2 * rx + a3 * ry, -a3 * rx + a2 * ry
+    xface = jnp.abs(lx) * safe_div(1.0, a4) > jnp.abs(ly) * safe_div(1.0, a5)
+    u_b = jnp.where(xface, ly + a5, lx + a4)
+    nlx = jnp.where(xface, jnp.where(lx < 0, -1.0, 1.0), 0.0)
+    nly = jnp.where(xface, 0.0, jnp.where(ly < 0, -1.0, 1.0))
+    tlx, tly = jnp.where(xface, 0.0, 1.0), jnp.where(xface, 1.0, 0.0)
+    # cylinder: a2 = radius
+    r = jnp.where(kind == 2, a2, 1.0)
+    cnx, cny = rx / r, ry / r
+    inside = (kind == 2) & (cnx * cnx + cny * cny > 1e-12)
+    u_c = r * jnp.arctan2(jnp.where(inside, cny, 0.0), jnp.where(inside, cnx, 1.0))
+    u = jnp.select([kind == 0, kind == 1], [u_w, u_b], u_c)
+    nx = jnp.select([kind == 0, kind == 1], [a3, a2 * nlx - a3 * nly], cnx)
+    ny = jnp.select([kind == 0, kind == 1], [-a2, a3 * nlx + a2 * nly], cny)
+    ex = jnp.select([kind == 0, kind == 1], [a2, a2 * tlx - a3 * tly], -cny)
+    ey = jnp.select([kind == 0, kind == 1], [a3, a3 * tlx + a2 * tly], cnx)
+    return u, nx, ny, ex, ey
 
 
 def _miss_hit(shape) -> _Hit:
     z = jnp.zeros(shape)
-    z3 = jnp.zeros(shape + (3,))
+    v3 = (z, z, z)
     return _Hit(jnp.full(shape, _BIG), jnp.full(shape, -1, jnp.int32), jnp.zeros(shape, jnp.int32),
-                z, z, z3, z3, z3)
+                z, z, v3, v3, v3)
 
 
-def _horizontal_frame(shape, up):
-    ones, zeros = jnp.ones(shape), jnp.zeros(shape)
-    normal = jnp.stack([zeros, zeros, up], -1)
-    eu = jnp.stack([ones, zeros, zeros], -1)
-    ev = jnp.stack([zeros, ones, zeros], -1)
-    return normal, eu, ev
+def _horizontal_frame(up):
+    """Frame of a horizontal surface; ``up`` (C, R) is +1 or -1 (the normal's z)."""
+    zeros, ones = jnp.zeros_like(up), jnp.ones_like(up)
+    return (zeros, zeros, up), (ones, zeros, zeros), (zeros, ones, zeros)
+
+
+def _pick3(cond, a, b):
+    return tuple(jnp.where(cond, x, y) for x, y in zip(a, b))
 
 
 def _prism_hit(P, o, cosp, sinp, tau) -> _Hit:
@@ -208,25 +225,21 @@ def _prism_hit(P, o, cosp, sinp, tau) -> _Hit:
     k = jnp.argmin(rhit, axis=-1)  # (C, R)
     valid = jnp.min(rhit, axis=-1) < _BIG
 
-    g = lambda a: jnp.take_along_axis(a, k, axis=1)  # (C, K) -> (C, R)  # noqa: E731
-    rin_k = g(P["rin"])
+    rin_k = jnp.take_along_axis(P["rin"], k, axis=1)  # (C, R)
     zlo_k, zhi_k = zlo[k], zhi[k]
     zin_k = h + rin_k * tau
     side_k = (zin_k >= zlo_k) & (zin_k <= zhi_k)
     rc_k = safe_div(jnp.where(tau < 0, zhi_k, zlo_k) - h, tau, eps=1e-9)
     rho = jnp.where(valid, jnp.where(side_k, rin_k, rc_k), _BIG)
     px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
-    n2x = jnp.take_along_axis(P["n2"][..., 0], k, axis=1)
-    n2y = jnp.take_along_axis(P["n2"][..., 1], k, axis=1)
-    e2x = jnp.take_along_axis(P["eu2"][..., 0], k, axis=1)
-    e2y = jnp.take_along_axis(P["eu2"][..., 1], k, axis=1)
+    prm = jnp.stack([P["prm"][:, i][k] for i in range(P["prm"].shape[1])], -1)
+    u_s, n2x, n2y, e2x, e2y = _prism_surface(P["kind"][k], prm, px, py)
     zeros, ones = jnp.zeros_like(rho), jnp.ones_like(rho)
-    cn, ceu, cev = _horizontal_frame(rho.shape, jnp.where(tau < 0, 1.0, -1.0))
-    s3 = side_k[..., None]
-    normal = jnp.where(s3, jnp.stack([n2x, n2y, zeros], -1), cn)
-    eu = jnp.where(s3, jnp.stack([e2x, e2y, zeros], -1), ceu)
-    ev = jnp.where(s3, jnp.stack([zeros, zeros, ones], -1), cev)
-    u = jnp.where(side_k, g(P["u"]), px)
+    cn, ceu, cev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + zeros)
+    normal = _pick3(side_k, (n2x, n2y, zeros), cn)
+    eu = _pick3(side_k, (e2x, e2y, zeros), ceu)
+    ev = _pick3(side_k, (zeros, zeros, ones), cev)
+    u = jnp.where(side_k, u_s, px)
     v = jnp.where(side_k, h + rho * tau, py)
     oid = jnp.where(valid, P["oid"][k], -1).astype(jnp.int32)
     return _Hit(rho, oid, P["tex"][k], u, v, normal, eu, ev)
@@ -243,17 +256,23 @@ def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, safe_div(pl.z[k] - h, tau, eps=1e-9), _BIG)
     px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
-    normal, eu, ev = _horizontal_frame(rho.shape, jnp.where(tau < 0, 1.0, -1.0))
+    normal, eu, ev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + jnp.zeros_like(rho))
     oid = jnp.where(valid, scene.capacity.offsets()["planes"] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, pl.tex[k], px, py, normal, eu, ev)
 
 
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def _sphere_hit(scene, o, D) -> _Hit:
+    """D: ray direction per unit horizontal distance, 3 arrays (C, R)."""
     sp = scene.spheres
-    f = o - sp.center  # (S, 3)
-    a = jnp.sum(D * D, -1)[..., None]  # (C, R, 1)
-    b = D @ f.T  # (C, R, S)
-    q = jnp.sum(f * f, -1) - sp.radius**2
+    f = tuple(o[i] - sp.center[:, i] for i in range(3))  # (S,) each
+    Dx, Dy, Dz = (d[..., None] for d in D)
+    a = Dx * Dx + Dy * Dy + Dz * Dz
+    b = Dx * f[0] + Dy * f[1] + Dz * f[2]  # (C, R, S)
+    q = f[0] ** 2 + f[1] ** 2 + f[2] ** 2 - sp.radius**2
     disc = b * b - a * q
     ok = sp.mask & (q > 0) & (disc > 0)
     r = (-b - safe_sqrt(jnp.where(ok, disc, 0.0))) / a
@@ -262,25 +281,28 @@ def _sphere_hit(scene, o, D) -> _Hit:
     k = jnp.argmin(rr, -1)
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, jnp.take_along_axis(r, k[..., None], -1)[..., 0], _BIG)
-    p = o + rho[..., None] * D
-    n = (p - sp.center[k]) / sp.radius[k][..., None]
-    n = jnp.where(valid[..., None], n, jnp.array([1.0, 0.0, 0.0]))
-    lon = jnp.arctan2(n[..., 1], n[..., 0])
+    rad = sp.radius[k]
+    n = tuple((o[i] + rho * D[i] - sp.center[:, i][k]) / rad for i in range(3))
+    n = _pick3(valid, n, (jnp.ones_like(rho), jnp.zeros_like(rho), jnp.zeros_like(rho)))
+    lon = jnp.arctan2(n[1], n[0])
     zeros = jnp.zeros_like(rho)
-    eu = jnp.stack([-jnp.sin(lon), jnp.cos(lon), zeros], -1)
-    ev = jnp.stack([zeros, zeros, jnp.ones_like(rho)], -1)
+    eu = (-jnp.sin(lon), jnp.cos(lon), zeros)
+    ev = (zeros, zeros, jnp.ones_like(rho))
     oid = jnp.where(valid, scene.capacity.offsets()["spheres"] + k, -1).astype(jnp.int32)
-    return _Hit(rho, oid, sp.tex[k], sp.radius[k] * lon, p[..., 2], n, eu, ev)
+    return _Hit(rho, oid, sp.tex[k], rad * lon, o[2] + rho * D[2], n, eu, ev)
 
 
 def _quad_hit(scene, o, D) -> _Hit:
     qd = scene.quads
     n = jnp.cross(qd.axis_u, qd.axis_v)  # (Q, 3)
-    den = D @ n.T  # (C, R, Q)
-    rel = o - qd.center  # (Q, 3)
-    r = safe_div(-jnp.sum(n * rel, -1), den, eps=1e-9)
-    lu = jnp.sum(rel * qd.axis_u, -1) + r * (D @ qd.axis_u.T)
-    lv = jnp.sum(rel * qd.axis_v, -1) + r * (D @ qd.axis_v.T)
+    Dq = tuple(d[..., None] for d in D)
+    col = lambda a: tuple(a[:, i] for i in range(3))  # noqa: E731
+    nq, uq, vq = col(n), col(qd.axis_u), col(qd.axis_v)
+    den = _dot3(Dq, nq)  # (C, R, Q)
+    rel = tuple(o[i] - qd.center[:, i] for i in range(3))
+    r = safe_div(-_dot3(nq, rel), den, eps=1e-9)
+    lu = _dot3(rel, uq) + r * _dot3(Dq, uq)
+    lv = _dot3(rel, vq) + r * _dot3(Dq, vq)
     ok = (qd.mask & (jnp.abs(den) > 1e-9) & (r > _NEAR)
           & (jnp.abs(lu) <= qd.half[:, 0]) & (jnp.abs(lv) <= qd.half[:, 1]))
     rr = jnp.where(ok, r, _BIG)
@@ -289,20 +311,16 @@ def _quad_hit(scene, o, D) -> _Hit:
     pick = lambda a: jnp.take_along_axis(a, k[..., None], -1)[..., 0]  # noqa: E731
     rho = jnp.where(valid, pick(r), _BIG)
     oid = jnp.where(valid, scene.capacity.offsets()["quads"] + k, -1).astype(jnp.int32)
-    return _Hit(rho, oid, qd.tex[k], pick(lu), pick(lv), n[k], qd.axis_u[k], qd.axis_v[k])
+    g3 = lambda v3: tuple(c[k] for c in v3)  # noqa: E731
+    return _Hit(rho, oid, qd.tex[k], pick(lu), pick(lv), g3(nq), g3(uq), g3(vq))
 
 
 def _nearest(hits: list[_Hit]) -> _Hit:
-    if len(hits) == 1:
-        return hits[0]
-    rhos = jnp.stack([hh.rho for hh in hits])
-    g = jnp.argmin(rhos, 0)
-    out = []
-    for field in range(len(_Hit._fields)):
-        vals = jnp.stack([hh[field] for hh in hits])
-        gi = g.reshape((1,) + g.shape + (1,) * (vals.ndim - 1 - g.ndim))
-        out.append(jnp.take_along_axis(vals, gi, 0)[0])
-    return _Hit(*out)
+    best = hits[0]
+    for hh in hits[1:]:
+        closer = hh.rho < best.rho
+        best = jax.tree_util.tree_map(lambda a, b: jnp.where(closer, a, b), hh, best)
+    return best
 
 
 def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
@@ -314,7 +332,7 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     phi = heading + grid.azimuth
     cosp, sinp = jnp.cos(phi), jnp.sin(phi)
     tau = grid.tan_el
-    o = jnp.stack([xy[0], xy[1], height])
+    o = (xy[0], xy[1], height)
     shape = tau.shape
     hits = []
     P = _prisms(scene, xy, jnp.stack([cosp, sinp], -1))
@@ -322,36 +340,40 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
         hits.append(_prism_hit(P, o, cosp, sinp, tau))
     if cap.planes:
         hits.append(_plane_hit(scene, o, cosp, sinp, tau))
-    D = None
     if cap.spheres or cap.quads:
-        D = jnp.stack([jnp.broadcast_to(cosp[:, None], shape), jnp.broadcast_to(sinp[:, None], shape), tau], -1)
-    if cap.spheres:
-        hits.append(_sphere_hit(scene, o, D))
-    if cap.quads:
-        hits.append(_quad_hit(scene, o, D))
+        D = (jnp.broadcast_to(cosp[:, None], shape), jnp.broadcast_to(sinp[:, None], shape), tau)
+        if cap.spheres:
+            hits.append(_sphere_hit(scene, o, D))
+        if cap.quads:
+            hits.append(_quad_hit(scene, o, D))
     hit = _nearest(hits) if hits else _miss_hit(shape)
 
     valid = hit.rho < _BIG
-    norm = jnp.sqrt(1.0 + tau * tau)
-    dist = jnp.where(valid, hit.rho, 1.0) * norm
-    # footprint covariance in texture coordinates
-    d = jnp.stack([cosp[:, None] / norm, sinp[:, None] / norm, tau / norm], -1)
+    inv_norm = jax.lax.rsqrt(1.0 + tau * tau)
+    dist = jnp.where(valid, hit.rho, 1.0) / inv_norm
+    # Footprint covariance in texture coordinates: a ray offset by angle (a_h, a_v) moves
+    # the hit by dist * A (a_h e_h + a_v e_v), A = I - d n^T / (n.d); texture coordinate i
+    # moves by dist * (A^T e_i) . (a_h e_h + a_v e_v).
+    cx, sx = cosp[:, None] * inv_norm, sinp[:, None] * inv_norm
+    d = (cx, sx, tau * inv_norm)
     zeros = jnp.zeros_like(tau)
-    e_h = jnp.stack([-jnp.broadcast_to(sinp[:, None], shape), jnp.broadcast_to(cosp[:, None], shape), zeros], -1)
-    e_v = jnp.stack([-tau * cosp[:, None] / norm, -tau * sinp[:, None] / norm, 1.0 / norm], -1)
-    nd = jnp.sum(hit.normal * d, -1)
+    e_h = (-jnp.broadcast_to(sinp[:, None], shape), jnp.broadcast_to(cosp[:, None], shape), zeros)
+    e_v = (-tau * cx, -tau * sx, inv_norm + zeros)
+    nd = _dot3(hit.normal, d)
     nd = jnp.where(jnp.abs(nd) < _FOOT_MIN_COS, jnp.where(nd < 0, -_FOOT_MIN_COS, _FOOT_MIN_COS), nd)
-    a_u = hit.eu - hit.normal * (jnp.sum(d * hit.eu, -1) / nd)[..., None]
-    a_v = hit.ev - hit.normal * (jnp.sum(d * hit.ev, -1) / nd)[..., None]
-    hu, hv = jnp.sum(e_h * a_u, -1), jnp.sum(e_h * a_v, -1)
-    vu, vv = jnp.sum(e_v * a_u, -1), jnp.sum(e_v * a_v, -1)
+    fu, fv = _dot3(d, hit.eu) / nd, _dot3(d, hit.ev) / nd
+    a_u = tuple(e - n * fu for e, n in zip(hit.eu, hit.normal))
+    a_v = tuple(e - n * fv for e, n in zip(hit.ev, hit.normal))
+    hu, hv = _dot3(e_h, a_u), _dot3(e_h, a_v)
+    vu, vv = _dot3(e_v, a_u), _dot3(e_v, a_v)
     sh2, sv2 = grid.sigma_h**2, grid.sigma_v**2
     t2 = dist * dist
-    cov = jnp.stack([t2 * (sh2 * hu * hu + sv2 * vu * vu),
-                     t2 * (sh2 * hu * hv + sv2 * vu * vv),
-                     t2 * (sh2 * hv * hv + sv2 * vv * vv)], -1)
+    cov = (t2 * (sh2 * hu * hu + sv2 * vu * vu),
+           t2 * (sh2 * hu * hv + sv2 * vu * vv),
+           t2 * (sh2 * hv * hv + sv2 * vv * vv))
     table = tx.fourier_table(scene.textures, cap.components)
-    inten = tx.shade(scene.textures, table, hit.tex, hit.u, hit.v, cov, t,
+    u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
+    inten = tx.shade(scene.textures, table, hit.tex, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
     inten = jnp.where(valid, inten, scene.background)
     depth = jnp.where(valid, dist, MAX_RANGE)

@@ -53,6 +53,7 @@ class TextureSpec:
     seed: int = 0
     image: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
     size: tuple[float, float] = (1.0, 1.0)
+    source: str = ""  # file an image texture was read from (for MJCF export)
 
     def __post_init__(self):
         if self.kind not in KIND_ID:
@@ -136,7 +137,9 @@ def image(source: str | os.PathLike | np.ndarray, *, size: tuple[float, float] =
         if raw is None:
             raise ValueError(f"image texture file {path!r} could not be read (missing or not an image)")
         arr = raw.astype(np.float32) / 255.0
-    return TextureSpec("image", 1.0, 0.0, contrast, mean, 0.0, velocity, 0, arr, tuple(size))
+    src = "" if isinstance(source, np.ndarray) else os.fspath(source)
+    return TextureSpec("image", 1.0, 0.0, contrast, mean, 0.0, velocity, 0, arr,
+                       (float(size[0]), float(size[1])), src)
 
 
 @pytree_dataclass
@@ -144,7 +147,8 @@ class Textures:
     """The texture table of a scene (capacity ``T`` rows, ``K`` sinusoids each).
 
     All fields are traced leaves, so texture parameters can be differentiated and batched.
-    ``kind`` (T,) int32 indexes ``KINDS``; ``noise`` (T, K, 3) holds uniform random numbers
+    ``kind`` (T,) int32 indexes ``KINDS``; ``seed`` (T,) is each noise texture's seed
+    (informational: the numbers it drew are in ``noise``); ``noise`` (T, K, 3) holds uniform random numbers
     (radius fraction, angle, phase) from each noise texture's seed; ``atlas``
     (I, L, H, W) holds the blurred copies of the image textures, ``image_index`` (T,)
     the atlas row of each image texture and ``image_size`` (T, 2) its tile size in metres.
@@ -157,6 +161,7 @@ class Textures:
     orientation: jax.Array
     phase: jax.Array
     velocity: jax.Array
+    seed: jax.Array
     noise: jax.Array
     image_index: jax.Array
     image_size: jax.Array
@@ -187,6 +192,7 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     f = lambda: np.zeros(T, np.float32)  # noqa: E731
     kind, mean, contrast, period = np.zeros(T, np.int32), f(), f(), np.ones(T, np.float32)
     orient, phase, vel = f(), f(), f()
+    seed = np.zeros(T, np.int32)
     nz = np.zeros((T, K, 3), np.float32)
     img_idx = np.zeros(T, np.int32)
     img_size = np.ones((T, 2), np.float32)
@@ -195,14 +201,43 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     j = 0
     for i, s in enumerate(specs):
         kind[i], mean[i], contrast[i], period[i] = KIND_ID[s.kind], s.mean, s.contrast, s.period
-        orient[i], phase[i], vel[i] = s.orientation, s.phase, s.velocity
+        orient[i], phase[i], vel[i], seed[i] = s.orientation, s.phase, s.velocity, s.seed
         nz[i] = np.random.default_rng(s.seed).random((K, 3))
         if s.kind == "image":
             atlas[j] = _blur_stack(s.image, image_size)
             img_idx[i], img_size[i] = j, s.size
             j += 1
-    arrs = (kind, mean, contrast, period, orient, phase, vel, nz, img_idx, img_size, atlas)
+    arrs = (kind, mean, contrast, period, orient, phase, vel, seed, nz, img_idx, img_size, atlas)
     return Textures(*(jnp.asarray(a) for a in arrs))
+
+
+_COS_COEFFS = [(-1) ** n / math.factorial(2 * n) for n in range(10)]
+
+
+def fast_cos(x):
+    """``cos(x)`` by range reduction and a degree-18 polynomial (|error| < 1e-7 + rounding).
+
+    XLA's CPU ``cos`` is not vectorised; this is about six times faster and differentiable.
+    """
+    r = x - (2 * math.pi) * jnp.round(x * (1 / (2 * math.pi)))
+    r = jnp.clip(r, -math.pi, math.pi)  # float32 reduction of huge |x| can overshoot
+    r2 = r * r
+    acc = jnp.full_like(r2, _COS_COEFFS[-1])
+    for c in reversed(_COS_COEFFS[:-1]):
+        acc = acc * r2 + c
+    return acc
+
+
+def spec_of(tex: Textures, i: int) -> TextureSpec:
+    """The ``TextureSpec`` of table row ``i`` (needs concrete values; images from the atlas)."""
+    g = lambda a: np.asarray(a)[i]  # noqa: E731
+    kind = KINDS[int(g(tex.kind))]
+    img = None
+    if kind == "image":
+        img = np.asarray(tex.atlas)[int(g(tex.image_index)), 0]
+    return TextureSpec(kind, float(g(tex.period)), float(g(tex.orientation)), float(g(tex.contrast)),
+                       float(g(tex.mean)), float(g(tex.phase)), float(g(tex.velocity)),
+                       int(g(tex.seed)), img, tuple(float(x) for x in g(tex.image_size)))
 
 
 def fourier_table(tex: Textures, components: int):
@@ -254,16 +289,19 @@ def fourier_table(tex: Textures, components: int):
 def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_images: bool):
     """Footprint-filtered intensity at texture coordinates.
 
-    ``tex_id``, ``u``, ``v``: (...) arrays; ``cov``: (..., 3) footprint covariance
+    ``tex_id``, ``u``, ``v``: (...) arrays; ``cov``: 3 arrays (...), the footprint covariance
     ``(s_uu, s_uv, s_vv)`` in m^2; ``t``: time in s. Returns intensity (...).
     """
     kvec, amp, ph = table
     uu = u - tex.velocity[tex_id] * t
-    k = kvec[tex_id]  # (..., K, 2)
-    ku, kv = k[..., 0], k[..., 1]
-    arg = 2 * math.pi * (ku * uu[..., None] + kv * v[..., None]) + ph[tex_id]
-    quad = ku * ku * cov[..., None, 0] + 2 * ku * kv * cov[..., None, 1] + kv * kv * cov[..., None, 2]
-    s = jnp.sum(amp[tex_id] * jnp.exp(-2 * math.pi**2 * quad) * jnp.cos(arg), axis=-1)
+    cuu, cuv, cvv = cov
+    s = jnp.zeros_like(uu)
+    # one component at a time: scalar gathers fuse into one loop (row gathers do not)
+    for j in range(components):
+        ku, kv = kvec[:, j, 0][tex_id], kvec[:, j, 1][tex_id]
+        arg = 2 * math.pi * (ku * uu + kv * v) + ph[:, j][tex_id]
+        quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
+        s = s + amp[:, j][tex_id] * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
     out = tex.mean[tex_id] + tex.contrast[tex_id] * s
     if has_images:
         img = _sample_image(tex, tex_id, uu, v, cov)
@@ -279,7 +317,7 @@ def _sample_image(tex: Textures, tex_id, u, v, cov):
     x = u / size[..., 0] * W
     y = v / size[..., 1] * H
     # footprint sigma in texels along the wider axis
-    s2 = jnp.maximum(cov[..., 0] * (W / size[..., 0]) ** 2, cov[..., 2] * (H / size[..., 1]) ** 2)
+    s2 = jnp.maximum(cov[0] * (W / size[..., 0]) ** 2, cov[2] * (H / size[..., 1]) ** 2)
     sig = safe_sqrt(s2)
     lvl = jnp.where(sig < 1.0, sig, 1.0 + jnp.log2(jnp.maximum(sig, 1.0)))
     lvl = jnp.clip(lvl, 0.0, L - 1.0)
