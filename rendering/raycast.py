@@ -70,8 +70,11 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
     check_pose(pose)
     if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
         raise ValueError(f"t must be finite, got {t!r}")
-    pose = jnp.asarray(pose, jnp.float32)
-    t = jnp.asarray(t, jnp.float32)
+    return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
+
+
+@jax.jit
+def _render(scene, camera, pose, t) -> Render:
     if isinstance(camera, Rig):
         cam = camera.camera
         return jax.vmap(lambda m: _render_view(scene, cam, pose, m, t))(camera.mounts)
@@ -119,39 +122,40 @@ def _prisms(scene: Scene, c, d):
         w = scene.walls
         e = w.p1 - w.p0
         L = jnp.sqrt(jnp.sum(e * e, -1))
-        ex, ey = e[:, 0], e[:, 1]
-        wx, wy = w.p0[:, 0] - c[0], w.p0[:, 1] - c[1]
+        ex, ey = e[None, :, 0], e[None, :, 1]
+        wx, wy = w.p0[None, :, 0] - c[0], w.p0[None, :, 1] - c[1]
         den = _cross2(dx, dy, ex, ey)
         inv = safe_div(1.0, den)
         rho = _cross2(wx, wy, ex, ey) * inv
         sfrac = _cross2(wx, wy, dx, dy) * inv
-        ok = w.mask & (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
+        ok = w.mask[None] & (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
+        ex, ey = ex[0], ey[0]
         prm = jnp.stack([w.p0[:, 0], w.p0[:, 1], ex / L, ey / L, L * 0, L * 0], -1)
         parts.append((rho, rho, ok, w.z, jnp.zeros(cap.walls, bool), w.tex,
                       off["walls"] + jnp.arange(cap.walls), jnp.zeros(cap.walls, jnp.int32), prm))
     if cap.boxes:
         b = scene.boxes
-        cs, sn = jnp.cos(b.yaw), jnp.sin(b.yaw)
-        fx, fy = c[0] - b.center[:, 0], c[1] - b.center[:, 1]
+        cs, sn = jnp.cos(b.yaw)[None], jnp.sin(b.yaw)[None]
+        fx, fy = c[0] - b.center[None, :, 0], c[1] - b.center[None, :, 1]
         o_x, o_y = cs * fx + sn * fy, -sn * fx + cs * fy
         lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
-        hx, hy = b.half[:, 0], b.half[:, 1]
+        hx, hy = b.half[None, :, 0], b.half[None, :, 1]
         ix, iy = safe_div(1.0, lx, eps=1e-9), safe_div(1.0, ly, eps=1e-9)
         t1x, t2x = (-hx - o_x) * ix, (hx - o_x) * ix
         t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
         rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
         rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
-        ok = b.mask & (rin < rout) & (rin > _NEAR)
-        prm = jnp.stack([b.center[:, 0], b.center[:, 1], cs, sn, hx, hy], -1)
+        ok = b.mask[None] & (rin < rout) & (rin > _NEAR)
+        prm = jnp.stack([b.center[:, 0], b.center[:, 1], cs[0], sn[0], hx[0], hy[0]], -1)
         parts.append((rin, rout, ok, b.z, jnp.ones(cap.boxes, bool), b.tex,
                       off["boxes"] + jnp.arange(cap.boxes), jnp.ones(cap.boxes, jnp.int32), prm))
     if cap.cylinders:
         cy = scene.cylinders
-        fx, fy = c[0] - cy.center[:, 0], c[1] - cy.center[:, 1]
+        fx, fy = c[0] - cy.center[None, :, 0], c[1] - cy.center[None, :, 1]
         bb = dx * fx + dy * fy
-        q = fx * fx + fy * fy - cy.radius**2
+        q = fx * fx + fy * fy - cy.radius[None] ** 2
         disc = bb * bb - q
-        ok0 = cy.mask & (q > 0) & (disc > 0)
+        ok0 = cy.mask[None] & (q > 0) & (disc > 0)
         sq = safe_sqrt(jnp.where(ok0, disc, 0.0))
         rin, rout = -bb - sq, -bb + sq
         ok = ok0 & (rin > _NEAR)
@@ -213,20 +217,20 @@ def _pick3(cond, a, b):
 def _prism_hit(P, o, cosp, sinp, tau) -> _Hit:
     h = o[2]
     rin, rout = P["rin"][:, None, :], P["rout"][:, None, :]
-    zlo, zhi = P["z"][:, 0], P["z"][:, 1]
+    zlo, zhi = P["z"][None, None, :, 0], P["z"][None, None, :, 1]
     tt = tau[:, :, None]
     z_in = h + rin * tt
     side = P["ok"][:, None, :] & (z_in >= zlo) & (z_in <= zhi)
     zc = jnp.where(tt < 0, zhi, zlo)
     rc = safe_div(zc - h, tt, eps=1e-9)
-    cap = (P["caps"] & P["ok"][:, None, :] & ~side & (jnp.abs(tt) > 1e-9)
+    cap = (P["caps"][None, None] & P["ok"][:, None, :] & ~side & (jnp.abs(tt) > 1e-9)
            & (rc >= rin) & (rc <= rout) & (rc > _NEAR))
     rhit = jnp.where(side, rin, jnp.where(cap, rc, _BIG))
     k = jnp.argmin(rhit, axis=-1)  # (C, R)
     valid = jnp.min(rhit, axis=-1) < _BIG
 
     rin_k = jnp.take_along_axis(P["rin"], k, axis=1)  # (C, R)
-    zlo_k, zhi_k = zlo[k], zhi[k]
+    zlo_k, zhi_k = P["z"][:, 0][k], P["z"][:, 1][k]
     zin_k = h + rin_k * tau
     side_k = (zin_k >= zlo_k) & (zin_k <= zhi_k)
     rc_k = safe_div(jnp.where(tau < 0, zhi_k, zlo_k) - h, tau, eps=1e-9)
@@ -249,8 +253,8 @@ def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
     pl = scene.planes
     h = o[2]
     tt = tau[:, :, None]
-    r = safe_div(pl.z - h, tt, eps=1e-9)
-    ok = pl.mask & (jnp.abs(tt) > 1e-9) & (r > _NEAR)
+    r = safe_div(pl.z[None, None] - h, tt, eps=1e-9)
+    ok = pl.mask[None, None] & (jnp.abs(tt) > 1e-9) & (r > _NEAR)
     rr = jnp.where(ok, r, _BIG)
     k = jnp.argmin(rr, -1)
     valid = jnp.min(rr, -1) < _BIG
@@ -268,13 +272,13 @@ def _dot3(a, b):
 def _sphere_hit(scene, o, D) -> _Hit:
     """D: ray direction per unit horizontal distance, 3 arrays (C, R)."""
     sp = scene.spheres
-    f = tuple(o[i] - sp.center[:, i] for i in range(3))  # (S,) each
+    f = tuple(o[i] - sp.center[None, None, :, i] for i in range(3))  # (1, 1, S) each
     Dx, Dy, Dz = (d[..., None] for d in D)
     a = Dx * Dx + Dy * Dy + Dz * Dz
     b = Dx * f[0] + Dy * f[1] + Dz * f[2]  # (C, R, S)
-    q = f[0] ** 2 + f[1] ** 2 + f[2] ** 2 - sp.radius**2
+    q = f[0] ** 2 + f[1] ** 2 + f[2] ** 2 - sp.radius[None, None] ** 2
     disc = b * b - a * q
-    ok = sp.mask & (q > 0) & (disc > 0)
+    ok = sp.mask[None, None] & (q > 0) & (disc > 0)
     r = (-b - safe_sqrt(jnp.where(ok, disc, 0.0))) / a
     ok = ok & (r > _NEAR)
     rr = jnp.where(ok, r, _BIG)
@@ -296,22 +300,22 @@ def _quad_hit(scene, o, D) -> _Hit:
     qd = scene.quads
     n = jnp.cross(qd.axis_u, qd.axis_v)  # (Q, 3)
     Dq = tuple(d[..., None] for d in D)
-    col = lambda a: tuple(a[:, i] for i in range(3))  # noqa: E731
+    col = lambda a: tuple(a[None, None, :, i] for i in range(3))  # noqa: E731
     nq, uq, vq = col(n), col(qd.axis_u), col(qd.axis_v)
     den = _dot3(Dq, nq)  # (C, R, Q)
-    rel = tuple(o[i] - qd.center[:, i] for i in range(3))
+    rel = tuple(o[i] - qd.center[None, None, :, i] for i in range(3))
     r = safe_div(-_dot3(nq, rel), den, eps=1e-9)
     lu = _dot3(rel, uq) + r * _dot3(Dq, uq)
     lv = _dot3(rel, vq) + r * _dot3(Dq, vq)
-    ok = (qd.mask & (jnp.abs(den) > 1e-9) & (r > _NEAR)
-          & (jnp.abs(lu) <= qd.half[:, 0]) & (jnp.abs(lv) <= qd.half[:, 1]))
+    ok = (qd.mask[None, None] & (jnp.abs(den) > 1e-9) & (r > _NEAR)
+          & (jnp.abs(lu) <= qd.half[None, None, :, 0]) & (jnp.abs(lv) <= qd.half[None, None, :, 1]))
     rr = jnp.where(ok, r, _BIG)
     k = jnp.argmin(rr, -1)
     valid = jnp.min(rr, -1) < _BIG
     pick = lambda a: jnp.take_along_axis(a, k[..., None], -1)[..., 0]  # noqa: E731
     rho = jnp.where(valid, pick(r), _BIG)
     oid = jnp.where(valid, scene.capacity.offsets()["quads"] + k, -1).astype(jnp.int32)
-    g3 = lambda v3: tuple(c[k] for c in v3)  # noqa: E731
+    g3 = lambda v3: tuple(c[0, 0][k] for c in v3)  # noqa: E731
     return _Hit(rho, oid, qd.tex[k], pick(lu), pick(lv), g3(nq), g3(uq), g3(vq))
 
 

@@ -1,0 +1,26 @@
+"""Test configuration: strict numerics and a small fast world."""
+
+import jax
+import pytest
+
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+import rendering as R  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def corridor():
+    """A long corridor (walls only, so no occlusion edges in a ring's view)."""
+    return R.worlds.corridor(length=40.0, width=0.6, floor=None,
+                             capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0,
+                                                 spheres=0, quads=0, textures=2))
+
+
+@pytest.fixture(scope="session")
+def small_ring():
+    return R.Ring(n_units=60)
+
+
+@pytest.fixture(scope="session")
+def small_pinhole():
+    return R.Pinhole(width=16, height=12)

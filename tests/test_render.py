@@ -1,0 +1,199 @@
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rendering as R
+from rendering import textures as tx
+
+POSE = jnp.array([20.0, 0.07, 0.2])
+
+
+def test_ring_depth_matches_corridor_geometry(corridor, small_ring):
+    out = jax.jit(R.render)(corridor, small_ring, POSE)
+    th = POSE[2] + 2 * np.pi * np.arange(60) / 60
+    s = np.sin(th)
+    want = np.where(s > 1e-6, (0.3 - POSE[1]) / np.maximum(s, 1e-9),
+                    np.where(s < -1e-6, (0.3 + POSE[1]) / np.maximum(-s, 1e-9), R.MAX_RANGE))
+    ok = np.abs(s) > 0.05
+    np.testing.assert_allclose(np.asarray(out.depth)[ok], want[ok], rtol=1e-5)
+    ids = np.asarray(out.object_id)
+    assert set(ids[s > 0.05]) == {0} and set(ids[s < -0.05]) == {1}
+
+
+def test_pinhole_sees_plane_at_range():
+    sc = R.worlds.textured_plane(0.4)
+    cam = R.Pinhole(width=32, height=24)
+    out = R.render(sc, cam, jnp.zeros(3))
+    g = cam.grid()
+    # depth along each ray to the plane x = 0.4: 0.4 / (cos(az) / sqrt(1 + tan_el^2))
+    want = 0.4 * np.sqrt(1 + np.asarray(g.tan_el) ** 2) / np.cos(np.asarray(g.azimuth))[:, None]
+    np.testing.assert_allclose(np.asarray(out.depth), want.T, rtol=1e-5)
+    assert out.intensity.shape == (24, 32)
+
+
+def test_rigs_shapes_and_views():
+    sc = R.worlds.corridor()
+    lat = R.render(sc, R.lateral_pair(R.Pinhole(width=8, height=6)), jnp.array([1.0, 0.1, 0.0]))
+    assert lat.intensity.shape == (2, 6, 8)
+    # left view sees the left wall (id 0) at 0.2 m, right view the right wall at 0.4 m
+    assert np.all(np.asarray(lat.object_id)[0, :3] == 0)
+    np.testing.assert_allclose(np.asarray(lat.depth)[0, 2:4, 3:5].min(), 0.2, rtol=0.02)
+    np.testing.assert_allclose(np.asarray(lat.depth)[1, 2:4, 3:5].min(), 0.4, rtol=0.02)
+    pair = R.render(R.worlds.textured_plane(0.5), R.paraxial_pair(0.02, R.Pinhole(width=8, height=6)), jnp.zeros(3))
+    assert pair.intensity.shape == (2, 6, 8)
+    rings = R.render(sc, R.ring_pair(0.1, R.Ring(n_units=20)), jnp.array([1.0, 0.0, 0.0]))
+    assert rings.intensity.shape == (2, 20)
+
+
+def test_vmap_over_poses_matches_loop(corridor, small_ring):
+    poses = jnp.stack([jnp.linspace(20, 21, 5), jnp.linspace(-0.1, 0.1, 5), jnp.linspace(-0.3, 0.3, 5)], 1)
+    batched = jax.jit(jax.vmap(R.render, (None, None, 0)))(corridor, small_ring, poses)
+    for i in range(5):
+        one = R.render(corridor, small_ring, poses[i])
+        # float32: texture phases 2 pi k u at u ~ 20 m carry ~1e-4 rounding that depends
+        # on the order of operations, which batching changes
+        np.testing.assert_allclose(batched.intensity[i], one.intensity, atol=5e-4)
+        np.testing.assert_allclose(batched.depth[i], one.depth, rtol=1e-6)
+
+
+def test_vmap_over_scenes_matches_loop(small_pinhole):
+    cap = R.Capacity(walls=3, boxes=1, cylinders=2, planes=1, spheres=0, quads=0, textures=6)
+    scenes = [R.worlds.corridor(width=0.5, capacity=cap),
+              R.worlds.corridor_with_obstacle(width=0.8, obstacle_x=1.5, capacity=cap),
+              R.worlds.tapered_corridor(capacity=cap)]
+    st = R.stack(scenes)
+    pose = jnp.array([1.0, 0.0, 0.1])
+    batched = jax.jit(jax.vmap(R.render, (0, None, None)))(st, small_pinhole, pose)
+    for i, s in enumerate(scenes):
+        one = R.render(s, small_pinhole, pose)
+        np.testing.assert_allclose(batched.intensity[i], one.intensity, atol=1e-6)
+        np.testing.assert_array_equal(batched.object_id[i], one.object_id)
+
+
+def _fd_check(f, x, eps, rtol, atol=1e-3):
+    """Gradient of ``f`` against Richardson-extrapolated central differences."""
+    g = jax.grad(f)(x)
+
+    def cd(h, e):
+        return (f(x + h * e) - f(x - h * e)) / (2 * h)
+
+    fd = np.array([(4 * cd(eps / 2, e) - cd(eps, e)) / 3 for e in np.eye(x.shape[0], dtype=np.float32)])
+    g = np.asarray(g)
+    assert np.all(np.isfinite(g))
+    # norm-wise relative error: components can differ in size by orders of magnitude
+    assert np.linalg.norm(g - fd) <= rtol * np.linalg.norm(fd) + atol, (g, fd)
+
+
+@pytest.mark.parametrize("texture", [tx.sine_grating(0.08), tx.square_grating(0.1), tx.noise(0.05, seed=2),
+                                     tx.checkerboard(0.12)], ids=["sine", "square", "noise", "checker"])
+def test_pose_gradient_matches_finite_differences(texture, small_ring):
+    sc = R.worlds.corridor(length=40.0, left=texture, right=texture, floor=None,
+                           capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0, spheres=0, quads=0))
+    w = jnp.asarray(np.random.default_rng(0).normal(size=60), jnp.float32)
+    f = jax.jit(lambda p: jnp.sum(w * R.render(sc, small_ring, p).intensity))
+    _fd_check(f, jnp.array([20.0, 0.05, 0.1]), 2e-3, rtol=0.02)
+
+
+def test_texture_and_camera_gradients(small_ring):
+    w = jnp.asarray(np.random.default_rng(1).normal(size=60), jnp.float32)
+
+    def f(params):
+        period, acceptance = params
+        t = tx.sine_grating(0.1)
+        sc = R.worlds.corridor(length=40.0, left=t, right=t, floor=None,
+                               capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0, spheres=0, quads=0))
+        texs = sc.textures
+        sc = type(sc)(**{**{k: getattr(sc, k) for k in ("walls", "boxes", "cylinders", "planes", "spheres",
+                                                         "quads", "background", "capacity")},
+                         "textures": type(texs)(**{**texs.__dict__, "period": texs.period.at[0].set(period)})})
+        cam = R.Ring(n_units=60, acceptance=acceptance)
+        return jnp.sum(w * R.render(sc, cam, jnp.array([20.0, 0.05, 0.1])).intensity)
+
+    _fd_check(jax.jit(f), jnp.array([0.1, 0.1]), 1e-4, rtol=0.03)
+
+
+def test_no_nan_gradients_on_hard_views():
+    sc = R.worlds.obstacle_field(8, seed=1)
+    for cam in (R.Ring(n_units=60), R.Pinhole(width=16, height=12)):
+        grad = jax.jit(jax.grad(lambda p: R.render(sc, cam, p).intensity.sum()))
+        for pose in (jnp.array([0.0, 0.0, 0.0]), jnp.array([0.0, 0.0, math.pi])):
+            g = grad(pose)
+            assert np.all(np.isfinite(np.asarray(g)))
+    flat = R.worlds.corridor(left=tx.constant(0.5), right=tx.constant(0.5), floor=None)
+    g = jax.jit(jax.grad(lambda p: R.render(flat, R.Ring(n_units=30), p).intensity.sum()))(jnp.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(np.asarray(g), 0.0, atol=1e-6)
+
+
+def test_antialiasing_fades_fine_gratings():
+    fine = tx.sine_grating(0.002)  # far below a ring unit's footprint at 0.3 m
+    sc = R.worlds.corridor(length=40.0, left=fine, right=fine, floor=None)
+    img = np.asarray(R.render(sc, R.Ring(), jnp.array([20.0, 0.0, 0.0])).intensity)
+    assert np.abs(img - 0.5).max() < 1e-3
+    coarse = tx.sine_grating(0.2)
+    sc = R.worlds.corridor(length=40.0, left=coarse, right=coarse, floor=None)
+    img = np.asarray(R.render(sc, R.Ring(), jnp.array([20.0, 0.0, 0.0])).intensity)
+    assert img.max() - img.min() > 0.9
+
+
+def test_moving_grating_moves_with_time():
+    g = tx.square_grating(0.1, velocity=0.05)
+    sc = R.worlds.corridor(length=40.0, left=g, right=g, floor=None)
+    ring = R.Ring(n_units=90)
+    a = R.render(sc, ring, jnp.array([20.0, 0.0, 0.0]), 0.0).intensity
+    b = R.render(sc, ring, jnp.array([20.1, 0.0, 0.0]), 2.0).intensity  # pattern moved 0.1 m
+    np.testing.assert_allclose(a, b, atol=2e-4)
+    c = R.render(sc, ring, jnp.array([20.0, 0.0, 0.0]), 1.0).intensity
+    assert np.abs(np.asarray(a) - np.asarray(c)).max() > 0.3
+
+
+def test_image_texture_from_file(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    brick = (cv2.GaussianBlur(rng.random((64, 64)).astype(np.float32), (0, 0), 2) * 255).astype(np.uint8)
+    path = tmp_path / "brick.png"
+    cv2.imwrite(str(path), brick)
+    t = tx.image(path, size=(0.5, 0.5))
+    sc = R.worlds.corridor(left=t, right=t, capacity=R.Capacity(images=1, image_size=64))
+    out = R.render(sc, R.Pinhole(width=16, height=12), jnp.array([1.0, 0.0, 0.5]))
+    img = np.asarray(out.intensity)
+    assert np.all(np.isfinite(img)) and img.std() > 0.01
+    g = jax.jit(jax.grad(lambda p: R.render(sc, R.Ring(n_units=30), p).intensity.sum()))(jnp.array([1.0, 0.0, 0.0]))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_bad_pose_rejected_before_compilation(corridor, small_ring):
+    with pytest.raises(ValueError, match="pose must be finite"):
+        R.render(corridor, small_ring, jnp.array([jnp.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="pose must have shape"):
+        R.render(corridor, small_ring, jnp.zeros(2))
+    with pytest.raises(ValueError, match="camera must be"):
+        R.render(corridor, "ring", jnp.zeros(3))
+
+
+def test_render_traces_once_across_poses(corridor, small_ring):
+    traces = []
+
+    @jax.jit
+    def f(p):
+        traces.append(1)
+        return R.render(corridor, small_ring, p).intensity
+
+    for i in range(5):
+        f(jnp.array([1.0 + i, 0.0, 0.1 * i])).block_until_ready()
+    assert len(traces) == 1
+
+
+def test_samples_smooth_occlusion_edges():
+    sc = R.worlds.obstacle_field(1, seed=0, extent=(0.5, 1.5, -0.5, 0.5), clear=())
+    x = np.linspace(-0.02, 0.02, 41)
+
+    def profile(ring):
+        return np.array([float(R.render(sc, ring, jnp.array([0.0, float(y), 0.0])).intensity.sum()) for y in x])
+
+    hard = np.abs(np.diff(profile(R.Ring(n_units=60)))).max()
+    soft = np.abs(np.diff(profile(R.Ring(n_units=60, samples=8)))).max()
+    assert soft < hard
