@@ -1,4 +1,73 @@
+"""The ``diffnav`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import math
 import sys
 
-def main(argv=None):
+
+def _render(a) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+
+    import rendering as R
+
+    scene = R.worlds.build(a.world)
+    cams = {
+        "ring": R.Ring(),
+        "pinhole": R.Pinhole(width=a.width, height=a.height),
+        "lateral": R.lateral_pair(R.Pinhole(width=a.width, height=a.height)),
+        "paraxial": R.paraxial_pair(0.02, R.Pinhole(width=a.width, height=a.height)),
+    }
+    cam = cams[a.camera]
+    pose = jnp.array([a.x, a.y, math.radians(a.yaw)])
+    out = R.render(scene, cam, pose, a.t)
+    img = np.asarray(out.intensity)
+    if img.ndim == 1:  # a ring: stretch to a strip
+        img = np.repeat(img[None, :], 20, axis=0)
+    elif img.ndim == 3:  # a rig: views side by side
+        img = np.concatenate(list(img), axis=1)
+    import cv2
+
+    scale = max(1, 512 // img.shape[1])
+    big = np.kron(np.clip(img, 0, 1), np.ones((scale, scale)))
+    if not cv2.imwrite(a.out, (big * 255).astype(np.uint8)):
+        print(f"error: could not write {a.out!r}", file=sys.stderr)
+        return 2
+    print(f"wrote {a.out} ({img.shape[1]}x{img.shape[0]} px view of {a.world!r} from "
+          f"x={a.x}, y={a.y}, yaw={a.yaw} deg with the {a.camera} camera; "
+          f"nearest object {float(np.min(np.asarray(out.depth))):.3f} m)")
     return 0
+
+
+def main(argv=None) -> int:
+    from rendering.worlds import BUILDERS
+
+    ap = argparse.ArgumentParser(prog="diffnav", description="Differentiable robot navigation by insect vision.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("render", help="render what a robot sees and write a picture")
+    r.add_argument("--world", default="corridor", choices=sorted(BUILDERS), help="built-in world (default: corridor)")
+    r.add_argument("--camera", default="pinhole", choices=["ring", "pinhole", "lateral", "paraxial"])
+    r.add_argument("--x", type=float, default=1.0, help="robot x (m)")
+    r.add_argument("--y", type=float, default=0.0, help="robot y (m)")
+    r.add_argument("--yaw", type=float, default=0.0, help="robot heading (deg, counter-clockwise)")
+    r.add_argument("--t", type=float, default=0.0, help="time (s), for moving textures")
+    r.add_argument("--width", type=int, default=64)
+    r.add_argument("--height", type=int, default=48)
+    r.add_argument("--out", default="view.png", help="output picture (default: view.png)")
+    b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
+    b.add_argument("what", choices=["render"])
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+    a = ap.parse_args(argv)
+    if a.cmd == "render":
+        return _render(a)
+    if a.cmd == "bench":
+        from benchmarks import render as bench_render
+
+        return bench_render.main(a.rest)
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

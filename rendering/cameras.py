@@ -23,6 +23,11 @@ from ._util import check_int, check_positive, pytree_dataclass, check_finite
 FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
 
 
+def _is_number(x) -> bool:
+    """True for concrete numbers (not tracers or the placeholders JAX unflattens with)."""
+    return isinstance(x, (int, float, np.number)) or (isinstance(x, np.ndarray) and x.ndim == 0)
+
+
 class RayGrid(NamedTuple):
     """Rays of a camera in its own frame.
 
@@ -59,7 +64,7 @@ class Ring:
     def __post_init__(self):
         check_int("n_units", self.n_units, minimum=1)
         check_int("samples", self.samples, minimum=1)
-        if not isinstance(self.acceptance, jax.core.Tracer):
+        if _is_number(self.acceptance):
             check_positive("acceptance", self.acceptance)
             check_positive("elevation_band", self.elevation_band)
             check_finite("height", self.height)
@@ -115,7 +120,7 @@ class Pinhole:
     def __post_init__(self):
         check_int("width", self.width, minimum=1)
         check_int("height", self.height, minimum=1)
-        if not isinstance(self.fov, jax.core.Tracer):
+        if _is_number(self.fov):
             f = float(self.fov)
             if not (0 < f < math.pi):
                 raise ValueError(f"fov must be in (0, pi) rad, got {f!r}")

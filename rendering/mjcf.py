@@ -33,7 +33,7 @@ import numpy as np
 from . import textures as tx
 from .scene import Capacity, Scene, SceneBuilder
 
-THIN = 1e-5  # m
+THIN = 1e-6  # m: half thickness of exported walls and quads
 TEXT_PREFIX = "diffnav_texture:"
 _SPEC_FIELDS = ("kind", "period", "orientation", "contrast", "mean", "phase", "velocity", "seed")
 
@@ -176,7 +176,7 @@ def load(source: str, *, capacity: Capacity | None = None, background: float = 0
             plan.append(("sphere", g, gname, (pos, size[0])))
             need["spheres"] += 1
         else:
-            raise ValueError(f"geom {gname!r}: type {G(typ).name} is not supported "
+            raise ValueError(f"geom {gname!r}: type {G(typ).name[7:].lower()!r} is not supported "
                              "(allowed: plane, box, cylinder, sphere)")
 
     specs = {}

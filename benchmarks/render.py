@@ -1,0 +1,146 @@
+"""Rendering throughput against ``mujoco.mj_multiRay`` on the same scenes and rays.
+
+Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` for JSON,
+``--quick`` for a short run. Prints rays/s and frames/s of ``rendering.render`` (jit +
+vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
+in fields of 0, 8 and 32 cylinders, the same for ``mj_multiRay`` (one call per robot,
+the C loop over rays), and their ratio. Also: one robot's ring latency, compile time,
+and the compiled program's temporary memory for 1024 robots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from rendering import mjcf
+
+
+def _scene(n_obstacles: int):
+    cap = R.Capacity(walls=4, boxes=0, cylinders=32, planes=1, spheres=0, quads=0, textures=40)
+    return R.worlds.obstacle_field(n_obstacles, seed=1, extent=(-2.0, 2.0, -2.0, 2.0),
+                                   clear=((0.0, 0.0, 0.6),), capacity=cap)
+
+
+def _poses(n: int):
+    rng = np.random.default_rng(0)
+    return np.stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-math.pi, math.pi, n)], 1).astype(np.float32)
+
+
+def _time(f, *args, repeat: int, min_time: float = 0.2):
+    jax.block_until_ready(f(*args))
+    best = float("inf")
+    for _ in range(repeat):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            jax.block_until_ready(f(*args))
+            n += 1
+            if time.perf_counter() - t0 >= min_time:
+                break
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def _mj_rays(camera, pose):
+    g = camera.grid()
+    phi = pose[2] + np.asarray(g.azimuth, np.float64)
+    tau = np.asarray(g.tan_el, np.float64)
+    d = np.stack([np.broadcast_to(np.cos(phi)[:, None], tau.shape),
+                  np.broadcast_to(np.sin(phi)[:, None], tau.shape), tau], -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.ascontiguousarray(d.reshape(-1))
+
+
+def _mj_time(model, data, camera, poses, height, min_time=0.2):
+    import mujoco
+
+    rays = [_mj_rays(camera, p) for p in poses]
+    n = len(rays[0]) // 3
+    gid = np.zeros(n, np.int32)
+    dist = np.zeros(n)
+    t0, frames = time.perf_counter(), 0
+    while True:
+        for p, r in zip(poses, rays):
+            mujoco.mj_multiRay(model, data, np.array([p[0], p[1], height]), r, None, 1, -1, gid, dist, None, n, 1e3)
+            frames += 1
+        if time.perf_counter() - t0 >= min_time:
+            break
+    return (time.perf_counter() - t0) / frames
+
+
+def run(quick: bool = False) -> dict:
+    import mujoco
+
+    robots = (1, 64) if quick else (1, 64, 1024)
+    obstacles = (0, 8) if quick else (0, 8, 32)
+    cams = {"ring250": R.Ring(), "pinhole64x48": R.Pinhole(width=64, height=48)}
+    rows = []
+    fn = jax.jit(jax.vmap(R.render, (None, None, 0)))
+    for n_obs in obstacles:
+        scene = _scene(n_obs)
+        model = mujoco.MjModel.from_xml_string(mjcf.dump(scene))
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        for cname, cam in cams.items():
+            rays = int(np.prod(cam.image_shape))
+            height = float(cam.height if isinstance(cam, R.Ring) else cam.mount_height)
+            mj_frame = _mj_time(model, data, cam, _poses(16), height)
+            for n in robots:
+                poses = jnp.asarray(_poses(n))
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(scene, cam, poses))
+                compile_s = time.perf_counter() - t0
+                dt = _time(fn, scene, cam, poses, repeat=3 if not quick else 1)
+                rows.append(dict(camera=cname, obstacles=n_obs, robots=n, rays_per_frame=rays,
+                                 frame_s=dt, rays_per_s=n * rays / dt, frames_per_s=n / dt,
+                                 mj_rays_per_s=rays / mj_frame, ratio=(n * rays / dt) / (rays / mj_frame),
+                                 first_call_s=compile_s))
+                print(f"{cname:13s} obstacles={n_obs:2d} robots={n:4d}  {n * rays / dt / 1e6:8.2f} Mray/s "
+                      f"{n / dt:10.0f} frame/s   mj_multiRay {rays / mj_frame / 1e6:6.2f} Mray/s   "
+                      f"ratio {(n * rays / dt) / (rays / mj_frame):7.2f}   first call {compile_s:5.2f} s",
+                      file=sys.stderr, flush=True)
+    # single-robot ring latency and compile time of one render
+    scene = _scene(8)
+    one = jax.jit(R.render)
+    p = jnp.asarray(_poses(1)[0])
+    t0 = time.perf_counter()
+    jax.block_until_ready(one.lower(scene, R.Ring(), p, 0.0).compile()(scene, R.Ring(), p, 0.0))
+    compile_s = time.perf_counter() - t0
+    latency = _time(one, scene, R.Ring(), p, 0.0, repeat=3)
+    mem = None
+    if not quick:
+        scene = _scene(32)
+        lowered = fn.lower(scene, cams["pinhole64x48"], jnp.asarray(_poses(1024)))
+        ma = lowered.compile().memory_analysis()
+        if ma is not None:
+            mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+    return dict(rows=rows, ring_latency_s=latency, compile_s=compile_s, pinhole1024_obs32_bytes=mem)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="diffnav bench render", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter timing")
+    a = ap.parse_args(argv)
+    res = run(quick=a.quick)
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms; "
+              f"compile of one render: {res['compile_s']:.2f} s")
+        if res["pinhole1024_obs32_bytes"] is not None:
+            print(f"memory, 1024 robots x 64x48 pinhole, 32 obstacles: "
+                  f"{res['pinhole1024_obs32_bytes'] / 2**20:.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
