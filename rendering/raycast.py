@@ -106,95 +106,148 @@ def _cross2(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
-def _prisms(scene: Scene, c, d):
-    """Per-column 2-D entry and exit distances through walls, boxes and cylinders.
+# Vertical prisms (walls, boxes, cylinders). Each kind has an ``_interval`` function giving
+# the horizontal entry and exit distances of a column's vertical plane through the prism.
+# They broadcast: called once with parameters shaped (1, 1, K) against rays (C, R, 1) to
+# find the nearest prism of each ray (a fused min-reduction, nothing (C, R, K) is kept),
+# then again with the winner's parameters gathered per ray (C, R) to rebuild its hit.
 
-    c: (2,) camera xy; d: (C, 2) unit column directions. Returns ``rin``, ``rout``, ``ok``
-    (C, K) and per-prism (K, ...) attributes (kind 0 wall, 1 box, 2 cylinder, and a
-    parameter row from which ``_prism_surface`` rebuilds the hit's frame), K = walls +
-    boxes + cylinders. Only the cheap distance tests are done per (column, prism).
-    """
-    cap = scene.capacity
-    off = cap.offsets()
-    dx, dy = d[:, 0:1], d[:, 1:2]
-    parts = []
-    if cap.walls:
-        w = scene.walls
-        e = w.p1 - w.p0
-        L = jnp.sqrt(jnp.sum(e * e, -1))
-        ex, ey = e[None, :, 0], e[None, :, 1]
-        wx, wy = w.p0[None, :, 0] - c[0], w.p0[None, :, 1] - c[1]
-        den = _cross2(dx, dy, ex, ey)
-        inv = safe_div(1.0, den)
-        rho = _cross2(wx, wy, ex, ey) * inv
-        sfrac = _cross2(wx, wy, dx, dy) * inv
-        ok = w.mask[None] & (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
-        ex, ey = ex[0], ey[0]
-        prm = jnp.stack([w.p0[:, 0], w.p0[:, 1], ex / L, ey / L, L * 0, L * 0], -1)
-        parts.append((rho, rho, ok, w.z, jnp.zeros(cap.walls, bool), w.tex,
-                      off["walls"] + jnp.arange(cap.walls), jnp.zeros(cap.walls, jnp.int32), prm))
-    if cap.boxes:
-        b = scene.boxes
-        cs, sn = jnp.cos(b.yaw)[None], jnp.sin(b.yaw)[None]
-        fx, fy = c[0] - b.center[None, :, 0], c[1] - b.center[None, :, 1]
-        o_x, o_y = cs * fx + sn * fy, -sn * fx + cs * fy
-        lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
-        hx, hy = b.half[None, :, 0], b.half[None, :, 1]
-        ix, iy = safe_div(1.0, lx, eps=1e-9), safe_div(1.0, ly, eps=1e-9)
-        t1x, t2x = (-hx - o_x) * ix, (hx - o_x) * ix
-        t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
-        rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
-        rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
-        ok = b.mask[None] & (rin < rout) & (rin > _NEAR)
-        prm = jnp.stack([b.center[:, 0], b.center[:, 1], cs[0], sn[0], hx[0], hy[0]], -1)
-        parts.append((rin, rout, ok, b.z, jnp.ones(cap.boxes, bool), b.tex,
-                      off["boxes"] + jnp.arange(cap.boxes), jnp.ones(cap.boxes, jnp.int32), prm))
-    if cap.cylinders:
-        cy = scene.cylinders
-        fx, fy = c[0] - cy.center[None, :, 0], c[1] - cy.center[None, :, 1]
-        bb = dx * fx + dy * fy
-        q = fx * fx + fy * fy - cy.radius[None] ** 2
-        disc = bb * bb - q
-        ok0 = cy.mask[None] & (q > 0) & (disc > 0)
-        sq = safe_sqrt(jnp.where(ok0, disc, 0.0))
-        rin, rout = -bb - sq, -bb + sq
-        ok = ok0 & (rin > _NEAR)
-        r = cy.radius
-        prm = jnp.stack([cy.center[:, 0], cy.center[:, 1], r, r * 0, r * 0, r * 0], -1)
-        parts.append((rin, rout, ok, cy.z, jnp.ones(cap.cylinders, bool), cy.tex,
-                      off["cylinders"] + jnp.arange(cap.cylinders),
-                      jnp.full(cap.cylinders, 2, jnp.int32), prm))
-    if not parts:
-        return None
-    names = ("rin", "rout", "ok", "z", "caps", "tex", "oid", "kind", "prm")
-    return {n: jnp.concatenate([p[i] for p in parts], axis=1 if i < 3 else 0)
-            for i, n in enumerate(names)}
+def _wall_interval(q, cx, cy, dx, dy):
+    p0x, p0y, ex, ey = q[0], q[1], q[2], q[3]
+    wx, wy = p0x - cx, p0y - cy
+    den = _cross2(dx, dy, ex, ey)
+    inv = safe_div(1.0, den)
+    rho = _cross2(wx, wy, ex, ey) * inv
+    sfrac = _cross2(wx, wy, dx, dy) * inv
+    ok = (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
+    return rho, rho, ok
 
 
-def _prism_surface(kind, prm, px, py):
-    """Side-surface frame of the chosen prism at hit point ``(px, py)``: u, normal, tangent."""
-    a0, a1, a2, a3, a4, a5 = (prm[..., i] for i in range(6))
-    rx, ry = px - a0, py - a1
-    # wall: a2, a3 = unit direction
-    u_w = rx * a2 + ry * a3
-    # box: a2, a3 = cos, sin of yaw; a4, a5 = half sizes
-    lx, ly = a2 * rx + a3 * ry, -a3 * rx + a2 * ry
-    xface = jnp.abs(lx) * safe_div(1.0, a4) > jnp.abs(ly) * safe_div(1.0, a5)
-    u_b = jnp.where(xface, ly + a5, lx + a4)
+def _box_interval(q, cx, cy, dx, dy):
+    bx, by, cs, sn, hx, hy = q[0], q[1], q[2], q[3], q[4], q[5]
+    fx, fy = cx - bx, cy - by
+    o_x, o_y = cs * fx + sn * fy, -sn * fx + cs * fy
+    lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
+    ix, iy = safe_div(1.0, lx, eps=1e-9), safe_div(1.0, ly, eps=1e-9)
+    t1x, t2x = (-hx - o_x) * ix, (hx - o_x) * ix
+    t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
+    rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
+    rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
+    return rin, rout, (rin < rout) & (rin > _NEAR)
+
+
+def _cylinder_interval(q, cx, cy, dx, dy):
+    mx, my, r = q[0], q[1], q[2]
+    fx, fy = cx - mx, cy - my
+    bb = dx * fx + dy * fy
+    qq = fx * fx + fy * fy - r * r
+    disc = bb * bb - qq
+    ok = (qq > 0) & (disc > 0)
+    sq = safe_sqrt(jnp.where(ok, disc, 0.0))
+    rin = -bb - sq
+    return rin, -bb + sq, ok & (rin > _NEAR)
+
+
+def _wall_surface(q, px, py):
+    ex, ey = q[2], q[3]
+    L = jnp.sqrt(ex * ex + ey * ey)
+    tx_, ty_ = ex / L, ey / L
+    return (px - q[0]) * tx_ + (py - q[1]) * ty_, ty_, -tx_, tx_, ty_
+
+
+def _box_surface(q, px, py):
+    bx, by, cs, sn, hx, hy = q[0], q[1], q[2], q[3], q[4], q[5]
+    rx, ry = px - bx, py - by
+    lx, ly = cs * rx + sn * ry, -sn * rx + cs * ry
+    xface = jnp.abs(lx) * hy > jnp.abs(ly) * hx
+    u = jnp.where(xface, ly + hy, lx + hx)
     nlx = jnp.where(xface, jnp.where(lx < 0, -1.0, 1.0), 0.0)
     nly = jnp.where(xface, 0.0, jnp.where(ly < 0, -1.0, 1.0))
     tlx, tly = jnp.where(xface, 0.0, 1.0), jnp.where(xface, 1.0, 0.0)
-    # cylinder: a2 = radius
-    r = jnp.where(kind == 2, a2, 1.0)
-    cnx, cny = rx / r, ry / r
-    inside = (kind == 2) & (cnx * cnx + cny * cny > 1e-12)
-    u_c = r * jnp.arctan2(jnp.where(inside, cny, 0.0), jnp.where(inside, cnx, 1.0))
-    u = jnp.select([kind == 0, kind == 1], [u_w, u_b], u_c)
-    nx = jnp.select([kind == 0, kind == 1], [a3, a2 * nlx - a3 * nly], cnx)
-    ny = jnp.select([kind == 0, kind == 1], [-a2, a3 * nlx + a2 * nly], cny)
-    ex = jnp.select([kind == 0, kind == 1], [a2, a2 * tlx - a3 * tly], -cny)
-    ey = jnp.select([kind == 0, kind == 1], [a3, a3 * tlx + a2 * tly], cnx)
-    return u, nx, ny, ex, ey
+    return u, cs * nlx - sn * nly, sn * nlx + cs * nly, cs * tlx - sn * tly, sn * tlx + cs * tly
+
+
+def _cylinder_surface(q, px, py):
+    r = q[2]
+    nx, ny = (px - q[0]) / r, (py - q[1]) / r
+    ok = nx * nx + ny * ny > 1e-12
+    u = r * jnp.arctan2(jnp.where(ok, ny, 0.0), jnp.where(ok, nx, 1.0))
+    return u, nx, ny, -ny, nx
+
+
+def _prism_table(scene: Scene, kind: str):
+    """Parameter columns (n, K), z range (2, K), caps flag, textures, mask of one kind."""
+    if kind == "walls":
+        w = scene.walls
+        e = w.p1 - w.p0
+        return jnp.stack([w.p0[:, 0], w.p0[:, 1], e[:, 0], e[:, 1]]), w.z.T, False, w.tex, w.mask
+    if kind == "boxes":
+        b = scene.boxes
+        q = jnp.stack([b.center[:, 0], b.center[:, 1], jnp.cos(b.yaw), jnp.sin(b.yaw), b.half[:, 0], b.half[:, 1]])
+        return q, b.z.T, True, b.tex, b.mask
+    c = scene.cylinders
+    return jnp.stack([c.center[:, 0], c.center[:, 1], c.radius]), c.z.T, True, c.tex, c.mask
+
+
+_PRISMS = {"walls": (_wall_interval, _wall_surface), "boxes": (_box_interval, _box_surface),
+           "cylinders": (_cylinder_interval, _cylinder_surface)}
+
+
+def _argmin_last(x):
+    """Index of the smallest of non-negative floats along the last axis, as one integer min.
+
+    The index is packed into the low bits of the float's bit pattern (monotonic for
+    x >= 0), which XLA reduces much faster than a variadic argmin. Values within a
+    relative 2**-(23 - bits) of each other may tie (the lower index wins); callers
+    recompute the winner's exact distance.
+    """
+    K = x.shape[-1]
+    bits = max(1, (K - 1).bit_length())
+    key = jax.lax.bitcast_convert_type(jax.lax.stop_gradient(jnp.maximum(x, 0.0)), jnp.int32)
+    key = (key & ~((1 << bits) - 1)) | jax.lax.broadcasted_iota(jnp.int32, key.shape, key.ndim - 1)
+    return jnp.min(key, axis=-1) & ((1 << bits) - 1)
+
+
+def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
+    """Distance along a column to a prism's side or cap (``_BIG`` on a miss), and ``side``."""
+    z_in = h + rin * tau
+    side = ok & (z_in >= zlo) & (z_in <= zhi)
+    if not caps:
+        return jnp.where(side, rin, _BIG), side
+    zc = jnp.where(tau < 0, zhi, zlo)
+    rc = safe_div(zc - h, tau, eps=1e-9)
+    cap = ok & ~side & (jnp.abs(tau) > 1e-9) & (rc >= rin) & (rc <= rout) & (rc > _NEAR)
+    return jnp.where(side, rin, jnp.where(cap, rc, _BIG)), side
+
+
+def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau) -> _Hit:
+    interval, surface = _PRISMS[kind]
+    q, z, caps, tex, mask = _prism_table(scene, kind)
+    h = o[2]
+    # search: rays (C, R, 1) against prisms (1, 1, K)
+    dx3, dy3 = cosp[:, None, None], sinp[:, None, None]
+    q3 = [a[None, None, :] for a in q]
+    rin, rout, ok = interval(q3, o[0], o[1], dx3, dy3)
+    rhit, _ = _vertical_hit(rin, rout, ok & mask[None, None, :], z[0][None, None, :], z[1][None, None, :],
+                            caps, h, tau[:, :, None])
+    k = _argmin_last(rhit)  # (C, R)
+    # rebuild the winner's hit per ray
+    dx, dy = jnp.broadcast_to(cosp[:, None], tau.shape), jnp.broadcast_to(sinp[:, None], tau.shape)
+    qk = [a[k] for a in q]
+    rin, rout, ok = interval(qk, o[0], o[1], dx, dy)
+    rho, side = _vertical_hit(rin, rout, ok & mask[k], z[0][k], z[1][k], caps, h, tau)
+    valid = rho < _BIG
+    px, py = o[0] + rho * dx, o[1] + rho * dy
+    u_s, n2x, n2y, e2x, e2y = surface(qk, px, py)
+    zeros, ones = jnp.zeros_like(rho), jnp.ones_like(rho)
+    cn, ceu, cev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + zeros)
+    normal = _pick3(side, (n2x, n2y, zeros), cn)
+    eu = _pick3(side, (e2x, e2y, zeros), ceu)
+    ev = _pick3(side, (zeros, zeros, ones), cev)
+    u = jnp.where(side, u_s, px)
+    v = jnp.where(side, h + rho * tau, py)
+    oid = jnp.where(valid, scene.capacity.offsets()[kind] + k, -1).astype(jnp.int32)
+    return _Hit(rho, oid, tex[k], u, v, normal, eu, ev)
 
 
 def _miss_hit(shape) -> _Hit:
@@ -214,41 +267,6 @@ def _pick3(cond, a, b):
     return tuple(jnp.where(cond, x, y) for x, y in zip(a, b))
 
 
-def _prism_hit(P, o, cosp, sinp, tau) -> _Hit:
-    h = o[2]
-    rin, rout = P["rin"][:, None, :], P["rout"][:, None, :]
-    zlo, zhi = P["z"][None, None, :, 0], P["z"][None, None, :, 1]
-    tt = tau[:, :, None]
-    z_in = h + rin * tt
-    side = P["ok"][:, None, :] & (z_in >= zlo) & (z_in <= zhi)
-    zc = jnp.where(tt < 0, zhi, zlo)
-    rc = safe_div(zc - h, tt, eps=1e-9)
-    cap = (P["caps"][None, None] & P["ok"][:, None, :] & ~side & (jnp.abs(tt) > 1e-9)
-           & (rc >= rin) & (rc <= rout) & (rc > _NEAR))
-    rhit = jnp.where(side, rin, jnp.where(cap, rc, _BIG))
-    k = jnp.argmin(rhit, axis=-1)  # (C, R)
-    valid = jnp.min(rhit, axis=-1) < _BIG
-
-    rin_k = jnp.take_along_axis(P["rin"], k, axis=1)  # (C, R)
-    zlo_k, zhi_k = P["z"][:, 0][k], P["z"][:, 1][k]
-    zin_k = h + rin_k * tau
-    side_k = (zin_k >= zlo_k) & (zin_k <= zhi_k)
-    rc_k = safe_div(jnp.where(tau < 0, zhi_k, zlo_k) - h, tau, eps=1e-9)
-    rho = jnp.where(valid, jnp.where(side_k, rin_k, rc_k), _BIG)
-    px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
-    prm = jnp.stack([P["prm"][:, i][k] for i in range(P["prm"].shape[1])], -1)
-    u_s, n2x, n2y, e2x, e2y = _prism_surface(P["kind"][k], prm, px, py)
-    zeros, ones = jnp.zeros_like(rho), jnp.ones_like(rho)
-    cn, ceu, cev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + zeros)
-    normal = _pick3(side_k, (n2x, n2y, zeros), cn)
-    eu = _pick3(side_k, (e2x, e2y, zeros), ceu)
-    ev = _pick3(side_k, (zeros, zeros, ones), cev)
-    u = jnp.where(side_k, u_s, px)
-    v = jnp.where(side_k, h + rho * tau, py)
-    oid = jnp.where(valid, P["oid"][k], -1).astype(jnp.int32)
-    return _Hit(rho, oid, P["tex"][k], u, v, normal, eu, ev)
-
-
 def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
     pl = scene.planes
     h = o[2]
@@ -256,7 +274,7 @@ def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
     r = safe_div(pl.z[None, None] - h, tt, eps=1e-9)
     ok = pl.mask[None, None] & (jnp.abs(tt) > 1e-9) & (r > _NEAR)
     rr = jnp.where(ok, r, _BIG)
-    k = jnp.argmin(rr, -1)
+    k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, safe_div(pl.z[k] - h, tau, eps=1e-9), _BIG)
     px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
@@ -282,7 +300,7 @@ def _sphere_hit(scene, o, D) -> _Hit:
     r = (-b - safe_sqrt(jnp.where(ok, disc, 0.0))) / a
     ok = ok & (r > _NEAR)
     rr = jnp.where(ok, r, _BIG)
-    k = jnp.argmin(rr, -1)
+    k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, jnp.take_along_axis(r, k[..., None], -1)[..., 0], _BIG)
     rad = sp.radius[k]
@@ -310,7 +328,7 @@ def _quad_hit(scene, o, D) -> _Hit:
     ok = (qd.mask[None, None] & (jnp.abs(den) > 1e-9) & (r > _NEAR)
           & (jnp.abs(lu) <= qd.half[None, None, :, 0]) & (jnp.abs(lv) <= qd.half[None, None, :, 1]))
     rr = jnp.where(ok, r, _BIG)
-    k = jnp.argmin(rr, -1)
+    k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
     pick = lambda a: jnp.take_along_axis(a, k[..., None], -1)[..., 0]  # noqa: E731
     rho = jnp.where(valid, pick(r), _BIG)
@@ -339,9 +357,9 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     o = (xy[0], xy[1], height)
     shape = tau.shape
     hits = []
-    P = _prisms(scene, xy, jnp.stack([cosp, sinp], -1))
-    if P is not None:
-        hits.append(_prism_hit(P, o, cosp, sinp, tau))
+    for kind in ("walls", "boxes", "cylinders"):
+        if getattr(cap, kind):
+            hits.append(_prism_kind_hit(scene, kind, o, cosp, sinp, tau))
     if cap.planes:
         hits.append(_plane_hit(scene, o, cosp, sinp, tau))
     if cap.spheres or cap.quads:
