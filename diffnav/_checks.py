@@ -68,7 +68,7 @@ def ridge_solve(A, b, rel: float = 1e-6):
     k = A.shape[-1]
     tr = jnp.trace(A, axis1=-2, axis2=-1)[..., None, None]
     lam = rel * tr / k + 1e-20
-    eye = jnp.eye(k, dtype=A.dtype)
+    eye = jnp.broadcast_to(jnp.eye(k, dtype=A.dtype), A.shape)
     return jnp.linalg.solve(A + lam * eye, b[..., None])[..., 0]
 
 

@@ -1,0 +1,454 @@
+"""Image motion: image interpolation (I2A) and the generalised gradient scheme.
+
+Pure functions on image arrays; all work under ``jit``, ``vmap`` and ``grad``.
+
+Conventions
+-----------
+- Rings are (N,) arrays over azimuth, unit ``i`` at ``2 pi i / N``; a ring *shift* ``s``
+  (units) means the pattern moved towards higher indices: ``f(i) = f0(i - s)``.
+- 2-D images are (H, W); ``x`` is the column (to the right), ``y`` the row (downwards),
+  both in pixels. A motion field ``u(x, y)`` moves the pattern: ``f(x + u) = f0(x)``.
+- Every estimate comes with a ``confidence``: the texture energy behind it (the mean
+  diagonal of the normal equations, per unit window weight). It is zero for a textureless
+  or fully masked view, where the estimate is a finite 0 (never NaN, also in gradients).
+
+I2A (Srinivasan 1994): for each deformation ``k`` with reference amount ``P_k``, let
+``d_k = W(+P_k) f0 - W(-P_k) f0`` where ``W(p)`` moves the pattern by ``p`` of that
+deformation. The amounts ``p`` solve ``sum_j [sum Psi d_k d_j] p_j / P_j = 2 sum Psi
+(f - f0) d_k``. One step is exact when the motion equals ``P`` and biased between;
+``iterations > 1`` re-warps the reference by the estimate and solves for the remainder,
+and ``levels > 1`` goes coarse to fine, so motions of many pixels are recovered.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import filters
+from ._checks import (check_image, check_positive, check_positive_int, check_same_shape, check_step,
+                      ridge_solve, safe_div)
+
+
+class Estimate(NamedTuple):
+    """An estimate and the texture energy behind it (0: no information)."""
+
+    value: jax.Array
+    confidence: jax.Array
+
+
+# --------------------------------------------------------------------------- rings (1-D)
+
+def shift_ring(f, s) -> jax.Array:
+    """Circularly shift ring ``f`` (..., N) by ``s`` units (fractional; band-limited, by FFT).
+
+    ``out[i] = f(i - s)``: the pattern moves towards higher indices. ``s`` broadcasts
+    against ``f.shape[:-1]``.
+    """
+    n = f.shape[-1]
+    s = jnp.asarray(s, jnp.float32)[..., None]
+    k = jnp.fft.rfftfreq(n).astype(jnp.float32).reshape((1,) * (s.ndim - 1) + (-1,))
+    F = jnp.fft.rfft(f, axis=-1)
+    ph = jnp.exp(-2j * math.pi * k * s)
+    if n % 2 == 0:  # keep the Nyquist term real so that the result is real and smooth in s
+        ph = ph.at[..., -1].set(jnp.cos(math.pi * s[..., 0]))
+    shape = jnp.broadcast_shapes(F.shape, ph.shape)
+    out = jnp.broadcast_to(F, shape) * jnp.broadcast_to(ph, shape)
+    return jnp.fft.irfft(out, n=n, axis=-1).astype(f.dtype)
+
+
+def ring_windows(n_units: int, centers, width: float, *, shape: str = "gaussian") -> jax.Array:
+    """Weights (len(centers), n_units) selecting sectors of a ring.
+
+    ``centers`` and ``width`` in radians (azimuth counter-clockwise from ahead);
+    ``shape="gaussian"`` has standard deviation ``width / 2``; ``"box"`` is 1 within
+    ``width / 2`` of the centre. For the lateral fields: ``centers=(pi/2, -pi/2)``.
+    """
+    n = check_positive_int("n_units", n_units)
+    check_positive("width", width)
+    if shape not in ("gaussian", "box"):
+        raise ValueError(f"shape must be 'gaussian' or 'box', got {shape!r}")
+    az = 2 * math.pi * np.arange(n) / n
+    c = np.atleast_1d(np.asarray(centers, np.float64))
+    d = np.angle(np.exp(1j * (az[None, :] - c[:, None])))
+    if shape == "box":
+        w = (np.abs(d) <= width / 2).astype(np.float32)
+    else:
+        w = np.exp(-0.5 * (d / (width / 2)) ** 2).astype(np.float32)
+    return jnp.asarray(w)
+
+
+def _ring_inputs(f0, f, window):
+    f0 = check_image("f0", f0, ndim=(1,))
+    f = check_image("f", f, ndim=(1,))
+    check_same_shape(("f0", "f"), f0, f)
+    n = f0.shape[0]
+    if window is None:
+        window = jnp.ones((n,), f0.dtype)
+    window = jnp.asarray(window, f0.dtype)
+    if window.ndim not in (1, 2) or window.shape[-1] != n:
+        raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {window.shape}")
+    return f0, f, window
+
+
+def _i2a_ring_step(f0, f, window, step, s0):
+    """One I2A step about the reference f0 shifted by s0 (one window). Returns (ds, energy)."""
+    ref = shift_ring(f0, s0)  # (N,)
+    d = shift_ring(ref, step) - shift_ring(ref, -step)
+    num = jnp.sum(window * (f - ref) * d, axis=-1)
+    den = jnp.sum(window * d * d, axis=-1)
+    ds = 2 * step * safe_div(num, den)
+    mass = jnp.sum(window, axis=-1)
+    return ds, safe_div(den, mass * (2 * step) ** 2)
+
+
+def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int = 1) -> Estimate:
+    """Shift of ring ``f`` relative to ``f0`` by image interpolation (units of ring units).
+
+    f0, f: (N,). ``step``: reference shift D (units, > 0). ``window``: (N,) weights or
+    (n_windows, N) for sector estimates (see ``ring_windows``). Returns an ``Estimate``
+    whose value has shape () or (n_windows,). With ``levels`` > 1 (N divisible by
+    2**(levels-1)) the shift is first found on blurred half-resolution rings.
+    """
+    f0, f, window = _ring_inputs(f0, f, window)
+    check_step("step", step)
+    iterations = check_positive_int("iterations", iterations)
+    levels = check_positive_int("levels", levels)
+    n = f0.shape[0]
+    if n % (2 ** (levels - 1)):
+        raise ValueError(f"levels={levels} needs a ring size divisible by {2 ** (levels - 1)}, got {n}")
+    if window.ndim == 2:
+        return jax.vmap(lambda w: _i2a_ring(f0, f, w, step, iterations, levels))(window)
+    return _i2a_ring(f0, f, window, step, iterations, levels)
+
+
+def _i2a_ring(f0, f, window, step, iterations, levels) -> Estimate:
+    pyr = [(f0, f, window)]
+    for _ in range(levels - 1):
+        a, b, w = pyr[-1]
+        pyr.append((filters.downsample_ring(a), filters.downsample_ring(b), w[..., ::2] + w[..., 1::2]))
+    s = jnp.zeros((), f0.dtype)
+    energy = s
+    for lvl in range(levels - 1, -1, -1):
+        a, b, w = pyr[lvl]
+        for _ in range(iterations):
+            ds, energy = _i2a_ring_step(a, b, w, step, s)
+            s = s + ds
+        if lvl:
+            s = 2 * s
+    return Estimate(s, energy)
+
+
+def gradient_ring(f0, f, *, window=None) -> Estimate:
+    """Shift by the gradient scheme, ``u = -sum Psi f_t f_x / sum Psi f_x^2`` (units/frame).
+
+    Spatial derivative by central differences of ``(f0 + f) / 2`` (circular). Accurate for
+    shifts well under the texture's shortest half period; see ``i2a_ring`` for larger.
+    """
+    f0, f, window = _ring_inputs(f0, f, window)
+    m = 0.5 * (f0 + f)
+    fx = 0.5 * (jnp.roll(m, -1) - jnp.roll(m, 1))
+    ft = f - f0
+    if window.ndim == 2:
+        fx, ft = fx[None, :], ft[None, :]
+    num = -jnp.sum(window * ft * fx, axis=-1)
+    den = jnp.sum(window * fx * fx, axis=-1)
+    return Estimate(safe_div(num, den), safe_div(den, jnp.sum(window, axis=-1)))
+
+
+# --------------------------------------------------------------------------- 2-D images
+
+@dataclasses.dataclass(frozen=True)
+class Deformation:
+    """An affine motion field, ``u(x) = p * (L @ (x - c) + t)`` for amount ``p``.
+
+    ``L`` (2x2) and ``t`` (2,) act on ``(x, y)`` pixel offsets from the window centre
+    ``c``. ``translation`` deformations scale with image resolution (pixels), linear ones
+    do not. ``default_step`` is the reference amount used when ``steps`` is not given:
+    1 px, or for linear fields a displacement of 1 px at ``1 / default_step`` px out.
+    """
+
+    name: str
+    L: tuple[tuple[float, float], tuple[float, float]]
+    t: tuple[float, float]
+
+    @property
+    def translation(self) -> bool:
+        return self.L == ((0.0, 0.0), (0.0, 0.0))
+
+
+TX = Deformation("tx", ((0.0, 0.0), (0.0, 0.0)), (1.0, 0.0))
+TY = Deformation("ty", ((0.0, 0.0), (0.0, 0.0)), (0.0, 1.0))
+COMPRESSION = Deformation("compression", ((1.0, 0.0), (0.0, 0.0)), (0.0, 0.0))  # du/dx
+SHEAR = Deformation("shear", ((0.0, 1.0), (0.0, 0.0)), (0.0, 0.0))  # du/dy
+EXPANSION = Deformation("expansion", ((1.0, 0.0), (0.0, 1.0)), (0.0, 0.0))  # divergence
+ROTATION = Deformation("rotation", ((0.0, -1.0), (1.0, 0.0)), (0.0, 0.0))  # rad, clockwise on screen (y down)
+DEFORMATIONS = {d.name: d for d in (TX, TY, COMPRESSION, SHEAR, EXPANSION, ROTATION)}
+
+
+def _defs(deformations) -> tuple[Deformation, ...]:
+    out = []
+    for d in deformations:
+        if isinstance(d, str):
+            if d not in DEFORMATIONS:
+                raise ValueError(f"unknown deformation {d!r}; allowed: {sorted(DEFORMATIONS)}")
+            d = DEFORMATIONS[d]
+        if not isinstance(d, Deformation):
+            raise ValueError(f"deformations must be Deformation objects or names, got {d!r}")
+        out.append(d)
+    if not out:
+        raise ValueError("deformations must name at least one deformation")
+    return tuple(out)
+
+
+def _affine(defs, p):
+    """Linear part M = I + sum p_k L_k (2x2) and translation t = sum p_k t_k (2,)."""
+    L = jnp.asarray([d.L for d in defs], jnp.float32)  # (k, 2, 2)
+    T = jnp.asarray([d.t for d in defs], jnp.float32)  # (k, 2)
+    M = jnp.eye(2, dtype=jnp.float32) + jnp.einsum("k,kij->ij", p, L)
+    return M, jnp.einsum("k,ki->i", p, T)
+
+
+def bilinear(img, x, y):
+    """Sample ``img`` (H, W) at float pixel coordinates; returns (values, inside mask)."""
+    H, W = img.shape
+    inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+    xc, yc = jnp.clip(x, 0, W - 1), jnp.clip(y, 0, H - 1)
+    x0 = jnp.clip(jnp.floor(xc), 0, W - 2).astype(jnp.int32)
+    y0 = jnp.clip(jnp.floor(yc), 0, H - 2).astype(jnp.int32)
+    fx, fy = xc - x0, yc - y0
+    a, b = img[y0, x0], img[y0, x0 + 1]
+    c, d = img[y0 + 1, x0], img[y0 + 1, x0 + 1]
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy, inside
+
+
+def warp_points(f0, defs, p, X, center):
+    """``W(p) f0`` at points X (n, 2): the pattern moved by the affine field ``p``."""
+    M, t = _affine(defs, p)
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    det = jnp.where(jnp.abs(det) < 1e-6, 1e-6, det)
+    Minv = jnp.stack([jnp.stack([M[1, 1], -M[0, 1]]), jnp.stack([-M[1, 0], M[0, 0]])]) / det
+    rel = X - center[None, :] - t[None, :]
+    src = rel @ Minv.T + center[None, :]
+    return bilinear(f0, src[:, 0], src[:, 1])
+
+
+def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations):
+    """I2A at points X (n, 2) with weights psi (n,) about ``center`` (2,), starting at p0."""
+    k = len(defs)
+    eye = jnp.eye(k, dtype=jnp.float32)
+    p = p0
+    energy = jnp.zeros((), jnp.float32)
+    for _ in range(iterations):
+        ref, ok0 = warp_points(f0, defs, p, X, center)
+        ds, oks = [], ok0
+        for j in range(k):
+            plus, okp = warp_points(f0, defs, p + steps[j] * eye[j], X, center)
+            minus, okm = warp_points(f0, defs, p - steps[j] * eye[j], X, center)
+            ds.append(plus - minus)
+            oks = oks & okp & okm
+        D = jnp.stack(ds, -1)  # (n, k)
+        w = psi * oks
+        A = jnp.einsum("n,ni,nj->ij", w, D, D)
+        b = 2 * jnp.einsum("n,n,ni->i", w, fvals - ref, D)
+        p = p + steps * ridge_solve(A, b)
+        mass = jnp.sum(w)
+        energy = safe_div(jnp.trace(A) / k, mass)
+    return p, energy
+
+
+def _steps(defs, steps, shape):
+    if steps is None:
+        half = max(shape) / 2.0
+        return jnp.asarray([1.0 if d.translation else 1.0 / half for d in defs], jnp.float32)
+    s = jnp.asarray(steps, jnp.float32).reshape(-1)
+    if s.shape[0] != len(defs):
+        raise ValueError(f"steps must have one entry per deformation ({len(defs)}), got {s.shape[0]}")
+    check_step("steps", steps)
+    return s
+
+
+def _grid(H, W):
+    yy, xx = jnp.meshgrid(jnp.arange(H, dtype=jnp.float32), jnp.arange(W, dtype=jnp.float32), indexing="ij")
+    return jnp.stack([xx.reshape(-1), yy.reshape(-1)], -1)
+
+
+def _pyramid(f0, f, levels):
+    pyr = [(f0, f)]
+    for _ in range(levels - 1):
+        a, b = pyr[-1]
+        if min(a.shape) < 8:
+            raise ValueError(f"levels={levels} is too many for an image of shape {f0.shape}")
+        pyr.append((filters.downsample_image(a), filters.downsample_image(b)))
+    return pyr
+
+
+def i2a(f0, f, *, deformations: Sequence = (TX, TY), steps=None, window=None, iterations: int = 1,
+        levels: int = 1) -> Estimate:
+    """Global k-parameter image interpolation between 2-D images ``f0`` and ``f`` (H, W).
+
+    ``deformations``: ``Deformation`` objects or names (``tx``, ``ty``, ``compression``,
+    ``shear``, ``expansion``, ``rotation``) about the image centre. ``steps``: reference
+    amounts (defaults per ``Deformation``). ``window``: (H, W) weights (default: uniform).
+    Points whose warped references fall outside the image get no weight. Returns the
+    amounts (k,) in the order given (translations in pixels) and the texture energy.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    defs = _defs(deformations)
+    iterations = check_positive_int("iterations", iterations)
+    levels = check_positive_int("levels", levels)
+    H, W = f0.shape
+    st = _steps(defs, steps, (H, W))
+    if window is not None:
+        window = jnp.asarray(window, jnp.float32)
+        if window.shape != (H, W):
+            raise ValueError(f"window must have the image's shape {(H, W)}, got {window.shape}")
+    scale = jnp.asarray([2.0 if d.translation else 1.0 for d in defs], jnp.float32)
+    p = jnp.zeros(len(defs), jnp.float32)
+    energy = jnp.zeros((), jnp.float32)
+    pyr = _pyramid(f0, f, levels)
+    for lvl in range(levels - 1, -1, -1):
+        a, b = pyr[lvl]
+        h, w = a.shape
+        X = _grid(h, w)
+        psi = jnp.ones(h * w) if window is None else _resize_window(window, lvl).reshape(-1)
+        center = jnp.asarray([(w - 1) / 2, (h - 1) / 2], jnp.float32)
+        p, energy = _i2a_points(a, b.reshape(-1), X, psi, center, defs, st, p, iterations)
+        if lvl:
+            p = p * scale
+    return Estimate(p, energy)
+
+
+def _resize_window(window, lvl):
+    for _ in range(lvl):
+        window = window[::2, ::2]
+    return window
+
+
+def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
+               steps=None, iterations: int = 2, levels: int = 1) -> Estimate:
+    """Local motion in square patches of a 2-D image by I2A.
+
+    Patches are ``patch`` px wide, ``stride`` px apart (default ``patch``); each uses a
+    smooth (raised-cosine) window and warps the whole image, so motions larger than a
+    patch are recovered with ``levels``. Returns values (Py, Px, k) and confidence
+    (Py, Px); patch centres are at ``patch_centers``.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    patch = check_positive_int("patch", patch, minimum=2)
+    stride = patch if stride is None else check_positive_int("stride", stride)
+    H, W = f0.shape
+    if patch > min(H, W):
+        raise ValueError(f"patch ({patch}) must not exceed the image size {(H, W)}")
+    defs = _defs(deformations)
+    iterations = check_positive_int("iterations", iterations)
+    levels = check_positive_int("levels", levels)
+    st = _steps(defs, steps, (patch, patch))
+    oy, ox = patch_origins(H, W, patch, stride)
+    k = len(defs)
+    scale = jnp.asarray([2.0 if d.translation else 1.0 for d in defs], jnp.float32)
+    pyr = _pyramid(f0, f, levels)
+    origins = jnp.asarray(np.stack(np.meshgrid(oy, ox, indexing="ij"), -1).reshape(-1, 2), jnp.float32)
+    p = jnp.zeros((origins.shape[0], k), jnp.float32)
+    energy = jnp.zeros(origins.shape[0], jnp.float32)
+    for lvl in range(levels - 1, -1, -1):
+        a, b = pyr[lvl]
+        sz = max(2, patch >> lvl)
+        g = jnp.arange(sz, dtype=jnp.float32)
+        win1 = 0.5 - 0.5 * jnp.cos(2 * math.pi * (g + 0.5) / sz)
+        psi = (win1[:, None] * win1[None, :]).reshape(-1)
+        local = jnp.stack(jnp.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)  # (x, y)
+
+        def one(origin, p0, a=a, b=b, local=local, psi=psi, sz=sz, lvl=lvl):
+            o = origin[::-1] / (2 ** lvl)  # (x, y) of the patch's top-left at this level
+            X = local + o[None, :]
+            fv, _ = bilinear(b, X[:, 0], X[:, 1])
+            center = o + (sz - 1) / 2
+            return _i2a_points(a, fv, X, psi, center, defs, st, p0, iterations)
+
+        p, energy = jax.vmap(one)(origins, p)
+        if lvl:
+            p = p * scale[None, :]
+    return Estimate(p.reshape(len(oy), len(ox), k), energy.reshape(len(oy), len(ox)))
+
+
+def patch_origins(H: int, W: int, patch: int, stride: int):
+    """Top-left (row, column) of each patch of ``flow_field``: two int arrays."""
+    return np.arange(0, H - patch + 1, stride), np.arange(0, W - patch + 1, stride)
+
+
+def patch_centers(H: int, W: int, patch: int, stride: int | None = None):
+    """Centres (x, y) in pixels of ``flow_field``'s patches: arrays (Px,), (Py,)."""
+    oy, ox = patch_origins(H, W, patch, patch if stride is None else stride)
+    return ox + (patch - 1) / 2, oy + (patch - 1) / 2
+
+
+def _correlate_sep(img, kx, ky):
+    """``out(c) = sum_t kx(tx) ky(ty) img(c + t)``, kernels (2r+1,), edges replicated."""
+    r = (kx.shape[0] - 1) // 2
+    H, W = img.shape
+    p = jnp.pad(img, r, mode="edge")
+    rows = sum(kx[i] * p[:, i:i + W] for i in range(2 * r + 1))
+    return sum(ky[i] * rows[i:i + H, :] for i in range(2 * r + 1))
+
+
+def gradient_flow(f0, f, *, sigma=1.5, stride: int | None = None, local: bool = False) -> Estimate:
+    """Translation (u, v) px/frame by the generalised gradient scheme (Srinivasan 1990).
+
+    Windows that vanish at their edges, ``w1 = G``, ``w2 = G x / s``, ``w3 = G y / s``
+    (Gaussian ``G`` of width ``sigma`` px), are placed on a grid ``stride`` px apart
+    (default ``2 * sigma``) away from the borders. For each window ``F_i = sum w_i f``,
+    ``Gx_i = sum (dw_i/dx) f`` and ``Gy_i = sum (dw_i/dy) f``; translation gives
+    ``F_i(f) - F_i(f0) = u Gx_i + v Gy_i`` (integration by parts), so only the windows'
+    derivatives are needed, never the image's. ``local=False`` solves one least-squares
+    system over every window (global motion, value (2,)); ``local=True`` solves each
+    grid position's three equations (value (Gy, Gx, 2), confidence (Gy, Gx)). Accurate for
+    motions under about ``sigma / 2`` px; use ``i2a`` for larger.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    check_positive("sigma", sigma)
+    try:
+        sig_static = float(sigma)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        raise ValueError("gradient_flow needs a concrete sigma (it sets the window layout)") from None
+    r = max(1, int(math.ceil(3 * sig_static)))
+    stride = max(1, int(round(2 * sig_static))) if stride is None else check_positive_int("stride", stride)
+    H, W = f0.shape
+    if H <= 2 * r or W <= 2 * r:
+        raise ValueError(f"sigma={sig_static} needs an image larger than {2 * r + 1} px, got {(H, W)}")
+    s = jnp.asarray(sigma, jnp.float32)
+    t = jnp.arange(-r, r + 1, dtype=jnp.float32)
+    g = jnp.exp(-0.5 * (t / s) ** 2)
+    g = g / jnp.sum(g)
+    dg = -t / (s * s) * g
+    tg = t * g / s
+    dtg = (g + t * dg) / s
+    m = 0.5 * (f0 + f)
+    df = f - f0
+    ys, xs = np.arange(r, H - r, stride), np.arange(r, W - r, stride)
+    pick = lambda a: a[ys][:, xs]  # noqa: E731
+    # (window kernel x, y), (d/dx kernel x, y), (d/dy kernel x, y)
+    wins = [((g, g), (dg, g), (g, dg)), ((tg, g), (dtg, g), (tg, dg)), ((g, tg), (dg, tg), (g, dtg))]
+    dF = jnp.stack([pick(_correlate_sep(df, *w)) for w, _, _ in wins], -1)  # (Gy, Gx, 3)
+    Gx = jnp.stack([pick(_correlate_sep(m, *wx)) for _, wx, _ in wins], -1)
+    Gy = jnp.stack([pick(_correlate_sep(m, *wy)) for _, _, wy in wins], -1)
+    Gm = jnp.stack([Gx, Gy], -1)  # (Gy, Gx, 3, 2)
+    if local:
+        A = jnp.einsum("abik,abil->abkl", Gm, Gm)
+        bvec = jnp.einsum("abik,abi->abk", Gm, dF)
+        return Estimate(ridge_solve(A, bvec), jnp.trace(A, axis1=-2, axis2=-1) / 2 * s * s)
+    A = jnp.einsum("abik,abil->kl", Gm, Gm)
+    bvec = jnp.einsum("abik,abi->k", Gm, dF)
+    n = dF.shape[0] * dF.shape[1]
+    return Estimate(ridge_solve(A, bvec), jnp.trace(A) / 2 / n * s * s)

@@ -1,0 +1,103 @@
+"""Range, slope and tilt from a peering camera and from virtual peering (Section 2).
+
+A level pinhole camera (focal length ``focal`` px) displaced ``baseline`` metres to its
+LEFT between the reference image ``f0`` and the image ``f`` sees a point at depth ``Z``
+move ``u = focal * baseline / Z`` px to the right (image x). For a plane
+``Z = Z0 + X tan(slope) + Y tan(tilt)`` (camera frame: X right, Y up, Z forward) the flow
+is ``u = u0 + C x + S y`` with ``x`` right and ``y`` DOWN from the image centre (rows),
+``u0 = focal * baseline / Z0``, ``C = -u0 tan(slope) / focal``, ``S = +u0 tan(tilt) / focal``.
+Virtual peering takes the two views of a ``rendering.paraxial_pair`` at once: the right
+view is ``f0`` and the left view ``f``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import flow
+from ._checks import check_image, check_positive, safe_div
+
+
+class RangeMap(NamedTuple):
+    """Depth (m) per patch (Py, Px), its confidence, and the image motion (px) behind it."""
+
+    depth: jax.Array
+    confidence: jax.Array
+    motion: jax.Array
+
+
+class Surface(NamedTuple):
+    """A plane: depth at the image centre (m), slope and tilt (rad), and confidence."""
+
+    depth: jax.Array
+    slope: jax.Array
+    tilt: jax.Array
+    confidence: jax.Array
+
+
+def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> Estimate:
+    """Depth ``focal * baseline / motion`` (m) for image motion ``motion`` px (> 0 ahead).
+
+    Motions at or below ``focal * baseline / max_range`` (no parallax, or the wrong sign)
+    give ``max_range`` with zero confidence.
+    """
+    check_positive("baseline", baseline)
+    check_positive("focal", focal)
+    fb = jnp.asarray(focal, jnp.float32) * jnp.asarray(baseline, jnp.float32)
+    m = jnp.asarray(motion, jnp.float32)
+    ok = m > fb / max_range
+    depth = jnp.where(ok, safe_div(fb, jnp.where(ok, m, 1.0)), max_range)
+    return flow.Estimate(depth, ok.astype(jnp.float32))
+
+
+Estimate = flow.Estimate
+
+
+def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None = None,
+                  iterations: int = 3, levels: int = 1, max_range: float = 100.0) -> RangeMap:
+    """A depth map from a peering camera: local horizontal motion per patch by I2A.
+
+    ``levels`` > 1 goes coarse to fine for motions of many pixels (a photograph seen
+    with a long baseline). Confidence is the patch's texture energy, zero where the
+    motion gives no valid depth.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    est = flow.flow_field(f0, f, patch=patch, stride=stride, deformations=(flow.TX,),
+                          iterations=iterations, levels=levels)
+    u = est.value[..., 0]
+    rng = range_from_motion(u, baseline=baseline, focal=focal, max_range=max_range)
+    return RangeMap(rng.value, est.confidence * rng.confidence, u)
+
+
+def virtual_peering(views, *, baseline, focal, **kwargs) -> RangeMap:
+    """Depth map from two paraxial views (2, H, W), left view first, ``baseline`` apart."""
+    views = check_image("views", views, ndim=(3,))
+    if views.shape[0] != 2:
+        raise ValueError(f"views must hold 2 images (left, right), got {views.shape[0]}")
+    return peering_range(views[1], views[0], baseline=baseline, focal=focal, **kwargs)
+
+
+def surface_orientation(f0, f, *, baseline, focal, iterations: int = 4, levels: int = 1,
+                        window=None) -> Surface:
+    """Range, slope and tilt of a plane filling the view, from the 3-parameter deformation.
+
+    I2A with translation, compression (du/dx) and shear (du/dy) between ``f0`` and ``f``
+    gives ``u0, C, S``; then ``Z0 = focal * baseline / u0``, ``tan(slope) = -focal C / u0``
+    and ``tan(tilt) = focal S / u0`` (see the module docstring for the frames).
+    """
+    check_positive("baseline", baseline)
+    check_positive("focal", focal)
+    est = flow.i2a(f0, f, deformations=(flow.TX, flow.COMPRESSION, flow.SHEAR), iterations=iterations,
+                   levels=levels, window=window)
+    u0, C, S = est.value[0], est.value[1], est.value[2]
+    F = jnp.asarray(focal, jnp.float32)
+    ok = u0 > 1e-6
+    u0s = jnp.where(ok, u0, 1.0)
+    depth = jnp.where(ok, F * jnp.asarray(baseline, jnp.float32) / u0s, 0.0)
+    slope = jnp.where(ok, jnp.arctan(-F * C / u0s), 0.0)
+    tilt = jnp.where(ok, jnp.arctan(F * S / u0s), 0.0)
+    return Surface(depth, slope, tilt, est.confidence * ok)

@@ -1,0 +1,193 @@
+"""Image-motion algorithms on smooth random textures under known motions."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import diffnav as dn
+
+N = 250
+
+
+def smooth_ring(seed, sigma=2.5):
+    rng = np.random.default_rng(seed)
+    return dn.blur_ring(jnp.asarray(rng.random(N), jnp.float32), sigma)
+
+
+def periodic_image(seed, shape=(48, 64), kmax=0.12, shift=(0.0, 0.0), field=None):
+    """Sum of random sinusoids sampled exactly at moved positions (no border artefacts)."""
+    rng = np.random.default_rng(seed)
+    H, W = shape
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    k = rng.uniform(-kmax, kmax, (24, 2))
+    ph = rng.uniform(0, 2 * np.pi, 24)
+    ux, uy = shift
+    if field is not None:  # forward affine flow u = field(x, y) about the centre: invert it
+        A, t = field
+        c = np.array([(W - 1) / 2, (H - 1) / 2])
+        pts = np.stack([xx - c[0], yy - c[1]], -1) - t
+        src = pts @ np.linalg.inv(np.eye(2) + A).T
+        xx, yy = src[..., 0] + c[0], src[..., 1] + c[1]
+        ux = uy = 0.0
+    img = sum(np.cos(2 * np.pi * (k[i, 0] * (xx - ux) + k[i, 1] * (yy - uy)) + ph[i]) for i in range(24))
+    return jnp.asarray(0.5 + img / 24, jnp.float32)
+
+
+# ------------------------------------------------------------------ rings
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), s=st.floats(-2.0, 2.0))
+def test_i2a_ring_iterated_is_accurate_up_to_two_units(seed, s):
+    f0 = smooth_ring(seed)
+    f = dn.shift_ring(f0, s)
+    est = dn.i2a_ring(f0, f, iterations=3, levels=2)
+    assert abs(float(est.value) - s) < 0.02
+    assert float(est.confidence) > 0
+
+
+def test_plain_i2a_is_exact_at_the_step_biased_between_and_iteration_removes_it():
+    f0 = smooth_ring(3)
+    err = lambda s, **kw: abs(float(dn.i2a_ring(f0, dn.shift_ring(f0, s), **kw).value) - s)  # noqa: E731
+    assert err(1.0) < 1e-3
+    assert err(0.5) > 5 * err(1.0) and err(0.5) > 0.005
+    assert err(0.5, iterations=3) < 1e-3
+    assert err(1.7) > 0.05  # beyond the step plain I2A collapses...
+    assert err(1.7, iterations=3) < 0.02  # ...and iteration recovers it
+
+
+def test_sector_windows_give_per_sector_estimates():
+    f0 = smooth_ring(4)
+    f = dn.shift_ring(f0, 0.6)
+    w = dn.ring_windows(N, (math.pi / 2, -math.pi / 2), math.radians(60))
+    est = dn.i2a_ring(f0, f, window=w, iterations=3)
+    assert est.value.shape == (2,)
+    np.testing.assert_allclose(est.value, 0.6, atol=0.01)
+
+
+def test_gradient_ring_small_shifts():
+    f0 = smooth_ring(5, sigma=4.0)
+    for s in (0.1, -0.2, 0.3):
+        assert abs(float(dn.gradient_ring(f0, dn.shift_ring(f0, s)).value) - s) < 0.02
+
+
+# ------------------------------------------------------------------ 2-D
+
+@pytest.mark.parametrize("motion", [(0.4, -0.3), (1.0, 0.5), (3.0, -2.0)])
+def test_i2a_translation_2d(motion):
+    f0, f = periodic_image(1), periodic_image(1, shift=motion)
+    est = dn.i2a(f0, f, iterations=4, levels=2)
+    np.testing.assert_allclose(est.value, motion, atol=0.02)
+
+
+def test_i2a_three_parameter_deformation():
+    A = np.array([[0.03, -0.02], [0.0, 0.0]])  # du/dx = 0.03, du/dy = -0.02
+    t = np.array([1.2, 0.0])
+    f0, f = periodic_image(2), periodic_image(2, field=(A, t))
+    est = dn.i2a(f0, f, deformations=("tx", "compression", "shear"), iterations=4)
+    np.testing.assert_allclose(est.value[0], 1.2, atol=0.02)
+    np.testing.assert_allclose(est.value[1:], [0.03, -0.02], atol=1e-3)
+
+
+def test_flow_field_follows_an_affine_field():
+    A = np.array([[0.03, 0.0], [0.0, 0.0]])
+    f0, f = periodic_image(3), periodic_image(3, field=(A, np.array([1.0, 0.0])))
+    est = dn.flow_field(f0, f, patch=16, iterations=3, deformations=("tx", "compression"))
+    cx, _ = dn.flow.patch_centers(48, 64, 16)
+    want = 1.0 + 0.03 * (cx - 31.5)
+    np.testing.assert_allclose(est.value[..., 0], np.broadcast_to(want, est.value.shape[:2]), atol=0.05)
+
+
+def test_gradient_flow_global_and_local():
+    f0, f = periodic_image(4, kmax=0.08), periodic_image(4, kmax=0.08, shift=(0.3, -0.2))
+    np.testing.assert_allclose(dn.gradient_flow(f0, f).value, (0.3, -0.2), atol=0.02)
+    loc = dn.gradient_flow(f0, f, local=True)
+    assert loc.value.ndim == 3 and loc.value.shape[-1] == 2
+    np.testing.assert_allclose(np.median(np.asarray(loc.value), axis=(0, 1)), (0.3, -0.2), atol=0.03)
+
+
+# ------------------------------------------------------------------ hard input
+
+def test_textureless_and_motionless_views_are_finite_with_zero_confidence():
+    flat = jnp.full((N,), 0.5)
+    est = dn.i2a_ring(flat, flat)
+    assert float(est.value) == 0 and float(est.confidence) == 0
+    g = jax.grad(lambda s: dn.i2a_ring(flat, flat + s).value)(0.0)
+    assert np.isfinite(float(g))
+    img = jnp.full((24, 32), 0.3)
+    for fn in (lambda a, b: dn.i2a(a, b, deformations=("tx", "compression", "shear")).value,
+               lambda a, b: dn.gradient_flow(a, b).value,
+               lambda a, b: dn.flow_field(a, b, patch=8).value):
+        v = fn(img, img)
+        assert np.all(np.isfinite(np.asarray(v))) and np.allclose(np.asarray(v), 0)
+        g = jax.grad(lambda c: jnp.sum(fn(img, img + c)))(0.0)
+        assert np.isfinite(float(g))
+    e = dn.egomotion.egomotion(flat, flat, flat, separation=0.05)
+    assert float(e.distance) == 0 and float(e.confidence) == 0
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(11)), "same shape"),
+    (lambda: dn.i2a_ring(jnp.zeros(10, jnp.int32), jnp.zeros(10, jnp.int32)), "floating-point"),
+    (lambda: dn.i2a_ring(jnp.zeros((3, 10)), jnp.zeros((3, 10))), "dimensions"),
+    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), step=0.0), "step must be finite and > 0"),
+    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), step=-1.0), "step must be"),
+    (lambda: dn.i2a(jnp.zeros((8, 8)), jnp.zeros((8, 8)), deformations=("twist",)), "unknown deformation"),
+    (lambda: dn.flow_field(jnp.zeros((8, 8)), jnp.zeros((8, 8)), patch=16), "patch"),
+    (lambda: dn.i2a(jnp.zeros((8, 8)), jnp.zeros((8, 8)), window=jnp.ones((4, 4))), "window must have"),
+    (lambda: dn.ring_windows(10, (0.0,), -1.0), "width must be"),
+    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), iterations=0), "iterations must be"),
+])
+def test_bad_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+# ------------------------------------------------------------------ gradients and batching
+
+def _rel_fd(f, x, eps):
+    g = float(jax.grad(f)(x))
+    fd = (f(x + eps) - f(x - eps)) / (2 * eps)
+    return g, float(fd)
+
+
+def test_gradients_match_finite_differences():
+    f0 = smooth_ring(7)
+    g, fd = _rel_fd(lambda s: dn.i2a_ring(f0, dn.shift_ring(f0, s), iterations=2).value, 0.4, 1e-2)
+    assert abs(g - fd) < 0.02 * abs(fd) and abs(g - 1) < 0.05
+    g, fd = _rel_fd(lambda sig: dn.i2a_ring(dn.blur_ring(f0, sig, radius=8), dn.blur_ring(dn.shift_ring(f0, 0.7), sig, radius=8)).value, 1.5, 1e-2)
+    assert abs(g - fd) < 0.02 * max(abs(fd), 1e-2)
+    img0 = periodic_image(8)
+    g, fd = _rel_fd(lambda m: dn.i2a(img0, periodic_image(8, shift=(0.5, 0.0)) + m * img0, iterations=2).value[0], 0.0, 1e-2)
+    assert abs(g - fd) < 0.05 * max(abs(fd), 0.1)
+
+
+def test_batched_matches_looped():
+    f0s = jnp.stack([smooth_ring(s) for s in range(4)])
+    shifts = jnp.array([0.3, -0.7, 1.2, 0.0])
+    fs = jax.vmap(dn.shift_ring)(f0s, shifts)
+    batched = jax.jit(jax.vmap(lambda a, b: dn.i2a_ring(a, b, iterations=3).value))(f0s, fs)
+    looped = [float(dn.i2a_ring(f0s[i], fs[i], iterations=3).value) for i in range(4)]
+    np.testing.assert_allclose(batched, looped, atol=1e-5)
+    imgs0 = jnp.stack([periodic_image(s) for s in range(3)])
+    imgs = jnp.stack([periodic_image(s, shift=(0.5 * s, 0.2)) for s in range(3)])
+    b2 = jax.jit(jax.vmap(lambda a, b: dn.i2a(a, b, iterations=3).value))(imgs0, imgs)
+    l2 = np.stack([np.asarray(dn.i2a(imgs0[i], imgs[i], iterations=3).value) for i in range(3)])
+    np.testing.assert_allclose(b2, l2, atol=1e-4)
+
+
+def test_i2a_traces_once():
+    n = []
+
+    @jax.jit
+    def f(a, b):
+        n.append(1)
+        return dn.i2a_ring(a, b, iterations=2).value
+
+    f0 = smooth_ring(9)
+    for s in (0.1, 0.2, 0.3):
+        f(f0, dn.shift_ring(f0, s)).block_until_ready()
+    assert len(n) == 1

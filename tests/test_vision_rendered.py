@@ -1,0 +1,87 @@
+"""The vision algorithms on images from the renderer (the paper's Fig. 3 and Fig. 9 cases)."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffnav as dn
+import rendering as R
+
+
+@pytest.mark.parametrize("slope, tilt", [(-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0)])
+def test_fig3_range_slope_tilt_from_peering(slope, tilt):
+    """Fig. 3: a plane at 40 cm, slope -60 / tilt 0 and tilt -60 / slope 0, within 2 deg, 2 %."""
+    cam = R.Pinhole(width=64, height=48, fov=math.radians(60))
+    sc = R.worlds.textured_plane(0.4, slope=math.radians(slope), tilt=math.radians(tilt), half_size=(2, 2),
+                                 texture=R.textures.noise(0.05, seed=3))
+    b = 0.01  # the camera peers 1 cm to its left (world +y for a robot facing +x)
+    f0 = R.render(sc, cam, jnp.array([0.0, 0.0, 0.0])).intensity
+    f1 = R.render(sc, cam, jnp.array([0.0, b, 0.0])).intensity
+    s = dn.surface_orientation(f0, f1, baseline=b, focal=float(cam.focal), iterations=5)
+    assert abs(float(s.depth) - 0.4) < 0.02 * 0.4
+    assert abs(math.degrees(float(s.slope)) - slope) < 2.0
+    assert abs(math.degrees(float(s.tilt)) - tilt) < 2.0
+    assert float(s.confidence) > 0
+
+
+def _photo(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(11)
+    img = np.zeros((256, 256), np.float32)
+    for s, a in ((16, 1.0), (6, 0.6), (2, 0.3)):  # brick-like mixture of scales
+        img += a * cv2.GaussianBlur(rng.random((256, 256)).astype(np.float32), (0, 0), s)
+    img = (img - img.min()) / (img.max() - img.min())
+    path = tmp_path / "wall.png"
+    cv2.imwrite(str(path), (img * 255).astype(np.uint8))
+    return path
+
+
+def test_virtual_peering_range_on_a_photograph_with_large_motion(tmp_path):
+    cam = R.Pinhole(width=160, height=120, fov=math.radians(60))
+    tex = R.textures.image(_photo(tmp_path), size=(0.6, 0.6))
+    sc = R.worlds.textured_plane(0.5, half_size=(2, 2), texture=tex,
+                                 capacity=R.Capacity(walls=0, boxes=0, cylinders=0, planes=0, spheres=0, quads=1,
+                                                     textures=1, images=1, image_size=256))
+    b = 0.04
+    motion = float(cam.focal) * b / 0.5
+    assert motion > 10  # tens of pixels between the views
+    views = R.render(sc, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity
+    rm = dn.virtual_peering(views, baseline=b, focal=float(cam.focal), patch=32, stride=16, levels=4, iterations=3)
+    inner = np.asarray(rm.depth)[1:-1, 1:-1]
+    assert np.median(np.abs(inner - 0.5)) < 0.01
+    assert np.all(np.asarray(rm.confidence) >= 0)
+
+
+def test_peering_range_map_separates_near_and_far():
+    cam = R.Pinhole(width=64, height=48, fov=math.radians(70))
+    b = R.SceneBuilder(R.Capacity(walls=0, boxes=1, cylinders=0, planes=0, spheres=0, quads=1, textures=2))
+    b.add_plane_at(1.0, half_size=(3, 3), texture=R.textures.noise(0.08, seed=1))
+    b.add_box((0.5, 0.2), (0.05, 0.12), z=(0.0, 0.4), texture=R.textures.noise(0.03, seed=2))
+    sc = b.build()
+    f0 = R.render(sc, cam, jnp.array([0.0, 0.0, 0.0])).intensity
+    f1 = R.render(sc, cam, jnp.array([0.0, 0.01, 0.0])).intensity
+    rm = dn.peering_range(f0, f1, baseline=0.01, focal=float(cam.focal), patch=8, iterations=3)
+    d = np.asarray(rm.depth)
+    assert d.shape == (6, 8)
+    assert np.median(d[:, -2:]) == pytest.approx(1.0, rel=0.1)  # the far plane on the right
+    assert d[2:5, 1:3].min() < 0.6  # the box on the left (+y) is near
+
+
+@pytest.mark.parametrize("step, turn", [(0.04, 1.0), (0.03, -5.0), (0.04, 10.0)])
+def test_egomotion_on_rendered_rings(step, turn):
+    """Steps of 3/4 and one ring separation: distance within 2 %, rotation within 0.5 deg."""
+    sc = R.worlds.textured_room(n_objects=4, seed=1)
+    L = 0.04
+    rig = R.ring_pair(L, R.Ring(n_units=250, samples=4))
+    p0 = np.array([0.1, -0.2, 0.3])
+    refs = R.render(sc, rig, jnp.asarray(p0, jnp.float32)).intensity
+    blur = lambda x: dn.blur_ring(x, 2.0)  # noqa: E731
+    p = jnp.array([p0[0] + step * math.cos(p0[2]), p0[1] + step * math.sin(p0[2]), p0[2] + math.radians(turn)],
+                  jnp.float32)
+    cur = R.render(sc, rig, p).intensity[0]
+    e = dn.egomotion.egomotion(blur(refs[0]), blur(refs[1]), blur(cur), separation=L, iterations=4)
+    assert abs(float(e.distance) - step) < 0.02 * step
+    assert abs(math.degrees(float(e.rotation)) - turn) < 0.5
