@@ -57,15 +57,15 @@ def main(argv=None) -> int:
     r.add_argument("--height", type=int, default=48)
     r.add_argument("--out", default="view.png", help="output picture (default: view.png)")
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    b.add_argument("what", choices=["render"])
+    b.add_argument("what", choices=["render", "flow"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
     a = ap.parse_args(argv)
     if a.cmd == "render":
         return _render(a)
     if a.cmd == "bench":
-        from benchmarks import render as bench_render
+        import importlib
 
-        return bench_render.main(a.rest)
+        return importlib.import_module(f"benchmarks.{a.what}").main(a.rest)
     return 1
 
 

@@ -1,0 +1,201 @@
+"""Image-motion accuracy and speed against OpenCV on the same frames, in one run.
+
+Run: ``diffnav bench flow`` (``--json``, ``--quick``). Global 0.7 px shifts (and 2 px on
+rings) of smooth random textures at 250x1 (panoramic ring), 64x48, 320x240 and 640x480:
+end-point error (px) and time per frame of ``diffnav.i2a`` / ``i2a_ring`` (batched over
+64 frames with ``vmap``) and of OpenCV's Farneback, DIS (ultrafast, medium) and pyramidal
+Lucas-Kanade (200 points), each OpenCV method on one frame pair at a time. Then dense
+flow on rendered frames with varied depth (a peering camera before a field of textured
+cylinders, true flow ``focal * baseline / depth``): ``diffnav.flow_field`` against DIS
+medium and ultrafast. Ratios are against DIS ultrafast measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+
+def _texture(shape, seed):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    big = rng.random((shape[0] + 64, shape[1] + 64)).astype(np.float32)
+    img = cv2.GaussianBlur(big, (0, 0), 2.0)[32:-32, 32:-32]
+    return (img - img.min()) / (img.max() - img.min())
+
+
+def _shift(img, dx, dy=0.0):
+    """Exact band-limited shift (periodic) of a 2-D image: pattern moves by (dx, dy)."""
+    H, W = img.shape
+    ky = np.fft.fftfreq(H)[:, None]
+    kx = np.fft.fftfreq(W)[None, :]
+    return np.real(np.fft.ifft2(np.fft.fft2(img) * np.exp(-2j * np.pi * (kx * dx + ky * dy)))).astype(np.float32)
+
+
+def _time(fn, min_time=0.2):
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_time:
+        fn()
+        n += 1
+    return (time.perf_counter() - t0) / max(n, 1)
+
+
+def _opencv_methods():
+    import cv2
+
+    def farneback(a, b):
+        return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+
+    def dis(preset):
+        d = cv2.DISOpticalFlow_create(preset)
+        return lambda a, b: d.calc(a, b, None)
+
+    def lk(a, b):
+        pts = cv2.goodFeaturesToTrack(a, 200, 0.01, 3)
+        if pts is None:
+            raise RuntimeError("no features")
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None)
+        ok = st[:, 0] == 1
+        return (nxt - pts)[ok, 0]
+
+    return {"farneback": farneback, "dis_ultrafast": dis(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST),
+            "dis_medium": dis(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM), "lucas_kanade": lk}
+
+
+def _global_error(method, out, true):
+    if method == "lucas_kanade":
+        est = np.median(out, axis=0)
+    else:
+        m = 8 if min(out.shape[:2]) > 32 else 0
+        core = out[m:out.shape[0] - m or None, m:out.shape[1] - m or None]
+        est = np.median(core.reshape(-1, 2), axis=0)
+    if not np.all(np.isfinite(est)):
+        raise RuntimeError("NaN flow")
+    return float(np.hypot(*(est - np.asarray(true))))
+
+
+def run(quick: bool = False) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import diffnav as dn
+
+    B = 64
+    rows = []
+    methods = _opencv_methods()
+    sizes = [(1, 250), (48, 64), (240, 320)] + ([] if quick else [(480, 640)])
+    for H, W in sizes:
+        for true_dx in ((0.7, 2.0) if H == 1 else (0.7,)):
+            frames0 = [_texture((max(H, 8), W), s)[:H] if H > 1 else None for s in range(B)]
+            if H == 1:
+                rings0 = [np.asarray(dn.blur_ring(jnp.asarray(np.random.default_rng(s).random(W), jnp.float32), 2.5)) for s in range(B)]
+                rings1 = [np.asarray(dn.shift_ring(jnp.asarray(r), true_dx)) for r in rings0]
+                a0, a1 = jnp.asarray(np.stack(rings0)), jnp.asarray(np.stack(rings1))
+                fn = jax.jit(jax.vmap(lambda a, b: dn.i2a_ring(a, b, iterations=3, levels=2).value))
+                est = np.asarray(fn(a0, a1))
+                err = float(np.mean(np.abs(est - true_dx)))
+                dt = _time(lambda: fn(a0, a1).block_until_ready()) / B
+                cv0 = [(r[None, :] * 255).astype(np.uint8) for r in rings0]
+                cv1 = [(r[None, :] * 255).astype(np.uint8) for r in rings1]
+                true = (true_dx, 0.0)
+            else:
+                f1 = [_shift(f, true_dx) for f in frames0]
+                a0, a1 = jnp.asarray(np.stack(frames0)), jnp.asarray(np.stack(f1))
+                fn = jax.jit(jax.vmap(lambda a, b: dn.i2a(a, b, iterations=2).value))
+                est = np.asarray(fn(a0, a1))
+                err = float(np.mean(np.hypot(est[:, 0] - true_dx, est[:, 1])))
+                dt = _time(lambda: fn(a0, a1).block_until_ready()) / B
+                cv0 = [(f * 255).astype(np.uint8) for f in frames0]
+                cv1 = [(f * 255).astype(np.uint8) for f in f1]
+                true = (true_dx, 0.0)
+            row = dict(size=f"{W}x{H}", shift=true_dx, diffnav=dict(epe=err, s_per_frame=dt))
+            for name, m in methods.items():
+                try:
+                    errs = [_global_error(name, m(cv0[i], cv1[i]), true) for i in range(4)]
+                    t = _time(lambda: m(cv0[0], cv1[0]))
+                    row[name] = dict(epe=float(np.mean(errs)), s_per_frame=t)
+                except Exception as exc:  # OpenCV's dense methods fail on thin images
+                    row[name] = dict(error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:80]}")
+            ok = [v for k, v in row.items() if isinstance(v, dict) and "epe" in v and k != "diffnav"]
+            row["best_opencv_epe"] = min((v["epe"] for v in ok), default=None)
+            du = row.get("dis_ultrafast", {})
+            row["time_ratio_vs_dis_ultrafast"] = dt / du["s_per_frame"] if "s_per_frame" in du else None
+            rows.append(row)
+            print(_fmt(row), file=sys.stderr, flush=True)
+    dense = _dense(quick)
+    print(_fmt_dense(dense), file=sys.stderr, flush=True)
+    return dict(global_shift=rows, dense=dense)
+
+
+def _dense(quick):
+    import cv2
+    import jax
+    import jax.numpy as jnp
+
+    import diffnav as dn
+    import rendering as R
+
+    W, H = (160, 120) if quick else (320, 240)
+    cam = R.Pinhole(width=W, height=H, fov=math.radians(70))
+    scene = R.worlds.obstacle_field(12, seed=4, extent=(0.4, 3.0, -1.2, 1.2), clear=((0.0, 0.0, 0.35),))
+    b = 0.004
+    r0 = R.render(scene, cam, jnp.array([0.0, 0.0, 0.0]))
+    r1 = R.render(scene, cam, jnp.array([0.0, b, 0.0]))
+    f0, f1 = np.asarray(r0.intensity), np.asarray(r1.intensity)
+    true_u = float(cam.focal) * b / np.asarray(r0.depth)
+    patch, stride = 8, 8
+    fn = jax.jit(lambda a, c: dn.flow_field(a, c, patch=patch, stride=stride, iterations=3, levels=2).value)
+    est = np.asarray(fn(jnp.asarray(f0), jnp.asarray(f1)))
+    cx, cy = dn.flow.patch_centers(H, W, patch, stride)
+    xi, yi = np.round(cx).astype(int), np.round(cy).astype(int)
+    tu = true_u[np.ix_(yi, xi)]
+    mask = np.isfinite(tu) & (np.asarray(r0.depth)[np.ix_(yi, xi)] < 50)
+    ours = float(np.mean(np.hypot(est[..., 0] - tu, est[..., 1])[mask]))
+    t_ours = _time(lambda: fn(jnp.asarray(f0), jnp.asarray(f1)).block_until_ready())
+    out = dict(size=f"{W}x{H}", diffnav=dict(epe=ours, s_per_frame=t_ours))
+    a, c = (f0 * 255).astype(np.uint8), (f1 * 255).astype(np.uint8)
+    for name, preset in (("dis_medium", cv2.DISOPTICAL_FLOW_PRESET_MEDIUM), ("dis_ultrafast", cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)):
+        d = cv2.DISOpticalFlow_create(preset)
+        fl = d.calc(a, c, None)
+        e = np.hypot(fl[yi][:, xi, 0] - tu, fl[yi][:, xi, 1])[mask]
+        out[name] = dict(epe=float(np.mean(e)), s_per_frame=_time(lambda: d.calc(a, c, None)))
+    return out
+
+
+def _fmt(row):
+    parts = [f"{row['size']:>8s} shift {row['shift']:.1f} px  diffnav epe {row['diffnav']['epe']:.4f} "
+             f"{row['diffnav']['s_per_frame'] * 1e3:8.3f} ms/frame"]
+    for k in ("farneback", "dis_ultrafast", "dis_medium", "lucas_kanade"):
+        v = row[k]
+        parts.append(f"{k} " + (f"{v['epe']:.4f} {v['s_per_frame'] * 1e3:.3f} ms" if "epe" in v else "FAILED"))
+    r = row["time_ratio_vs_dis_ultrafast"]
+    parts.append(f"time ratio vs DIS ultrafast {r:.2f}" if r is not None else "")
+    return " | ".join(parts)
+
+
+def _fmt_dense(d):
+    return (f"dense {d['size']}: diffnav epe {d['diffnav']['epe']:.3f} px {d['diffnav']['s_per_frame'] * 1e3:.1f} ms | "
+            f"DIS medium {d['dis_medium']['epe']:.3f} px {d['dis_medium']['s_per_frame'] * 1e3:.1f} ms | "
+            f"DIS ultrafast {d['dis_ultrafast']['epe']:.3f} px {d['dis_ultrafast']['s_per_frame'] * 1e3:.1f} ms")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="diffnav bench flow", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    res = run(quick=a.quick)
+    if a.json:
+        print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
