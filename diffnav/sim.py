@@ -10,7 +10,8 @@ switches are static fields of the frozen ``Config``.
 Each step renders the ring at the robot's pose, low-pass filters it, measures the image
 shift of the left and right lateral fields against the previous ring by I2A, removes the
 known rotation (the robot's own yaw rate), and converts it to angular image speeds
-``omega_L``, ``omega_R`` (rad/s, positive front-to-back). Controllers turn these into
+``omega_L``, ``omega_R`` (rad/s, positive front-to-back, scaled to the perpendicular
+direction: ``v / d`` for a wall parallel to the path at distance ``d``). Controllers turn these into
 speed and turn-rate commands; first-order actuators with limits move the robot.
 """
 
@@ -33,11 +34,11 @@ from ._checks import check_positive_int
 _PARAM_RANGES = {
     # name: (low, high) allowed; None = unbounded
     "centring_gain": (0.0, None), "centring_damping": (0.0, None), "speed_setpoint": (0.0, None), "speed_gain": (0.0, None),
-    "cruise_speed": (0.0, None), "stop_distance": (0.0, None), "blur": (0.0, None), "ref_step": (0.0, None),
-    "max_speed": (0.0, None), "max_turn": (0.0, None), "lag": (0.0, None), "image_noise": (0.0, None),
+    "cruise_speed": (0.0, None), "stop_distance": (0.0, None), "stop_softness": (0.0, None), "blur": (0.0, None), "ref_step": (0.0, None),
+    "min_texture": (0.0, None), "max_speed": (0.0, None), "max_turn": (0.0, None), "lag": (0.0, None), "image_noise": (0.0, None),
     "actuator_noise": (0.0, None),
 }
-_STRICT = {"speed_setpoint", "blur", "ref_step", "max_speed", "max_turn", "lag", "stop_distance"}
+_STRICT = {"stop_softness", "min_texture", "speed_setpoint", "blur", "ref_step", "max_speed", "max_turn", "lag", "stop_distance"}
 
 
 @pytree_dataclass
@@ -50,11 +51,13 @@ class Params:
     speed_gain: float = 0.3
     cruise_speed: float = 0.12  # m/s, commanded speed without speed control; initial speed
     stop_distance: float = 0.2  # m, frontal stop distance (frontal control)
+    stop_softness: float = 0.15  # m, the speed ramps down over this range above the stop distance
     blur: float = 1.5  # ring units, Gaussian low-pass before I2A
     ref_step: float = 1.0  # ring units, I2A reference step
     max_speed: float = 0.3
     max_turn: float = 1.5
     lag: float = 0.2  # s, first-order actuator time constant
+    min_texture: float = 1e-5  # texture energy below which a side's image speed is ignored
     image_noise: float = 0.0  # intensity standard deviation per unit
     actuator_noise: float = 0.0  # relative standard deviation of the speed actuator
 
@@ -83,8 +86,8 @@ class Config:
     dt: float = 0.1  # s
     horizon: int = 200
     window_deg: float = 30.0  # width of each lateral field (box windows about +-90 deg)
-    iterations: int = 3  # I2A iterations per measurement
-    levels: int = 2  # I2A pyramid levels (n_units divisible by 2**(levels-1))
+    iterations: int = 4  # I2A iterations per measurement
+    levels: int = 1  # I2A pyramid levels (n_units divisible by 2**(levels-1))
     speed_control: bool = False
     frontal_control: bool = False
     frontal_baseline: float = 0.02  # m, virtual peering baseline
@@ -143,8 +146,14 @@ class Env:
         self.ring = R.Ring(n_units=c.n_units, acceptance=2 * math.pi / c.n_units)
         self.windows = flow.ring_windows(c.n_units, (math.pi / 2, -math.pi / 2), math.radians(c.window_deg),
                                          shape="box")
+        # a wall parallel to the path moves at v sin^2(theta) / d: the window's mean of sin^2
+        # converts its measured speed to the perpendicular (theta = 90 deg) value v / d
+        az = 2 * math.pi * np.arange(c.n_units) / c.n_units
+        w0 = np.asarray(self.windows[0])
+        self.sin2 = float((w0 * np.sin(az) ** 2).sum() / w0.sum())
         w, h = c.frontal_size
         self.frontal = R.paraxial_pair(c.frontal_baseline, R.Pinhole(width=w, height=h, fov=math.radians(40)))
+        self.frontal_focal = (w / 2) / math.tan(math.radians(40) / 2)
 
     # -- sensing ---------------------------------------------------------------
     def _look(self, params, scene, pose, t, key):
@@ -158,8 +167,7 @@ class Env:
         from . import peering
 
         views = R.render(scene, self.frontal, pose, t).intensity
-        cam = self.frontal.camera
-        rm = peering.virtual_peering(views, baseline=self.config.frontal_baseline, focal=float(cam.focal),
+        rm = peering.virtual_peering(views, baseline=self.config.frontal_baseline, focal=self.frontal_focal,
                                      patch=8, iterations=3, levels=1)
         d = rm.depth[rm.depth.shape[0] // 2 - 1: rm.depth.shape[0] // 2 + 1,
                      rm.depth.shape[1] // 2 - 1: rm.depth.shape[1] // 2 + 1]
@@ -186,10 +194,13 @@ class Env:
         unit = 2 * math.pi / c.n_units
         # remove the known rotation: turn the previous ring in software as the robot turned
         prev = flow.shift_ring(state.ring, -state.turn * dt / unit)
-        s = flow.i2a_ring(prev, ring, step=params.ref_step, window=self.windows,
-                          iterations=c.iterations, levels=c.levels).value  # (2,) units this step
-        omega_l = s[0] * unit / dt
-        omega_r = -s[1] * unit / dt
+        est = flow.i2a_ring(prev, ring, step=params.ref_step, window=self.windows,
+                            iterations=c.iterations, levels=c.levels)
+        # a side without texture (or motion) gives no information: gate it out smoothly
+        gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
+        s = est.value * gate  # (2,) units this step
+        omega_l = s[0] * unit / dt / self.sin2
+        omega_r = -s[1] * unit / dt / self.sin2
         imb = controllers.imbalance(omega_l, omega_r)
         # the first step sees no motion yet (no imbalance) and the second has no previous
         # imbalance to differentiate against
@@ -203,7 +214,8 @@ class Env:
             v_cmd = jnp.asarray(params.cruise_speed, jnp.float32) + 0 * state.speed
         frange = self._frontal_range(scene, state.pose, state.t)
         if c.frontal_control:
-            v_cmd = controllers.frontal_stop(v_cmd, frange, stop_distance=params.stop_distance)
+            v_cmd = controllers.frontal_stop(v_cmd, frange, stop_distance=params.stop_distance,
+                                             softness=params.stop_softness)
         v_cmd = jnp.clip(v_cmd, 0.0, params.max_speed)
         turn_cmd = jnp.clip(turn_cmd, -params.max_turn, params.max_turn)
         a = dt / (params.lag + dt)

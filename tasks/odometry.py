@@ -1,0 +1,118 @@
+"""Visual odometry (Section 5, Fig. 8, Table 1) and the bee tunnel test.
+
+Distance1 integrates ``omega_L + omega_R``; Distance2 integrates ``4 / (1/omega_L +
+1/omega_R)``, which does not depend on the lateral position. Runs started centred,
+off-centre, and off-centre at a lower speed stop when the odometer reaches a set value
+(calibrated as the reading after ``target`` metres on the midline); the distances
+travelled are summarised as in Table 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import rendering as R
+from diffnav import sim
+
+from . import _common
+
+NAME = "odometry"
+PAPER_TABLE1 = {  # SD as % of mean
+    "started centred": {"distance1": 2.375, "distance2": 0.717},
+    "started off-centre": {"distance1": 4.185, "distance2": 0.489},
+    "off-centre, slower": {"distance1": 4.334, "distance2": 2.893},
+}
+REFERENCE = {"bee_width_ratio_tolerance": 0.05, "stripes_max_fraction": 0.05}
+
+
+def _stop_distance(odo, travelled, value):
+    """Distance travelled when the odometer first reaches ``value`` (linear in between);
+    ``inf`` if it never does."""
+    out = []
+    for o, d in zip(np.asarray(odo), np.asarray(travelled)):
+        i = np.argmax(o >= value)
+        if o[i] < value:
+            out.append(np.inf)
+        elif i == 0:
+            out.append(float(d[0]))
+        else:
+            f = (value - o[i - 1]) / (o[i] - o[i - 1])
+            out.append(float(d[i - 1] + f * (d[i] - d[i - 1])))
+    return np.array(out)
+
+
+def world(width=0.6, length=6.0, texture=None):
+    t = texture or R.textures.noise(0.04, seed=4)
+    return R.worlds.corridor(length, width, left=t, right=t)
+
+
+def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: float = 0.12,
+           horizon: int = 300, seed: int = 0) -> dict:
+    """The Table 1 protocol with image and actuator noise; returns stats beside the paper's."""
+    scene = world(width)
+    base = sim.Params(image_noise=0.01, actuator_noise=0.05)
+    env = sim.Env(sim.Config(horizon=horizon))
+    # calibration: noise-free run on the midline
+    _, cal = _common.run(env, sim.Params(), scene, np.array([[0.3, 0.0, 0.0]]))
+    set1 = float(np.interp(target, np.asarray(cal.travelled[0]), np.asarray(cal.distance1[0])))
+    set2 = float(np.interp(target, np.asarray(cal.travelled[0]), np.asarray(cal.distance2[0])))
+    rng = np.random.default_rng(seed)
+    conditions = {
+        "started centred": (0.0, 0.12),
+        "started off-centre": (offset, 0.12),
+        "off-centre, slower": (offset, 0.075),
+    }
+    rows = {}
+    for name, (y0, speed) in conditions.items():
+        params = sim.Params(image_noise=base.image_noise, actuator_noise=base.actuator_noise, cruise_speed=speed)
+        # off-centre starts: random sides and distances up to ``offset`` from the midline
+        ys = y0 * rng.choice([-1.0, 1.0], n_runs) * rng.uniform(0.3, 1.0, n_runs)
+        poses = np.stack([np.full(n_runs, 0.3), ys, np.zeros(n_runs)], 1)
+        h = int(horizon * 0.12 / speed)
+        e = sim.Env(sim.Config(horizon=h))
+        _, sig = _common.run(e, params, scene, poses, seed=seed + len(rows))
+        d1 = _stop_distance(sig.distance1, sig.travelled, set1)
+        d2 = _stop_distance(sig.distance2, sig.travelled, set2)
+        rows[name] = {"distance1": _common.stats(d1), "distance2": _common.stats(d2),
+                      "paper_sd_pct": PAPER_TABLE1[name]}
+    return dict(rows=rows, set_values=(set1, set2), target=target)
+
+
+def format_table1(res: dict) -> str:
+    lines = [f"{'runs':22s} {'measure':10s} {'min':>7s} {'max':>7s} {'mean':>7s} {'SD':>7s} {'SD %':>6s} {'paper SD %':>10s}"]
+    for name, r in res["rows"].items():
+        for m in ("distance1", "distance2"):
+            s = r[m]
+            lines.append(f"{name:22s} {m:10s} {s['min']:7.3f} {s['max']:7.3f} {s['mean']:7.3f} {s['sd']:7.4f} "
+                         f"{s['sd_pct']:6.2f} {r['paper_sd_pct'][m]:10.3f}")
+    return "\n".join(lines)
+
+
+def bee_tunnel(*, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, target: float = 0.6,
+               speed: float = 0.02, horizon: int = 900, seed: int = 0) -> dict:
+    """Calibrate the Distance2 odometer in a 14 cm tunnel; robots stop in proportion to width.
+
+    Also runs the 14 cm tunnel lined with axial stripes: the odometer gathers almost
+    nothing and the robot does not stop.
+    """
+    env = sim.Env(sim.Config(horizon=horizon, robot_radius=0.01))
+    params = sim.Params(cruise_speed=speed, max_speed=0.05)
+    t = R.textures.noise(0.02, seed=6)
+    cap = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
+    scenes = {w: R.worlds.corridor(4.0, w, left=t, right=t, capacity=cap) for w in widths}
+    _, cal = _common.run(env, params, scenes[calibration_width], np.array([[0.3, 0.0, 0.0]]))
+    setv = float(np.interp(target, np.asarray(cal.travelled[0]), np.asarray(cal.distance2[0])))
+    stops = {}
+    for w in widths:
+        _, sig = _common.run(env, params, scenes[w], np.array([[0.3, 0.0, 0.0]]), seed=seed)
+        stops[w] = float(_stop_distance(sig.distance2, sig.travelled, setv)[0])
+    stripes = R.worlds.corridor(4.0, calibration_width, left=R.textures.axial_stripes(0.02),
+                                right=R.textures.axial_stripes(0.02), capacity=cap)
+    _, st = _common.run(env, params, stripes, np.array([[0.3, 0.0, 0.0]]), seed=seed)
+    gathered = float(np.asarray(st.distance2[0, -1]))
+    normal = float(np.interp(float(np.asarray(st.travelled[0, -1])), np.asarray(cal.travelled[0]),
+                             np.asarray(cal.distance2[0])))
+    ratios = {w: stops[w] / stops[calibration_width] for w in widths}
+    return dict(stop_distance=stops, ratio=ratios, width_ratio={w: w / calibration_width for w in widths},
+                stripes_fraction=gathered / normal, stripes_stopped=bool(gathered >= setv),
+                stripes_travelled=float(np.asarray(st.travelled[0, -1])), set_value=setv, reference=REFERENCE)
