@@ -41,6 +41,29 @@ def _render(a) -> int:
     return 0
 
 
+def _task(name: str) -> int:
+    import json
+
+    import numpy as np
+
+    import tasks
+
+    try:
+        mod = tasks.get(name)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if name == "odometry":
+        res = mod.table1()
+        print(mod.format_table1(res))
+        bee = mod.bee_tunnel()
+        print(json.dumps({k: v for k, v in bee.items()}, indent=2, default=str))
+        return 0
+    res = mod.run()
+    print(json.dumps(res, indent=2, default=lambda o: np.asarray(o).tolist()))
+    return 0
+
+
 def main(argv=None) -> int:
     from rendering.worlds import BUILDERS
 
@@ -57,9 +80,20 @@ def main(argv=None) -> int:
     r.add_argument("--height", type=int, default=48)
     r.add_argument("--out", default="view.png", help="output picture (default: view.png)")
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    b.add_argument("what", choices=["render", "flow"])
+    b.add_argument("what", choices=["render", "flow", "rollout"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
+    t = sub.add_parser("task", help="run one of the paper's experiments and print its metrics")
+    t.add_argument("name", help="task name (see 'diffnav tasks')")
+    sub.add_parser("tasks", help="list the paper's experiments")
     a = ap.parse_args(argv)
+    if a.cmd == "tasks":
+        import tasks
+
+        for name in tasks.list_tasks():
+            print(f"{name:16s} {(tasks.get(name).__doc__ or '').strip().splitlines()[0]}")
+        return 0
+    if a.cmd == "task":
+        return _task(a.name)
     if a.cmd == "render":
         return _render(a)
     if a.cmd == "bench":

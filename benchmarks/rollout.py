@@ -1,0 +1,151 @@
+"""Closed-loop throughput: robot-steps per second of the centring task, against NumPy.
+
+Run: ``diffnav bench rollout`` (``--json``, ``--quick``). Each step renders the 250-unit
+ring, filters it, measures the lateral image speeds by I2A, runs the controllers and the
+dynamics. ``diffnav.sim.rollout`` (jit + vmap + scan) is timed with 1, 64 and 1024
+robots, with its compile time; the baseline is a plain NumPy loop of the same step
+(vectorised over the ring's rays, looping over robots and steps) in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+
+def _numpy_step_factory(scene, n_units=250, dt=0.1, blur=1.5, gain=2.0, damping=3.0, iterations=4):
+    """A NumPy version of one ``sim.Env.step`` for a corridor of two textured walls."""
+    import rendering as R
+    from rendering import textures as tx
+
+    kvec, amp, ph = (np.asarray(a, np.float64) for a in tx.fourier_table(scene.textures, scene.capacity.components))
+    mean, contrast = np.asarray(scene.textures.mean), np.asarray(scene.textures.contrast)
+    p0, p1 = np.asarray(scene.walls.p0), np.asarray(scene.walls.p1)
+    tex_ids = np.asarray(scene.walls.tex)
+    az = 2 * np.pi * np.arange(n_units) / n_units
+    r = int(math.ceil(3 * blur))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / blur) ** 2)
+    k /= k.sum()
+    win = np.asarray(R.Ring(n_units=4).grid().azimuth)  # noqa: F841 (imports warm)
+    d = np.angle(np.exp(1j * (az[None] - np.array([np.pi / 2, -np.pi / 2])[:, None])))
+    windows = (np.abs(d) <= math.radians(15)).astype(np.float64)
+    sin2 = float((windows[0] * np.sin(az) ** 2).sum() / windows[0].sum())
+    freqs = np.fft.rfftfreq(n_units)
+
+    def shift(f, s):
+        return np.fft.irfft(np.fft.rfft(f) * np.exp(-2j * np.pi * freqs * s), n=n_units)
+
+    def render(pose):
+        phi = pose[2] + az
+        dx, dy = np.cos(phi), np.sin(phi)
+        best = np.full(n_units, np.inf)
+        out = np.full(n_units, 0.5)
+        for w in range(2):
+            e = p1[w] - p0[w]
+            wx, wy = p0[w] - pose[:2]
+            den = dx * e[1] - dy * e[0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rho = (wx * e[1] - wy * e[0]) / den
+                s = (wx * dy - wy * dx) / den
+            ok = (np.abs(den) > 1e-9) & (rho > 1e-4) & (s >= 0) & (s <= 1) & (rho < best)
+            t = tex_ids[w]
+            u = np.where(ok, s, 0.0) * np.linalg.norm(e)
+            val = mean[t] + contrast[t] * np.sum(amp[t][None] * np.cos(2 * np.pi * (kvec[t][None, :, 0] * u[:, None]
+                                                                                     + kvec[t][None, :, 1] * 0.15) + ph[t][None]), 1)
+            best = np.where(ok, rho, best)
+            out = np.where(ok, val, out)
+        return np.convolve(np.concatenate([out[-r:], out, out[:r]]), k, mode="valid")
+
+    def i2a(f0, f, w):
+        s = 0.0
+        for _ in range(iterations):
+            ref = shift(f0, s)
+            dd = shift(ref, 1.0) - shift(ref, -1.0)
+            den = np.sum(w * dd * dd)
+            s += 2 * np.sum(w * (f - ref) * dd) / den if den > 1e-12 else 0.0
+        return s
+
+    def step(state):
+        pose, v, turn, prev, imb_prev, t = state
+        ring = render(pose)
+        prev = shift(prev, -turn * dt / (2 * np.pi / n_units))
+        unit = 2 * np.pi / n_units
+        wl = i2a(prev, ring, windows[0]) * unit / dt / sin2
+        wr = -i2a(prev, ring, windows[1]) * unit / dt / sin2
+        imb = (wl - wr) / (wl + wr) if abs(wl + wr) > 1e-6 else 0.0
+        cmd = np.clip(-gain * (imb + damping * (imb - imb_prev) / dt), -1.5, 1.5)
+        a = dt / (0.2 + dt)
+        v = v + a * (0.12 - v)
+        turn = turn + a * (cmd - turn)
+        pose = np.array([pose[0] + v * np.cos(pose[2]) * dt, pose[1] + v * np.sin(pose[2]) * dt, pose[2] + turn * dt])
+        return (pose, v, turn, ring, imb, t + dt)
+
+    def reset(pose):
+        return (np.asarray(pose, np.float64), 0.12, 0.0, render(np.asarray(pose, np.float64)), 0.0, 0.0)
+
+    return reset, step
+
+
+def run(quick: bool = False) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import rendering as R
+    from diffnav import sim
+
+    scene = R.worlds.corridor(40.0, 0.6, left=R.textures.square_grating(0.05), right=R.textures.noise(0.03, seed=1),
+                              floor=None, capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0, spheres=0, quads=0,
+                                                              textures=2))
+    horizon = 50
+    env = sim.Env(sim.Config(horizon=horizon))
+    params = sim.Params()
+    fn = jax.jit(jax.vmap(lambda k, x: sim.rollout(env, params, scene, k, x)[0].pose, (0, 0)))
+    rows = []
+    # NumPy baseline: a few robots, a few steps
+    reset, step = _numpy_step_factory(scene)
+    n_np, steps_np = 2, 20
+    t0 = time.perf_counter()
+    for i in range(n_np):
+        s = reset([0.5, 0.05 * i, 0.0])
+        for _ in range(steps_np):
+            s = step(s)
+    np_rate = n_np * steps_np / (time.perf_counter() - t0)
+    for n in ((1, 64) if quick else (1, 64, 1024)):
+        poses = jnp.stack([jnp.full(n, 0.5), jnp.linspace(-0.1, 0.1, n), jnp.zeros(n)], 1)
+        keys = jax.random.split(jax.random.PRNGKey(0), n)
+        t0 = time.perf_counter()
+        lowered = fn.lower(keys, poses)
+        compiled = lowered.compile()
+        compile_s = time.perf_counter() - t0
+        jax.block_until_ready(compiled(keys, poses))
+        t0 = time.perf_counter()
+        reps = 2 if n < 1024 else 1
+        for _ in range(reps):
+            jax.block_until_ready(compiled(keys, poses))
+        dt = (time.perf_counter() - t0) / reps
+        rate = n * horizon / dt
+        rows.append(dict(robots=n, robot_steps_per_s=rate, compile_s=compile_s, numpy_robot_steps_per_s=np_rate,
+                         ratio_vs_numpy=rate / np_rate))
+        print(f"robots={n:5d}  {rate:10.0f} robot-steps/s  compile {compile_s:5.2f} s  numpy {np_rate:8.0f} "
+              f"robot-steps/s  ratio {rate / np_rate:7.1f}", file=sys.stderr, flush=True)
+    return dict(rows=rows, horizon=horizon)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="diffnav bench rollout", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    res = run(quick=a.quick)
+    if a.json:
+        print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
