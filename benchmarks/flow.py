@@ -12,8 +12,6 @@ medium and ultrafast. Ratios are against DIS ultrafast measured in the same run.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -187,14 +185,9 @@ def _fmt_dense(d):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="diffnav bench flow", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args(argv)
-    res = run(quick=a.quick)
-    if a.json:
-        print(json.dumps(res, indent=2))
-    return 0
+    from ._cli import bench_main
+
+    return bench_main("flow", __doc__, run, argv)
 
 
 if __name__ == "__main__":

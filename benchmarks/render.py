@@ -10,8 +10,6 @@ and the compiled program's temporary memory for 1024 robots.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -125,21 +123,18 @@ def run(quick: bool = False) -> dict:
     return dict(rows=rows, ring_latency_s=latency, compile_s=compile_s, pinhole1024_obs32_bytes=mem)
 
 
+def _summary(res) -> str:
+    out = [f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms; "
+           f"compile of one render: {res['compile_s']:.2f} s"]
+    if res["pinhole1024_obs32_bytes"] is not None:
+        out.append(f"memory, 1024 robots x 64x48 pinhole, 32 obstacles: {res['pinhole1024_obs32_bytes'] / 2**20:.0f} MiB")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="diffnav bench render", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true", help="print the results as JSON")
-    ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter timing")
-    a = ap.parse_args(argv)
-    res = run(quick=a.quick)
-    if a.json:
-        print(json.dumps(res, indent=2))
-    else:
-        print(f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms; "
-              f"compile of one render: {res['compile_s']:.2f} s")
-        if res["pinhole1024_obs32_bytes"] is not None:
-            print(f"memory, 1024 robots x 64x48 pinhole, 32 obstacles: "
-                  f"{res['pinhole1024_obs32_bytes'] / 2**20:.0f} MiB")
-    return 0
+    from ._cli import bench_main
+
+    return bench_main("render", __doc__, run, argv, summary=_summary)
 
 
 if __name__ == "__main__":

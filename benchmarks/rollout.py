@@ -9,8 +9,6 @@ robots, with its compile time; the baseline is a plain NumPy loop of the same st
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -104,7 +102,9 @@ def run(quick: bool = False) -> dict:
     horizon = 50
     env = sim.Env(sim.Config(horizon=horizon))
     params = sim.Params()
-    fn = jax.jit(jax.vmap(lambda k, x: sim.rollout(env, params, scene, k, x)[0].pose, (0, 0)))
+    # the scene and parameters are arguments, not constants: captured constants make XLA
+    # constant-fold the renderer and compile many times slower
+    fn = jax.jit(jax.vmap(lambda p, s, k, x: sim.rollout(env, p, s, k, x)[0].pose, (None, None, 0, 0)))
     rows = []
     # NumPy baseline: a few robots, a few steps
     reset, step = _numpy_step_factory(scene)
@@ -119,14 +119,14 @@ def run(quick: bool = False) -> dict:
         poses = jnp.stack([jnp.full(n, 0.5), jnp.linspace(-0.1, 0.1, n), jnp.zeros(n)], 1)
         keys = jax.random.split(jax.random.PRNGKey(0), n)
         t0 = time.perf_counter()
-        lowered = fn.lower(keys, poses)
+        lowered = fn.lower(params, scene, keys, poses)
         compiled = lowered.compile()
         compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(keys, poses))
+        jax.block_until_ready(compiled(params, scene, keys, poses))
         t0 = time.perf_counter()
         reps = 2 if n < 1024 else 1
         for _ in range(reps):
-            jax.block_until_ready(compiled(keys, poses))
+            jax.block_until_ready(compiled(params, scene, keys, poses))
         dt = (time.perf_counter() - t0) / reps
         rate = n * horizon / dt
         rows.append(dict(robots=n, robot_steps_per_s=rate, compile_s=compile_s, numpy_robot_steps_per_s=np_rate,
@@ -137,14 +137,9 @@ def run(quick: bool = False) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="diffnav bench rollout", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args(argv)
-    res = run(quick=a.quick)
-    if a.json:
-        print(json.dumps(res, indent=2))
-    return 0
+    from ._cli import bench_main
+
+    return bench_main("rollout", __doc__, run, argv)
 
 
 if __name__ == "__main__":

@@ -46,11 +46,11 @@ def world(width=0.6, length=6.0, texture=None):
     return R.worlds.corridor(length, width, left=t, right=t)
 
 
-def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: float = 0.12,
+def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: float = 0.18,
            horizon: int = 300, seed: int = 0) -> dict:
     """The Table 1 protocol with image and actuator noise; returns stats beside the paper's."""
     scene = world(width)
-    base = sim.Params(image_noise=0.01, actuator_noise=0.05)
+    base = sim.Params(image_noise=0.005, actuator_noise=0.05)
     env = sim.Env(sim.Config(horizon=horizon))
     # calibration: noise-free run on the midline
     _, cal = _common.run(env, sim.Params(), scene, np.array([[0.3, 0.0, 0.0]]))

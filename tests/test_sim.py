@@ -61,7 +61,7 @@ def test_bad_config_and_start(corridor):
 def test_collision_is_reported_not_nan(corridor):
     env = sim.Env(sim.Config(horizon=40))
     p = sim.Params(centring_gain=1e-3, centring_damping=0.0)
-    st, sig = jax.jit(lambda k, x: sim.rollout(env, p, corridor, k, x))(jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 1.2]))
+    st, sig = jax.jit(lambda s, k, x: sim.rollout(env, p, s, k, x))(corridor, jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 1.2]))
     assert bool(st.collided)
     for leaf in jax.tree_util.tree_leaves(sig):
         if jnp.issubdtype(leaf.dtype, jnp.floating):
@@ -73,15 +73,15 @@ def test_batched_rollouts_match_looped_and_trace_once(corridor):
     p = sim.Params()
     traces = []
 
-    def f(k, x):
+    def f(scene, k, x):  # the scene is an argument: captured as a constant it compiles slowly
         traces.append(1)
-        return sim.rollout(env, p, corridor, k, x)[1].pose
+        return sim.rollout(env, p, scene, k, x)[1].pose
 
     poses = jnp.array([[0.3, 0.1, 0.0], [0.5, -0.1, 0.05], [0.4, 0.0, -0.05]])
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    batched = jax.jit(jax.vmap(f))(keys, poses)
+    batched = jax.jit(jax.vmap(f, (None, 0, 0)))(corridor, keys, poses)
     one = jax.jit(f)
-    looped = np.stack([np.asarray(one(keys[i], poses[i])) for i in range(3)])
+    looped = np.stack([np.asarray(one(corridor, keys[i], poses[i])) for i in range(3)])
     np.testing.assert_allclose(batched, looped, atol=2e-4)
     assert len(traces) == 2  # one trace for the batch, one for the single robot
 
@@ -89,15 +89,15 @@ def test_batched_rollouts_match_looped_and_trace_once(corridor):
 def test_rollout_gradient_wrt_centring_gain(corridor):
     env = sim.Env(sim.Config(horizon=30))
 
-    def loss(gain):
+    def loss(gain, scene):
         p = sim.Params(centring_gain=gain)
-        _, sig = sim.rollout(env, p, corridor, jax.random.PRNGKey(0), jnp.array([0.3, 0.12, 0.0]))
+        _, sig = sim.rollout(env, p, scene, jax.random.PRNGKey(0), jnp.array([0.3, 0.12, 0.0]))
         return jnp.mean(sig.pose[:, 1] ** 2)
 
     f = jax.jit(loss)
-    g = float(jax.jit(jax.grad(loss))(2.0))
+    g = float(jax.jit(jax.grad(loss))(2.0, corridor))
     h = 0.05
-    fd = float((f(2.0 + h) - f(2.0 - h)) / (2 * h))
+    fd = float((f(2.0 + h, corridor) - f(2.0 - h, corridor)) / (2 * h))
     assert np.isfinite(g) and g < 0  # more gain, faster centring
     assert abs(g - fd) < 0.15 * abs(fd)
 
@@ -105,6 +105,6 @@ def test_rollout_gradient_wrt_centring_gain(corridor):
 def test_noise_gives_variability(corridor):
     env = sim.Env(sim.Config(horizon=20))
     p = sim.Params(image_noise=0.01, actuator_noise=0.05)
-    f = jax.jit(jax.vmap(lambda k: sim.rollout(env, p, corridor, k, jnp.array([0.3, 0.0, 0.0]))[0].travelled))
-    d = np.asarray(f(jax.random.split(jax.random.PRNGKey(0), 4)))
+    f = jax.jit(jax.vmap(lambda s, k: sim.rollout(env, p, s, k, jnp.array([0.3, 0.0, 0.0]))[0].travelled, (None, 0)))
+    d = np.asarray(f(corridor, jax.random.split(jax.random.PRNGKey(0), 4)))
     assert d.std() > 0 and np.all(np.isfinite(d))

@@ -1,0 +1,23 @@
+"""The command line shared by the benchmark scripts: ``--json`` and ``--quick``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def bench_main(name: str, doc: str, run, argv=None, *, summary=None) -> int:
+    """Parse ``--json``/``--quick``, call ``run(quick=...)``, print JSON or ``summary(res)``.
+
+    Progress lines go to stderr as each benchmark runs; with ``--json`` stdout is JSON only.
+    """
+    ap = argparse.ArgumentParser(prog=f"diffnav bench {name}", description=doc.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter timing")
+    a = ap.parse_args(argv)
+    res = run(quick=a.quick)
+    if a.json:
+        print(json.dumps(res, indent=2))
+    elif summary is not None:
+        print(summary(res))
+    return 0
