@@ -47,10 +47,14 @@ def world(width=0.6, length=6.0, texture=None):
 
 
 def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: float = 0.18,
-           horizon: int = 300, seed: int = 0) -> dict:
-    """The Table 1 protocol with image and actuator noise; returns stats beside the paper's."""
+           horizon: int = 300, centring_gain: float = 0.7, seed: int = 0) -> dict:
+    """The Table 1 protocol with image and actuator noise; returns stats beside the paper's.
+
+    A gentle ``centring_gain`` lets off-centre robots take a good part of the run to reach
+    the midline, as the paper's robot did, so that the lateral position matters.
+    """
     scene = world(width)
-    base = sim.Params(image_noise=0.005, actuator_noise=0.05)
+    base = sim.Params(image_noise=0.005, actuator_noise=0.05, centring_gain=centring_gain)
     env = sim.Env(sim.Config(horizon=horizon))
     # calibration: noise-free run on the midline
     _, cal = _common.run(env, sim.Params(), scene, np.array([[0.3, 0.0, 0.0]]))
@@ -64,7 +68,10 @@ def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: 
     }
     rows = {}
     for name, (y0, speed) in conditions.items():
-        params = sim.Params(image_noise=base.image_noise, actuator_noise=base.actuator_noise, cruise_speed=speed)
+        # steering as a curvature law: the same lateral transient per metre at either speed
+        params = sim.Params(image_noise=base.image_noise, actuator_noise=base.actuator_noise, cruise_speed=speed,
+                            centring_gain=base.centring_gain * speed / 0.12,
+                            centring_damping=base.centring_damping * 0.12 / speed)
         # off-centre starts: random sides and distances up to ``offset`` from the midline
         ys = y0 * rng.choice([-1.0, 1.0], n_runs) * rng.uniform(0.3, 1.0, n_runs)
         poses = np.stack([np.full(n_runs, 0.3), ys, np.zeros(n_runs)], 1)
