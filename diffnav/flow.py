@@ -96,10 +96,20 @@ def _ring_inputs(f0, f, window):
     return f0, f, window
 
 
-def _i2a_ring_step(f0, f, window, step, s0):
-    """One I2A step about the reference f0 shifted by s0 (one window). Returns (ds, energy)."""
-    ref = shift_ring(f0, s0)  # (N,)
-    d = shift_ring(ref, step) - shift_ring(ref, -step)
+def _i2a_ring_step(F0, f, window, step, s0, n):
+    """One I2A step about the reference f0 shifted by s0 (one window). Returns (ds, energy).
+
+    ``F0`` is ``rfft(f0)``: the reference and its two shifted copies are made in the Fourier
+    domain, ``d = W(+D) ref - W(-D) ref = irfft(F0 e^{-i k s0} (-2 i sin(2 pi k D)))``.
+    """
+    k = jnp.fft.rfftfreq(n).astype(jnp.float32)
+    e = jnp.exp(-2j * math.pi * k * s0)
+    sd = -2j * jnp.sin(2 * math.pi * k * step)
+    if n % 2 == 0:  # real Nyquist terms, as in shift_ring
+        e = e.at[-1].set(jnp.cos(math.pi * s0))
+        sd = sd.at[-1].set(0.0)
+    ref = jnp.fft.irfft(F0 * e, n=n)
+    d = jnp.fft.irfft(F0 * e * sd, n=n)
     num = jnp.sum(window * (f - ref) * d, axis=-1)
     den = jnp.sum(window * d * d, axis=-1)
     ds = 2 * step * safe_div(num, den)
@@ -136,8 +146,9 @@ def _i2a_ring(f0, f, window, step, iterations, levels) -> Estimate:
     energy = s
     for lvl in range(levels - 1, -1, -1):
         a, b, w = pyr[lvl]
+        A = jnp.fft.rfft(a)
         for _ in range(iterations):
-            ds, energy = _i2a_ring_step(a, b, w, step, s)
+            ds, energy = _i2a_ring_step(A, b, w, step, s, a.shape[-1])
             s = s + ds
         if lvl:
             s = 2 * s

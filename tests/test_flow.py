@@ -114,7 +114,7 @@ def test_gradient_flow_global_and_local():
 def test_textureless_and_motionless_views_are_finite_with_zero_confidence():
     flat = jnp.full((N,), 0.5)
     est = dn.i2a_ring(flat, flat)
-    assert float(est.value) == 0 and float(est.confidence) == 0
+    assert float(est.value) == 0 and float(est.confidence) < 1e-12  # FFT round-off
     g = jax.grad(lambda s: dn.i2a_ring(flat, flat + s).value)(0.0)
     assert np.isfinite(float(g))
     img = jnp.full((24, 32), 0.3)
