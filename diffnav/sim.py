@@ -94,6 +94,7 @@ class Config:
     frontal_size: tuple[int, int] = (32, 24)  # paraxial views (width, height) px
     robot_radius: float = 0.05  # m, a ring depth below this is a collision
     checkpoint: bool = True  # jax.checkpoint the step inside rollouts (memory ~ horizon)
+    noise: bool = False  # draw image and actuator noise (params.image_noise, actuator_noise)
 
     def __post_init__(self):
         check_positive_int("config.n_units", self.n_units, minimum=8)
@@ -158,7 +159,9 @@ class Env:
     # -- sensing ---------------------------------------------------------------
     def _look(self, params, scene, pose, t, key):
         out = R.render(scene, self.ring, pose, t)
-        img = out.intensity + params.image_noise * jax.random.normal(key, out.intensity.shape)
+        img = out.intensity
+        if self.config.noise:
+            img = img + params.image_noise * jax.random.normal(key, out.intensity.shape)
         return filters.blur_ring(img, params.blur, radius=6), jnp.min(out.depth)
 
     def _frontal_range(self, scene, pose, t):
@@ -189,7 +192,10 @@ class Env:
     def step(self, state: State, params: Params, scene: R.Scene) -> tuple[State, Signals]:
         c = self.config
         dt = c.dt
-        key, k_img, k_act = jax.random.split(state.key, 3)
+        if c.noise:
+            key, k_img, k_act = jax.random.split(state.key, 3)
+        else:  # no random draws at all: threefry is costly on the CPU
+            key = k_img = k_act = state.key
         ring, min_depth = self._look(params, scene, state.pose, state.t, k_img)
         unit = 2 * math.pi / c.n_units
         # remove the known rotation: turn the previous ring in software as the robot turned
@@ -219,7 +225,9 @@ class Env:
         v_cmd = jnp.clip(v_cmd, 0.0, params.max_speed)
         turn_cmd = jnp.clip(turn_cmd, -params.max_turn, params.max_turn)
         a = dt / (params.lag + dt)
-        v = state.speed + a * (v_cmd * (1 + params.actuator_noise * jax.random.normal(k_act)) - state.speed)
+        if c.noise:
+            v_cmd = v_cmd * (1 + params.actuator_noise * jax.random.normal(k_act))
+        v = state.speed + a * (v_cmd - state.speed)
         w = state.turn + a * (turn_cmd - state.turn)
         collided = state.collided | (min_depth < c.robot_radius)
         v = jnp.where(collided, 0.0, v)

@@ -76,7 +76,7 @@ def table1(*, n_runs: int = 8, target: float = 2.0, width: float = 0.6, offset: 
         ys = y0 * rng.choice([-1.0, 1.0], n_runs) * rng.uniform(0.3, 1.0, n_runs)
         poses = np.stack([np.full(n_runs, 0.3), ys, np.zeros(n_runs)], 1)
         h = int(horizon * 0.12 / speed)
-        e = sim.Env(sim.Config(horizon=h))
+        e = sim.Env(sim.Config(horizon=h, noise=True))
         _, sig = _common.run(e, params, scene, poses, seed=seed + len(rows))
         d1 = _stop_distance(sig.distance1, sig.travelled, set1)
         d2 = _stop_distance(sig.distance2, sig.travelled, set2)

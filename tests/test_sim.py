@@ -103,7 +103,7 @@ def test_rollout_gradient_wrt_centring_gain(corridor):
 
 
 def test_noise_gives_variability(corridor):
-    env = sim.Env(sim.Config(horizon=20))
+    env = sim.Env(sim.Config(horizon=20, noise=True))
     p = sim.Params(image_noise=0.01, actuator_noise=0.05)
     f = jax.jit(jax.vmap(lambda s, k: sim.rollout(env, p, s, k, jnp.array([0.3, 0.0, 0.0]))[0].travelled, (None, 0)))
     d = np.asarray(f(corridor, jax.random.split(jax.random.PRNGKey(0), 4)))
