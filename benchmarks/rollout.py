@@ -18,7 +18,6 @@ import numpy as np
 
 def _numpy_step_factory(scene, n_units=250, dt=0.1, blur=1.5, gain=2.0, damping=3.0, iterations=4):
     """A NumPy version of one ``sim.Env.step`` for a corridor of two textured walls."""
-    import rendering as R
     from rendering import textures as tx
 
     kvec, amp, ph = (np.asarray(a, np.float64) for a in tx.fourier_table(scene.textures, scene.capacity.components))
@@ -29,7 +28,6 @@ def _numpy_step_factory(scene, n_units=250, dt=0.1, blur=1.5, gain=2.0, damping=
     r = int(math.ceil(3 * blur))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / blur) ** 2)
     k /= k.sum()
-    win = np.asarray(R.Ring(n_units=4).grid().azimuth)  # noqa: F841 (imports warm)
     d = np.angle(np.exp(1j * (az[None] - np.array([np.pi / 2, -np.pi / 2])[:, None])))
     windows = (np.abs(d) <= math.radians(15)).astype(np.float64)
     sin2 = float((windows[0] * np.sin(az) ** 2).sum() / windows[0].sum())

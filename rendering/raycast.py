@@ -15,7 +15,6 @@ edges: the texture under each ray is filtered by the ray's footprint (see
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax

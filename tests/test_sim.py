@@ -1,6 +1,5 @@
 """The closed-loop simulation core: controllers, validation, batching, gradients."""
 
-import math
 
 import jax
 import jax.numpy as jnp
