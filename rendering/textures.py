@@ -296,12 +296,15 @@ def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_im
     uu = u - tex.velocity[tex_id] * t
     cuu, cuv, cvv = cov
     s = jnp.zeros_like(uu)
-    # one component at a time: scalar gathers fuse into one loop (row gathers do not)
-    for j in range(components):
+    # one component at a time with scalar gathers (row gathers of all K are slower)
+    def component(j, s):
         ku, kv = kvec[:, j, 0][tex_id], kvec[:, j, 1][tex_id]
         arg = 2 * math.pi * (ku * uu + kv * v) + ph[:, j][tex_id]
         quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
-        s = s + amp[:, j][tex_id] * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
+        return s + amp[:, j][tex_id] * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
+
+    # a rolled loop: 16 unrolled copies made compilation slower and single renders 2x slower
+    s = jax.lax.fori_loop(0, components, component, s)
     out = tex.mean[tex_id] + tex.contrast[tex_id] * s
     if has_images:
         img = _sample_image(tex, tex_id, uu, v, cov)
