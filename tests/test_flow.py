@@ -191,3 +191,18 @@ def test_i2a_traces_once():
     for s in (0.1, 0.2, 0.3):
         f(f0, dn.shift_ring(f0, s)).block_until_ready()
     assert len(n) == 1
+
+
+def test_flow_field_and_gradient_flow_batched_and_differentiable():
+    f0s = jnp.stack([periodic_image(s, kmax=0.08) for s in range(2)])
+    fs = jnp.stack([periodic_image(s, kmax=0.08, shift=(0.3 * (s + 1), 0.1)) for s in range(2)])
+    ff = jax.jit(jax.vmap(lambda a, b: dn.flow_field(a, b, patch=16, iterations=2).value))(f0s, fs)
+    for i in range(2):
+        np.testing.assert_allclose(ff[i], dn.flow_field(f0s[i], fs[i], patch=16, iterations=2).value, atol=1e-4)
+    gf = jax.jit(jax.vmap(lambda a, b: dn.gradient_flow(a, b).value))(f0s, fs)
+    for i in range(2):
+        np.testing.assert_allclose(gf[i], dn.gradient_flow(f0s[i], fs[i]).value, atol=1e-5)
+    # d u / d (mix towards the moved image) ~ the motion itself
+    mix = lambda m: dn.gradient_flow(f0s[0], f0s[0] + m * (fs[0] - f0s[0])).value[0]  # noqa: E731
+    g, fd = _rel_fd(mix, 0.5, 0.05)
+    assert abs(g - fd) < 0.05 * abs(fd)

@@ -85,3 +85,45 @@ def test_egomotion_on_rendered_rings(step, turn):
     e = dn.egomotion.egomotion(blur(refs[0]), blur(refs[1]), blur(cur), separation=L, iterations=4)
     assert abs(float(e.distance) - step) < 0.02 * step
     assert abs(math.degrees(float(e.rotation)) - turn) < 0.5
+
+
+def _plane_pair(slope_deg=-30.0):
+    cam = R.Pinhole(width=32, height=24, fov=math.radians(60))
+    sc = R.worlds.textured_plane(0.4, slope=math.radians(slope_deg), half_size=(2, 2),
+                                 texture=R.textures.noise(0.08, seed=3))
+    f0 = R.render(sc, cam, jnp.array([0.0, 0.0, 0.0])).intensity
+    f1 = R.render(sc, cam, jnp.array([0.0, 0.01, 0.0])).intensity
+    return cam, f0, f1
+
+
+def test_surface_orientation_gradient_and_batching():
+    import jax
+
+    cam, f0, f1 = _plane_pair()
+    F = float(cam.focal)
+    depth = lambda b: dn.surface_orientation(f0, f1, baseline=b, focal=F, iterations=3).depth  # noqa: E731
+    g = float(jax.grad(depth)(0.01))
+    fd = float((depth(0.0101) - depth(0.0099)) / 0.0002)
+    assert abs(g - fd) < 0.01 * abs(fd) and g > 0  # depth = F b / u0: linear in the baseline
+    _, g0, g1 = _plane_pair(10.0)
+    both = jax.jit(jax.vmap(lambda a, b: dn.surface_orientation(a, b, baseline=0.01, focal=F, iterations=3).slope))(
+        jnp.stack([f0, g0]), jnp.stack([f1, g1]))
+    loop = [float(dn.surface_orientation(a, b, baseline=0.01, focal=F, iterations=3).slope) for a, b in ((f0, f1), (g0, g1))]
+    np.testing.assert_allclose(np.asarray(both), loop, atol=1e-4)
+
+
+def test_egomotion_gradient_and_batching():
+    import jax
+
+    rng = np.random.default_rng(0)
+    base = dn.blur_ring(jnp.asarray(rng.random(250), jnp.float32), 3.0)
+    front = dn.shift_ring(base, 1.5)  # a stand-in for the front ring
+    cur = 0.5 * (base + front)
+    dist = lambda c: dn.egomotion.egomotion(base, front, c, separation=0.04).distance  # noqa: E731
+    v = jnp.asarray(rng.normal(size=250), jnp.float32)
+    g = float(jax.grad(lambda e: dist(cur + e * v))(0.0))
+    fd = float((dist(cur + 1e-3 * v) - dist(cur - 1e-3 * v)) / 2e-3)
+    assert np.isfinite(g) and abs(g - fd) < 0.03 * abs(fd) + 1e-4
+    curs = jnp.stack([cur, 0.25 * base + 0.75 * front])
+    batched = jax.jit(jax.vmap(dist))(curs)
+    np.testing.assert_allclose(np.asarray(batched), [float(dist(c)) for c in curs], atol=1e-5)
