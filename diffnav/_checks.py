@@ -31,15 +31,6 @@ def check_same_shape(names: tuple[str, ...], *arrays) -> None:
         raise ValueError(f"{', '.join(names)} must have the same shape, got {[a.shape for a in arrays]}")
 
 
-def check_step(name: str, step) -> None:
-    """A reference step must be > 0 (checked when concrete)."""
-    if isinstance(step, jax.core.Tracer):
-        return
-    s = np.asarray(step, dtype=np.float64)
-    if not np.all(np.isfinite(s)) or np.any(s <= 0):
-        raise ValueError(f"{name} must be finite and > 0, got {s.tolist()}")
-
-
 def check_positive_int(name: str, value, *, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -47,6 +38,10 @@ def check_positive_int(name: str, value, *, minimum: int = 1) -> int:
 
 
 def check_positive(name: str, value) -> None:
+    """``value`` (a number or array, e.g. a reference step) must be finite and > 0.
+
+    Checked when concrete; traced values pass (they are checked by the caller's caller).
+    """
     if isinstance(value, jax.core.Tracer):
         return
     v = np.asarray(value, dtype=np.float64)
@@ -72,5 +67,5 @@ def ridge_solve(A, b, rel: float = 1e-6):
     return jnp.linalg.solve(A + lam * eye, b[..., None])[..., 0]
 
 
-__all__ = ["check_image", "check_same_shape", "check_step", "check_positive_int", "check_positive",
+__all__ = ["check_image", "check_same_shape", "check_positive_int", "check_positive",
            "safe_div", "ridge_solve", "math"]

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import filters
-from ._checks import (check_image, check_positive, check_positive_int, check_same_shape, check_step,
+from ._checks import (check_image, check_positive, check_positive_int, check_same_shape,
                       ridge_solve, safe_div)
 
 
@@ -126,7 +126,7 @@ def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int =
     2**(levels-1)) the shift is first found on blurred half-resolution rings.
     """
     f0, f, window = _ring_inputs(f0, f, window)
-    check_step("step", step)
+    check_positive("step", step)
     iterations = check_positive_int("iterations", iterations)
     levels = check_positive_int("levels", levels)
     n = f0.shape[0]
@@ -280,7 +280,7 @@ def _steps(defs, steps, shape):
     s = jnp.asarray(steps, jnp.float32).reshape(-1)
     if s.shape[0] != len(defs):
         raise ValueError(f"steps must have one entry per deformation ({len(defs)}), got {s.shape[0]}")
-    check_step("steps", steps)
+    check_positive("steps", steps)
     return s
 
 

@@ -20,6 +20,8 @@ import jax.numpy as jnp
 from . import flow
 from ._checks import check_image, check_positive, safe_div
 
+Estimate = flow.Estimate
+
 
 class RangeMap(NamedTuple):
     """Depth (m) per patch (Py, Px), its confidence, and the image motion (px) behind it."""
@@ -52,8 +54,6 @@ def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> E
     depth = jnp.where(ok, safe_div(fb, jnp.where(ok, m, 1.0)), max_range)
     return flow.Estimate(depth, ok.astype(jnp.float32))
 
-
-Estimate = flow.Estimate
 
 
 def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None = None,
