@@ -80,3 +80,24 @@ def safe_sqrt(x, *, eps: float = TINY):
     """``sqrt(max(x, 0))`` with a finite gradient at and below zero."""
     pos = x > eps
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+SELECT_MAX = 32  # tables up to this many rows are indexed by a chain of selects
+
+
+def take(table, idx):
+    """``table[idx]`` for a small ``table`` (n, ...) and integer ``idx`` (any shape).
+
+    XLA on the CPU runs gathers element by element and does not fuse them with their
+    consumers; for tables of up to ``SELECT_MAX`` rows a chain of ``where`` selects is
+    several times faster and fuses. Differentiable in ``table``.
+    """
+    n = table.shape[0]
+    shape = idx.shape + table.shape[1:]
+    if n > SELECT_MAX:
+        return table[idx]
+    out = jnp.broadcast_to(table[0], shape)
+    sel = idx.reshape(idx.shape + (1,) * (table.ndim - 1))
+    for j in range(1, n):
+        out = jnp.where(sel == j, table[j], out)
+    return out

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from ._util import is_concrete, safe_div, safe_sqrt
+from ._util import is_concrete, safe_div, safe_sqrt, take
 from .cameras import Pinhole, RayGrid, Rig, Ring
 from .scene import Scene
 
@@ -96,9 +96,73 @@ class _Hit(NamedTuple):
     tex: jax.Array  # (C, R) int32
     u: jax.Array
     v: jax.Array
-    normal: tuple  # 3 arrays (C, R): unit surface normal (either side)
-    eu: tuple  # 3 arrays: unit direction of increasing u
-    ev: tuple  # 3 arrays: unit direction of increasing v
+    cov: tuple  # 3 arrays (C, R): footprint covariance (uu, uv, vv) in texture m^2
+
+
+class _Rays(NamedTuple):
+    """Per-ray quantities shared by every kind's footprint (all broadcast to (C, R))."""
+
+    c: jax.Array  # cos of the column azimuth (world frame)
+    s: jax.Array
+    tau: jax.Array  # tan of elevation
+    inv: jax.Array  # 1 / sqrt(1 + tau^2)
+    sh2: jax.Array  # footprint angular variances (rad^2)
+    sv2: jax.Array
+
+
+def _clamp_cos(nd):
+    """Keep |cos incidence| >= _FOOT_MIN_COS (grazing rays get a bounded footprint)."""
+    return jnp.where(jnp.abs(nd) < _FOOT_MIN_COS, jnp.where(nd < 0, -_FOOT_MIN_COS, _FOOT_MIN_COS), nd)
+
+
+def _cov(rho, ry: _Rays, hu, hv, vu, vv):
+    """Footprint covariance from the texture-coordinate Jacobian (per unit distance)."""
+    t2 = (jnp.where(rho < _BIG, rho, 1.0) / ry.inv) ** 2
+    return (t2 * (ry.sh2 * hu * hu + ry.sv2 * vu * vu),
+            t2 * (ry.sh2 * hu * hv + ry.sv2 * vu * vv),
+            t2 * (ry.sh2 * hv * hv + ry.sv2 * vv * vv))
+
+
+# A ray offset by angles (a_h, a_v) moves the hit by dist * A (a_h e_h + a_v e_v), with
+# A = I - d n^T / (n . d); texture coordinate i moves by dist * (A^T e_i) . (a_h e_h + a_v e_v).
+# e_h = (-s, c, 0) and e_v = (-tau c, -tau s, 1) * inv span the ray's footprint. The two
+# closed forms below are that formula for vertical and horizontal surfaces; spheres and
+# quads use the general one.
+
+def _foot_vertical(rho, ry: _Rays, nx, ny, ex, ey):
+    """Vertical surface: normal (nx, ny, 0), u along (ex, ey, 0), v up."""
+    D = nx * ry.c + ny * ry.s  # (n . d) / inv
+    Dc = _clamp_cos(D * ry.inv) / ry.inv
+    r = 1.0 / Dc
+    P = -ry.s * nx + ry.c * ny  # e_h . n
+    E = ex * ry.c + ey * ry.s
+    G = -ry.s * ex + ry.c * ey  # e_h . e_u
+    hu = G - P * E * r
+    hv = -P * ry.tau * r
+    vu = -ry.tau * ry.inv * E * (1.0 - D * r)
+    vv = ry.inv * (1.0 + ry.tau * ry.tau * D * r)
+    return _cov(rho, ry, hu, hv, vu, vv)
+
+
+def _foot_horizontal(rho, ry: _Rays, nz):
+    """Horizontal surface: normal (0, 0, nz), u along x, v along y."""
+    ndc = _clamp_cos(nz * ry.tau * ry.inv)
+    fu, fv = ry.c * ry.inv / ndc, ry.s * ry.inv / ndc
+    vu = -ry.tau * ry.c * ry.inv - ry.inv * nz * fu
+    vv = -ry.tau * ry.s * ry.inv - ry.inv * nz * fv
+    return _cov(rho, ry, -ry.s, ry.c, vu, vv)
+
+
+def _foot_general(rho, ry: _Rays, normal, eu, ev):
+    zeros = jnp.zeros_like(rho)
+    d = (ry.c * ry.inv, ry.s * ry.inv, ry.tau * ry.inv)
+    e_h = (-ry.s, ry.c, zeros)
+    e_v = (-ry.tau * d[0], -ry.tau * d[1], ry.inv + zeros)
+    nd = _clamp_cos(_dot3(normal, d))
+    fu, fv = _dot3(d, eu) / nd, _dot3(d, ev) / nd
+    a_u = tuple(e - n * fu for e, n in zip(eu, normal))
+    a_v = tuple(e - n * fv for e, n in zip(ev, normal))
+    return _cov(rho, ry, _dot3(e_h, a_u), _dot3(e_h, a_v), _dot3(e_v, a_u), _dot3(e_v, a_v))
 
 
 def _cross2(ax, ay, bx, by):
@@ -219,7 +283,7 @@ def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
     return jnp.where(side, rin, jnp.where(cap, rc, _BIG)), side
 
 
-def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau) -> _Hit:
+def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
     interval, surface = _PRISMS[kind]
     q, z, caps, tex, mask = _prism_table(scene, kind)
     h = o[2]
@@ -232,41 +296,32 @@ def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau) -> _Hit:
     k = _argmin_last(rhit)  # (C, R)
     # rebuild the winner's hit per ray
     dx, dy = jnp.broadcast_to(cosp[:, None], tau.shape), jnp.broadcast_to(sinp[:, None], tau.shape)
-    qk = [a[k] for a in q]
+    qk = [take(a, k) for a in q]
     rin, rout, ok = interval(qk, o[0], o[1], dx, dy)
-    rho, side = _vertical_hit(rin, rout, ok & mask[k], z[0][k], z[1][k], caps, h, tau)
+    rho, side = _vertical_hit(rin, rout, ok & take(mask, k), take(z[0], k), take(z[1], k), caps, h, tau)
     valid = rho < _BIG
     px, py = o[0] + rho * dx, o[1] + rho * dy
     u_s, n2x, n2y, e2x, e2y = surface(qk, px, py)
-    zeros, ones = jnp.zeros_like(rho), jnp.ones_like(rho)
-    cn, ceu, cev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + zeros)
-    normal = _pick3(side, (n2x, n2y, zeros), cn)
-    eu = _pick3(side, (e2x, e2y, zeros), ceu)
-    ev = _pick3(side, (zeros, zeros, ones), cev)
-    u = jnp.where(side, u_s, px)
-    v = jnp.where(side, h + rho * tau, py)
+    cov = _foot_vertical(rho, ry, n2x, n2y, e2x, e2y)
+    u, v = u_s, h + rho * tau
+    if caps:
+        cov = _pick3(side, cov, _foot_horizontal(rho, ry, jnp.where(tau < 0, 1.0, -1.0)))
+        u, v = jnp.where(side, u_s, px), jnp.where(side, v, py)
     oid = jnp.where(valid, scene.capacity.offsets()[kind] + k, -1).astype(jnp.int32)
-    return _Hit(rho, oid, tex[k], u, v, normal, eu, ev)
+    return _Hit(rho, oid, take(tex, k), u, v, cov)
 
 
 def _miss_hit(shape) -> _Hit:
     z = jnp.zeros(shape)
-    v3 = (z, z, z)
     return _Hit(jnp.full(shape, _BIG), jnp.full(shape, -1, jnp.int32), jnp.zeros(shape, jnp.int32),
-                z, z, v3, v3, v3)
-
-
-def _horizontal_frame(up):
-    """Frame of a horizontal surface; ``up`` (C, R) is +1 or -1 (the normal's z)."""
-    zeros, ones = jnp.zeros_like(up), jnp.ones_like(up)
-    return (zeros, zeros, up), (ones, zeros, zeros), (zeros, ones, zeros)
+                z, z, (z, z, z))
 
 
 def _pick3(cond, a, b):
     return tuple(jnp.where(cond, x, y) for x, y in zip(a, b))
 
 
-def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
+def _plane_hit(scene, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
     pl = scene.planes
     h = o[2]
     tt = tau[:, :, None]
@@ -275,18 +330,18 @@ def _plane_hit(scene, o, cosp, sinp, tau) -> _Hit:
     rr = jnp.where(ok, r, _BIG)
     k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
-    rho = jnp.where(valid, safe_div(pl.z[k] - h, tau, eps=1e-9), _BIG)
+    rho = jnp.where(valid, safe_div(take(pl.z, k) - h, tau, eps=1e-9), _BIG)
     px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
-    normal, eu, ev = _horizontal_frame(jnp.where(tau < 0, 1.0, -1.0) + jnp.zeros_like(rho))
+    cov = _foot_horizontal(rho, ry, jnp.where(tau < 0, 1.0, -1.0))
     oid = jnp.where(valid, scene.capacity.offsets()["planes"] + k, -1).astype(jnp.int32)
-    return _Hit(rho, oid, pl.tex[k], px, py, normal, eu, ev)
+    return _Hit(rho, oid, take(pl.tex, k), px, py, cov)
 
 
 def _dot3(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _sphere_hit(scene, o, D) -> _Hit:
+def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     """D: ray direction per unit horizontal distance, 3 arrays (C, R)."""
     sp = scene.spheres
     f = tuple(o[i] - sp.center[None, None, :, i] for i in range(3))  # (1, 1, S) each
@@ -302,18 +357,18 @@ def _sphere_hit(scene, o, D) -> _Hit:
     k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, jnp.take_along_axis(r, k[..., None], -1)[..., 0], _BIG)
-    rad = sp.radius[k]
-    n = tuple((o[i] + rho * D[i] - sp.center[:, i][k]) / rad for i in range(3))
+    rad = take(sp.radius, k)
+    n = tuple((o[i] + rho * D[i] - take(sp.center[:, i], k)) / rad for i in range(3))
     n = _pick3(valid, n, (jnp.ones_like(rho), jnp.zeros_like(rho), jnp.zeros_like(rho)))
     lon = jnp.arctan2(n[1], n[0])
     zeros = jnp.zeros_like(rho)
     eu = (-jnp.sin(lon), jnp.cos(lon), zeros)
     ev = (zeros, zeros, jnp.ones_like(rho))
     oid = jnp.where(valid, scene.capacity.offsets()["spheres"] + k, -1).astype(jnp.int32)
-    return _Hit(rho, oid, sp.tex[k], rad * lon, o[2] + rho * D[2], n, eu, ev)
+    return _Hit(rho, oid, take(sp.tex, k), rad * lon, o[2] + rho * D[2], _foot_general(rho, ry, n, eu, ev))
 
 
-def _quad_hit(scene, o, D) -> _Hit:
+def _quad_hit(scene, o, D, ry: _Rays) -> _Hit:
     qd = scene.quads
     n = jnp.cross(qd.axis_u, qd.axis_v)  # (Q, 3)
     Dq = tuple(d[..., None] for d in D)
@@ -332,8 +387,8 @@ def _quad_hit(scene, o, D) -> _Hit:
     pick = lambda a: jnp.take_along_axis(a, k[..., None], -1)[..., 0]  # noqa: E731
     rho = jnp.where(valid, pick(r), _BIG)
     oid = jnp.where(valid, scene.capacity.offsets()["quads"] + k, -1).astype(jnp.int32)
-    g3 = lambda v3: tuple(c[0, 0][k] for c in v3)  # noqa: E731
-    return _Hit(rho, oid, qd.tex[k], pick(lu), pick(lv), g3(nq), g3(uq), g3(vq))
+    g3 = lambda v3: tuple(take(c[0, 0], k) for c in v3)  # noqa: E731
+    return _Hit(rho, oid, take(qd.tex, k), pick(lu), pick(lv), _foot_general(rho, ry, g3(nq), g3(uq), g3(vq)))
 
 
 def _nearest(hits: list[_Hit]) -> _Hit:
@@ -355,43 +410,26 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     tau = grid.tan_el
     o = (xy[0], xy[1], height)
     shape = tau.shape
+    b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
+    ry = _Rays(b(cosp[:, None]), b(sinp[:, None]), tau, jax.lax.rsqrt(1.0 + tau * tau),
+               b(grid.sigma_h**2), b(grid.sigma_v**2))
     hits = []
     for kind in ("walls", "boxes", "cylinders"):
         if getattr(cap, kind):
-            hits.append(_prism_kind_hit(scene, kind, o, cosp, sinp, tau))
+            hits.append(_prism_kind_hit(scene, kind, o, cosp, sinp, tau, ry))
     if cap.planes:
-        hits.append(_plane_hit(scene, o, cosp, sinp, tau))
+        hits.append(_plane_hit(scene, o, cosp, sinp, tau, ry))
     if cap.spheres or cap.quads:
-        D = (jnp.broadcast_to(cosp[:, None], shape), jnp.broadcast_to(sinp[:, None], shape), tau)
+        D = (ry.c, ry.s, tau)
         if cap.spheres:
-            hits.append(_sphere_hit(scene, o, D))
+            hits.append(_sphere_hit(scene, o, D, ry))
         if cap.quads:
-            hits.append(_quad_hit(scene, o, D))
+            hits.append(_quad_hit(scene, o, D, ry))
     hit = _nearest(hits) if hits else _miss_hit(shape)
 
     valid = hit.rho < _BIG
-    inv_norm = jax.lax.rsqrt(1.0 + tau * tau)
-    dist = jnp.where(valid, hit.rho, 1.0) / inv_norm
-    # Footprint covariance in texture coordinates: a ray offset by angle (a_h, a_v) moves
-    # the hit by dist * A (a_h e_h + a_v e_v), A = I - d n^T / (n.d); texture coordinate i
-    # moves by dist * (A^T e_i) . (a_h e_h + a_v e_v).
-    cx, sx = cosp[:, None] * inv_norm, sinp[:, None] * inv_norm
-    d = (cx, sx, tau * inv_norm)
-    zeros = jnp.zeros_like(tau)
-    e_h = (-jnp.broadcast_to(sinp[:, None], shape), jnp.broadcast_to(cosp[:, None], shape), zeros)
-    e_v = (-tau * cx, -tau * sx, inv_norm + zeros)
-    nd = _dot3(hit.normal, d)
-    nd = jnp.where(jnp.abs(nd) < _FOOT_MIN_COS, jnp.where(nd < 0, -_FOOT_MIN_COS, _FOOT_MIN_COS), nd)
-    fu, fv = _dot3(d, hit.eu) / nd, _dot3(d, hit.ev) / nd
-    a_u = tuple(e - n * fu for e, n in zip(hit.eu, hit.normal))
-    a_v = tuple(e - n * fv for e, n in zip(hit.ev, hit.normal))
-    hu, hv = _dot3(e_h, a_u), _dot3(e_h, a_v)
-    vu, vv = _dot3(e_v, a_u), _dot3(e_v, a_v)
-    sh2, sv2 = grid.sigma_h**2, grid.sigma_v**2
-    t2 = dist * dist
-    cov = (t2 * (sh2 * hu * hu + sv2 * vu * vu),
-           t2 * (sh2 * hu * hv + sv2 * vu * vv),
-           t2 * (sh2 * hv * hv + sv2 * vv * vv))
+    dist = jnp.where(valid, hit.rho, 1.0) / ry.inv
+    cov = hit.cov
     table = tx.fourier_table(scene.textures, cap.components)
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
     inten = tx.shade(scene.textures, table, hit.tex, u, v, cov, t,

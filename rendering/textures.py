@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._util import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt
+from ._util import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt, take
 
 KINDS = ("constant", "sine", "square", "checker", "noise", "image")
 KIND_ID = {name: i for i, name in enumerate(KINDS)}
@@ -293,30 +293,30 @@ def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_im
     ``(s_uu, s_uv, s_vv)`` in m^2; ``t``: time in s. Returns intensity (...).
     """
     kvec, amp, ph = table
-    uu = u - tex.velocity[tex_id] * t
+    uu = u - take(tex.velocity, tex_id) * t
     cuu, cuv, cvv = cov
     s = jnp.zeros_like(uu)
     # one component at a time with scalar gathers (row gathers of all K are slower)
     def component(j, s):
-        ku, kv = kvec[:, j, 0][tex_id], kvec[:, j, 1][tex_id]
-        arg = 2 * math.pi * (ku * uu + kv * v) + ph[:, j][tex_id]
+        ku, kv = take(kvec[:, j, 0], tex_id), take(kvec[:, j, 1], tex_id)
+        arg = 2 * math.pi * (ku * uu + kv * v) + take(ph[:, j], tex_id)
         quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
-        return s + amp[:, j][tex_id] * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
+        return s + take(amp[:, j], tex_id) * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
 
     # a rolled loop: 16 unrolled copies made compilation slower and single renders 2x slower
     s = jax.lax.fori_loop(0, components, component, s)
-    out = tex.mean[tex_id] + tex.contrast[tex_id] * s
+    out = take(tex.mean, tex_id) + take(tex.contrast, tex_id) * s
     if has_images:
         img = _sample_image(tex, tex_id, uu, v, cov)
-        out = jnp.where(tex.kind[tex_id] == KIND_ID["image"],
-                        tex.mean[tex_id] + tex.contrast[tex_id] * (img - 0.5), out)
+        out = jnp.where(take(tex.kind, tex_id) == KIND_ID["image"],
+                        take(tex.mean, tex_id) + take(tex.contrast, tex_id) * (img - 0.5), out)
     return out
 
 
 def _sample_image(tex: Textures, tex_id, u, v, cov):
     """Bilinear sample of the blur level matching the footprint (linear between levels)."""
     _, L, H, W = tex.atlas.shape
-    size = tex.image_size[tex_id]
+    size = take(tex.image_size, tex_id)
     x = u / size[..., 0] * W
     y = v / size[..., 1] * H
     # footprint sigma in texels along the wider axis
@@ -327,7 +327,7 @@ def _sample_image(tex: Textures, tex_id, u, v, cov):
     l0 = jnp.floor(lvl).astype(jnp.int32)
     l1 = jnp.minimum(l0 + 1, L - 1)
     fl = lvl - l0
-    img = tex.image_index[tex_id]
+    img = take(tex.image_index, tex_id)
     x0f, y0f = jnp.floor(x), jnp.floor(y)
     fx, fy = x - x0f, y - y0f
     x0 = jnp.mod(x0f.astype(jnp.int32), W)
