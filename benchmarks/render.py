@@ -3,7 +3,7 @@
 Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` for JSON,
 ``--quick`` for a short run. Prints rays/s and frames/s of ``rendering.render`` (jit +
 vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
-in fields of 0, 8 and 32 cylinders, the same for ``mj_multiRay`` (one call per robot,
+in fields of 0, 8 and 32 cylinders (capacity sized to each scene), the same for ``mj_multiRay`` (one call per robot,
 the C loop over rays), and their ratio. Also: one robot's ring latency, compile time,
 and the compiled program's temporary memory for 1024 robots.
 """
@@ -23,7 +23,10 @@ from rendering import mjcf
 
 
 def _scene(n_obstacles: int):
-    cap = R.Capacity(walls=4, boxes=0, cylinders=32, planes=1, spheres=0, quads=0, textures=40)
+    # capacity sized to the scene, as a user would allocate it (a shared 32-obstacle
+    # capacity makes the 0- and 8-obstacle scenes cost as much as the 32-obstacle one)
+    cap = R.Capacity(walls=4, boxes=0, cylinders=max(n_obstacles, 1), planes=1, spheres=0, quads=0,
+                     textures=n_obstacles + 6)
     return R.worlds.obstacle_field(n_obstacles, seed=1, extent=(-2.0, 2.0, -2.0, 2.0),
                                    clear=((0.0, 0.0, 0.6),), capacity=cap)
 

@@ -296,15 +296,15 @@ def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_im
     uu = u - take(tex.velocity, tex_id) * t
     cuu, cuv, cvv = cov
     s = jnp.zeros_like(uu)
-    # one component at a time with scalar gathers (row gathers of all K are slower)
     def component(j, s):
         ku, kv = take(kvec[:, j, 0], tex_id), take(kvec[:, j, 1], tex_id)
         arg = 2 * math.pi * (ku * uu + kv * v) + take(ph[:, j], tex_id)
         quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
         return s + take(amp[:, j], tex_id) * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
 
-    # a rolled loop: 16 unrolled copies made compilation slower and single renders 2x slower
-    s = jax.lax.fori_loop(0, components, component, s)
+    # fully unrolled: with the texture tables indexed by selects the whole sum fuses into one
+    # loop over the rays (2x faster than a rolled loop; compile stays under 1 s)
+    s = jax.lax.fori_loop(0, components, component, s, unroll=True)
     out = take(tex.mean, tex_id) + take(tex.contrast, tex_id) * s
     if has_images:
         img = _sample_image(tex, tex_id, uu, v, cov)
@@ -344,3 +344,4 @@ def _sample_image(tex: Textures, tex_id, u, v, cov):
         return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
 
     return bil(l0) * (1 - fl) + bil(l1) * fl
+
