@@ -43,10 +43,12 @@ def blur_ring(f, sigma, *, radius: int | None = None) -> jax.Array:
     n = f.shape[-1]
     if 2 * r + 1 > n:
         raise ValueError(f"blur radius {r} needs a ring of at least {2 * r + 1} units, got {n}")
-    out = jnp.zeros_like(f)
-    for i in range(-r, r + 1):
-        out = out + k[i + r] * jnp.roll(f, i, axis=-1)
-    return out
+    # by FFT (the circular convolution with the same taps), not as a sum of shifted slices:
+    # XLA fuses an elementwise producer (such as the renderer's shading) into every slice of
+    # such a sum and recomputes it 2r+1 times; an FFT takes its input from memory
+    taps = jnp.zeros((n,), k.dtype).at[jnp.arange(-r, r + 1) % n].set(k)
+    H = jnp.fft.rfft(taps).reshape((1,) * (f.ndim - 1) + (-1,))
+    return jnp.fft.irfft(jnp.fft.rfft(f, axis=-1) * H, n=n, axis=-1).astype(f.dtype)
 
 
 def blur_image(f, sigma, *, radius: int | None = None) -> jax.Array:

@@ -172,6 +172,96 @@ def gradient_ring(f0, f, *, window=None) -> Estimate:
     return Estimate(safe_div(num, den), safe_div(den, jnp.sum(window, axis=-1)))
 
 
+LANCZOS_RADIUS = 6
+
+
+def lanczos(x, a: int = LANCZOS_RADIUS) -> jax.Array:
+    """The Lanczos kernel ``sinc(x) sinc(x / a)`` for ``|x| < a`` (0 outside); C1, finite gradients."""
+    x = jnp.asarray(x, jnp.float32)
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, 1.0, x)
+    px = math.pi * xs
+    k = a * jnp.sin(px) * jnp.sin(px / a) / (px * px)
+    k = jnp.where(small, 1.0 - (math.pi * x) ** 2 * (1.0 + 1.0 / a**2) / 6.0, k)
+    return jnp.where(jnp.abs(x) < a, k, 0.0)
+
+
+def _support(window, n):
+    """Static (start, length) of the circularly contiguous support of a concrete window."""
+    w = np.asarray(window) != 0
+    if not w.any():
+        raise ValueError("window must have at least one non-zero weight")
+    if w.all():
+        return 0, n
+    start = int(np.flatnonzero(w & ~np.roll(w, 1))[0])
+    length = int(w.sum())
+    if not np.roll(w, -start)[:length].all():
+        raise ValueError("i2a_ring_local needs windows whose non-zero weights are contiguous on the ring")
+    return start, length
+
+
+def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 8.0) -> Estimate:
+    """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
+
+    The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
+    units, ``f(i) = f0(i - s)``), but the shifted references are interpolated only over
+    each window's support with a Lanczos kernel (radius ``LANCZOS_RADIUS``) instead of FFTs over the whole ring: for
+    sectors a few tens of units wide this is several times cheaper, which matters inside
+    closed-loop rollouts. ``window``: concrete (N,) or (n_windows, N) weights whose
+    non-zero entries are contiguous on the ring (``ring_windows(..., shape="box")``).
+    ``initial``: () or (n_windows,) starting shift (e.g. a known rotation); the returned
+    value is the total shift. Shifts are limited to ``|s| <= max_shift`` units (static); a
+    traced ``step`` is assumed to be at most 2 units.
+    Accurate on rings low-pass filtered to a few units (``blur_ring`` sigma >= 1).
+    """
+    f0 = check_image("f0", f0, ndim=(1,))
+    f = check_image("f", f, ndim=(1,))
+    check_same_shape(("f0", "f"), f0, f)
+    check_positive("step", step)
+    iterations = check_positive_int("iterations", iterations)
+    check_positive("max_shift", max_shift)
+    n = f0.shape[0]
+    try:
+        wins = np.asarray(window, np.float32)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        raise ValueError("i2a_ring_local needs a concrete window (its support is static)") from None
+    single = wins.ndim == 1
+    wins = np.atleast_2d(wins)
+    if wins.ndim != 2 or wins.shape[-1] != n:
+        raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {wins.shape}")
+    init = jnp.broadcast_to(jnp.asarray(initial, jnp.float32), (wins.shape[0],))
+    # taps must reach |s| + step + the kernel's radius; a traced step is taken as <= 2 units
+    step_bound = 2.0 if isinstance(step, jax.core.Tracer) else float(step)
+    M = int(math.ceil(max_shift + step_bound)) + LANCZOS_RADIUS
+    taps = jnp.arange(-M, M + 1, dtype=jnp.float32)[None, :]  # (1, T)
+    supports = [_support(w, n) for w in wins]
+    L = max(length for _, length in supports)
+    if L + 2 * M + 1 > 3 * n:
+        raise ValueError(f"max_shift {max_shift} is too large for a ring of {n} units")
+    f0x, fx = jnp.concatenate([f0, f0, f0]), jnp.concatenate([f, f])
+    # tap rows: Sl[j][w, i] = f0[(a_w + i - m) mod n] for tap m = j - M over each window's support
+    Sl = [jnp.stack([f0x[n + a - m:n + a - m + L] for a, _ in supports]) for m in range(-M, M + 1)]
+    fw = jnp.stack([fx[a:a + L] for a, _ in supports])
+    ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
+    mass = jnp.sum(ww, axis=-1)
+    s = init
+    energy = jnp.zeros_like(s)
+    for _ in range(iterations):
+        sc = jnp.clip(s, -max_shift, max_shift)[:, None]
+        k_ref = lanczos(taps - sc)  # (W, T)
+        k_d = lanczos(taps - sc - step) - lanczos(taps - sc + step)
+        # unrolled weighted sums of the tap rows: one elementwise fusion (tiny dots and their
+        # layout copies cost more on the CPU)
+        ref = sum(k_ref[:, j:j + 1] * row for j, row in enumerate(Sl))
+        d = sum(k_d[:, j:j + 1] * row for j, row in enumerate(Sl))
+        num = jnp.sum(ww * (fw - ref) * d, axis=-1)
+        den = jnp.sum(ww * d * d, axis=-1)
+        s = s + 2 * step * safe_div(num, den)
+        energy = safe_div(den, mass * (2 * step) ** 2)
+    v, c = s, energy
+    return Estimate(v[0], c[0]) if single else Estimate(v, c)
+
+
 # --------------------------------------------------------------------------- 2-D images
 
 @dataclasses.dataclass(frozen=True)

@@ -87,7 +87,8 @@ class Config:
     horizon: int = 200
     window_deg: float = 30.0  # width of each lateral field (box windows about +-90 deg)
     iterations: int = 4  # I2A iterations per measurement
-    levels: int = 1  # I2A pyramid levels (n_units divisible by 2**(levels-1))
+    levels: int = 1  # I2A pyramid levels (n_units divisible by 2**(levels-1)); 1: local I2A
+    max_shift: float = 10.0  # ring units: largest image shift per step (rotation + motion) measured
     speed_control: bool = False
     frontal_control: bool = False
     frontal_baseline: float = 0.02  # m, virtual peering baseline
@@ -103,7 +104,7 @@ class Config:
         check_positive_int("config.levels", self.levels)
         if self.n_units % (2 ** (self.levels - 1)):
             raise ValueError(f"config.n_units ({self.n_units}) must be divisible by 2**(levels-1)")
-        for name in ("dt", "window_deg", "frontal_baseline", "robot_radius"):
+        for name in ("dt", "window_deg", "frontal_baseline", "robot_radius", "max_shift"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"config.{name} must be a finite number > 0, got {v!r}")
@@ -150,7 +151,8 @@ class Env:
         # a wall parallel to the path moves at v sin^2(theta) / d: the window's mean of sin^2
         # converts its measured speed to the perpendicular (theta = 90 deg) value v / d
         az = 2 * math.pi * np.arange(c.n_units) / c.n_units
-        w0 = np.asarray(self.windows[0])
+        self.windows_np = np.asarray(self.windows)
+        w0 = self.windows_np[0]
         self.sin2 = float((w0 * np.sin(az) ** 2).sum() / w0.sum())
         w, h = c.frontal_size
         self.frontal = R.paraxial_pair(c.frontal_baseline, R.Pinhole(width=w, height=h, fov=math.radians(40)))
@@ -198,13 +200,21 @@ class Env:
             key = k_img = k_act = state.key
         ring, min_depth = self._look(params, scene, state.pose, state.t, k_img)
         unit = 2 * math.pi / c.n_units
-        # remove the known rotation: turn the previous ring in software as the robot turned
-        prev = flow.shift_ring(state.ring, -state.turn * dt / unit)
-        est = flow.i2a_ring(prev, ring, step=params.ref_step, window=self.windows,
-                            iterations=c.iterations, levels=c.levels)
+        # remove the known rotation: the previous ring, turned in software as the robot
+        # turned, is the reference (the rotation is the estimate's starting point)
+        rot = -state.turn * dt / unit
+        if c.levels == 1:
+            est = flow.i2a_ring_local(state.ring, ring, step=params.ref_step, window=self.windows_np,
+                                      iterations=c.iterations, initial=rot, max_shift=c.max_shift)
+            value = est.value - rot
+        else:  # coarse to fine needs the whole ring: FFT shifts
+            prev = flow.shift_ring(state.ring, rot)
+            est = flow.i2a_ring(prev, ring, step=params.ref_step, window=self.windows,
+                                iterations=c.iterations, levels=c.levels)
+            value = est.value
         # a side without texture (or motion) gives no information: gate it out smoothly
         gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
-        s = est.value * gate  # (2,) units this step
+        s = value * gate  # (2,) units this step
         omega_l = s[0] * unit / dt / self.sin2
         omega_r = -s[1] * unit / dt / self.sin2
         imb = controllers.imbalance(omega_l, omega_r)

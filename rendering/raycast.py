@@ -432,8 +432,13 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     cov = hit.cov
     table = tx.fourier_table(scene.textures, cap.components)
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
-    inten = tx.shade(scene.textures, table, hit.tex, u, v, cov, t,
+    # materialise the shading inputs: without the barrier XLA may fuse the whole hit
+    # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work)
+    tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, cov))
+    inten = tx.shade(scene.textures, table, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
     inten = jnp.where(valid, inten, scene.background)
     depth = jnp.where(valid, dist, MAX_RANGE)
-    return inten, depth, hit.oid
+    # materialise the image: consumers that read it at several offsets (filters) would
+    # otherwise have the whole shading fused, and recomputed, into them
+    return jax.lax.optimization_barrier((inten, depth, hit.oid))

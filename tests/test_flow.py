@@ -68,6 +68,59 @@ def test_sector_windows_give_per_sector_estimates():
     np.testing.assert_allclose(est.value, 0.6, atol=0.01)
 
 
+LATERAL = np.asarray(dn.ring_windows(N, (math.pi / 2, -math.pi / 2), math.radians(30), shape="box"))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), s=st.floats(-2.0, 2.0), rot=st.floats(-5.0, 5.0))
+def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
+    """The Lanczos-interpolated sector I2A recovers shifts (plus a known rotation start)."""
+    f0 = smooth_ring(seed, sigma=1.5)
+    f = dn.shift_ring(f0, s + rot)
+    est = dn.flow.i2a_ring_local(f0, f, window=LATERAL, iterations=4, initial=rot)
+    assert est.value.shape == (2,)
+    np.testing.assert_allclose(np.asarray(est.value), s + rot, atol=0.02)
+    fft = dn.i2a_ring(f0, f, window=LATERAL, iterations=4)
+    if abs(s + rot) <= 2:
+        np.testing.assert_allclose(np.asarray(est.value), np.asarray(fft.value), atol=0.02)
+        np.testing.assert_allclose(np.asarray(est.confidence), np.asarray(fft.confidence), rtol=0.05)
+
+
+def test_local_sector_i2a_gradients_batching_and_bad_input():
+    f0 = smooth_ring(11, sigma=1.5)
+    g, fd = _rel_fd(lambda s: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value, 0.4, 1e-2)
+    assert abs(g - fd) < 0.02 * abs(fd) and abs(g - 1) < 0.05
+    g, fd = _rel_fd(lambda st_: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
+                                                       iterations=1).value, 0.8, 1e-2)
+    assert np.isfinite(g) and abs(g - fd) < 0.05 * max(abs(fd), 0.05)
+    f0s = jnp.stack([smooth_ring(s, sigma=1.5) for s in range(3)])
+    sh = jnp.array([0.3, -0.9, 1.4])
+    fs = jax.vmap(dn.shift_ring)(f0s, sh)
+    run = lambda a, b, r: dn.flow.i2a_ring_local(a, b, window=LATERAL, initial=r).value  # noqa: E731
+    batched = jax.jit(jax.vmap(run))(f0s, fs, sh - 0.2)
+    looped = np.stack([np.asarray(run(f0s[i], fs[i], sh[i] - 0.2)) for i in range(3)])
+    np.testing.assert_allclose(batched, looped, atol=1e-5)
+    flat = jnp.full((N,), 0.5)
+    est = dn.flow.i2a_ring_local(flat, flat, window=LATERAL)
+    assert np.all(np.abs(np.asarray(est.value)) < 1e-6) and np.all(np.asarray(est.confidence) < 1e-10)
+    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.flow.i2a_ring_local(flat, flat + c, window=LATERAL).value))(0.0)))
+    with pytest.raises(ValueError, match="contiguous"):
+        dn.flow.i2a_ring_local(f0, f0, window=np.asarray(LATERAL[0] + LATERAL[1]))
+    with pytest.raises(ValueError, match="concrete window"):
+        jax.jit(lambda w: dn.flow.i2a_ring_local(f0, f0, window=w).value)(jnp.asarray(LATERAL))
+    with pytest.raises(ValueError, match="max_shift"):
+        dn.flow.i2a_ring_local(f0, f0, window=LATERAL, max_shift=-1.0)
+
+
+def test_blur_ring_is_the_circular_gaussian_and_differentiable_in_sigma():
+    f = jnp.asarray(np.random.default_rng(0).random((2, N)), jnp.float32)
+    k = np.asarray(dn.gaussian_kernel(1.5, 6))
+    ref = sum(k[i + 6] * np.roll(np.asarray(f), i, -1) for i in range(-6, 7))
+    np.testing.assert_allclose(np.asarray(dn.blur_ring(f, 1.5, radius=6)), ref, atol=1e-6)
+    g, fd = _rel_fd(lambda sg: dn.blur_ring(f[0], sg, radius=6)[7], 1.5, 1e-2)
+    assert abs(g - fd) < 0.02 * max(abs(fd), 1e-3)
+
+
 def test_gradient_ring_small_shifts():
     f0 = smooth_ring(5, sigma=4.0)
     for s in (0.1, -0.2, 0.3):
