@@ -200,19 +200,39 @@ def _support(window, n):
     return start, length
 
 
-def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 8.0) -> Estimate:
+def _lanczos_taps(m: np.ndarray, s, a: int = LANCZOS_RADIUS):
+    """``lanczos(m - s)`` for static integer taps ``m`` (T,) and shifts ``s`` (..., 1).
+
+    By angle addition only four sines/cosines of ``s`` are needed, not two per tap.
+    """
+    m = np.asarray(m, np.float64)
+    sin_ps = jnp.sin(math.pi * s)
+    sa, ca = jnp.sin(math.pi * s / a), jnp.cos(math.pi * s / a)
+    sign = jnp.asarray(-((-1.0) ** m), jnp.float32)  # sin(pi (m - s)) = -(-1)^m sin(pi s)
+    smt, cmt = jnp.asarray(np.sin(math.pi * m / a), jnp.float32), jnp.asarray(np.cos(math.pi * m / a), jnp.float32)
+    x = jnp.asarray(m, jnp.float32) - s
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, 1.0, x)
+    k = a * (sign * sin_ps) * (smt * ca - cmt * sa) / (math.pi**2 * xs * xs)
+    k = jnp.where(small, 1.0 - (math.pi * x) ** 2 * (1.0 + 1.0 / a**2) / 6.0, k)
+    return jnp.where(jnp.abs(x) < a, k, 0.0)
+
+
+def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0) -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
 
     The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
     units, ``f(i) = f0(i - s)``), but the shifted references are interpolated only over
-    each window's support with a Lanczos kernel (radius ``LANCZOS_RADIUS``) instead of FFTs over the whole ring: for
-    sectors a few tens of units wide this is several times cheaper, which matters inside
-    closed-loop rollouts. ``window``: concrete (N,) or (n_windows, N) weights whose
-    non-zero entries are contiguous on the ring (``ring_windows(..., shape="box")``).
-    ``initial``: () or (n_windows,) starting shift (e.g. a known rotation); the returned
-    value is the total shift. Shifts are limited to ``|s| <= max_shift`` units (static); a
-    traced ``step`` is assumed to be at most 2 units.
-    Accurate on rings low-pass filtered to a few units (``blur_ring`` sigma >= 1).
+    each window's support with a Lanczos kernel (radius ``LANCZOS_RADIUS``) instead of by
+    FFTs of the whole ring: for sectors a few tens of units wide this is several times
+    cheaper, which matters inside closed-loop rollouts.
+
+    ``window``: concrete (N,) or (n_windows, N) weights whose non-zero entries are
+    contiguous on the ring (``ring_windows(..., shape="box")``). ``initial``: () or
+    (n_windows,) starting shift (e.g. a known rotation, any size); the returned value is
+    the total shift. The estimate may move at most ``max_shift`` units (static) away from
+    ``initial``; a traced ``step`` is assumed to be at most 2 units. Accurate on rings
+    low-pass filtered over a few units (``blur_ring`` sigma >= 1).
     """
     f0 = check_image("f0", f0, ndim=(1,))
     f = check_image("f", f, ndim=(1,))
@@ -229,37 +249,41 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     wins = np.atleast_2d(wins)
     if wins.ndim != 2 or wins.shape[-1] != n:
         raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {wins.shape}")
-    init = jnp.broadcast_to(jnp.asarray(initial, jnp.float32), (wins.shape[0],))
-    # taps must reach |s| + step + the kernel's radius; a traced step is taken as <= 2 units
+    W = wins.shape[0]
+    init = jnp.broadcast_to(jnp.asarray(initial, jnp.float32), (W,))
+    # taps must reach |s - k0| + step + the kernel's radius (k0: initial rounded)
     step_bound = 2.0 if isinstance(step, jax.core.Tracer) else float(step)
-    M = int(math.ceil(max_shift + step_bound)) + LANCZOS_RADIUS
-    taps = jnp.arange(-M, M + 1, dtype=jnp.float32)[None, :]  # (1, T)
+    M = int(math.ceil(max_shift + 0.5 + step_bound)) + LANCZOS_RADIUS
+    taps = np.arange(-M, M + 1)
     supports = [_support(w, n) for w in wins]
     L = max(length for _, length in supports)
-    if L + 2 * M + 1 > 3 * n:
-        raise ValueError(f"max_shift {max_shift} is too large for a ring of {n} units")
-    f0x, fx = jnp.concatenate([f0, f0, f0]), jnp.concatenate([f, f])
-    # tap rows: Sl[j][w, i] = f0[(a_w + i - m) mod n] for tap m = j - M over each window's support
-    Sl = [jnp.stack([f0x[n + a - m:n + a - m + L] for a, _ in supports]) for m in range(-M, M + 1)]
+    if L + 2 * M > 2 * n:
+        raise ValueError(f"max_shift {max_shift} is too large for windows of {L} units on a ring of {n}")
+    # the integer part of the initial shift realigns the reference (one contiguous slice per
+    # window); the rest is interpolated: seg[w, j] = f0[(a_w - M - k0_w + j) mod n]
+    k0 = jnp.round(jax.lax.stop_gradient(init)).astype(jnp.int32)
+    start = jnp.mod(jnp.asarray([a for a, _ in supports], jnp.int32) - M - k0, n)
+    f0x, fx = jnp.concatenate([f0, f0, f0[:L + 2 * M]]), jnp.concatenate([f, f[:L]])
+    seg = jnp.stack([jax.lax.dynamic_slice_in_dim(f0x, start[w], L + 2 * M) for w in range(W)])
+    rows = [seg[:, M - m:M - m + L] for m in taps]  # rows[j][w, i] = f0(a_w + i - taps[j] - k0_w)
     fw = jnp.stack([fx[a:a + L] for a, _ in supports])
     ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
     mass = jnp.sum(ww, axis=-1)
     s = init
     energy = jnp.zeros_like(s)
     for _ in range(iterations):
-        sc = jnp.clip(s, -max_shift, max_shift)[:, None]
-        k_ref = lanczos(taps - sc)  # (W, T)
-        k_d = lanczos(taps - sc - step) - lanczos(taps - sc + step)
+        r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
+        k_ref = _lanczos_taps(taps, r)  # (W, T)
+        k_d = _lanczos_taps(taps, r + step) - _lanczos_taps(taps, r - step)
         # unrolled weighted sums of the tap rows: one elementwise fusion (tiny dots and their
         # layout copies cost more on the CPU)
-        ref = sum(k_ref[:, j:j + 1] * row for j, row in enumerate(Sl))
-        d = sum(k_d[:, j:j + 1] * row for j, row in enumerate(Sl))
+        ref = sum(k_ref[:, j:j + 1] * row for j, row in enumerate(rows))
+        d = sum(k_d[:, j:j + 1] * row for j, row in enumerate(rows))
         num = jnp.sum(ww * (fw - ref) * d, axis=-1)
         den = jnp.sum(ww * d * d, axis=-1)
         s = s + 2 * step * safe_div(num, den)
         energy = safe_div(den, mass * (2 * step) ** 2)
-    v, c = s, energy
-    return Estimate(v[0], c[0]) if single else Estimate(v, c)
+    return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
 
 
 # --------------------------------------------------------------------------- 2-D images

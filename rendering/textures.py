@@ -211,21 +211,28 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     return Textures(*(jnp.asarray(a) for a in arrs))
 
 
-_COS_COEFFS = [(-1) ** n / math.factorial(2 * n) for n in range(10)]
+# cos(2 pi r) = sum_i c_i (r^2)^i on |r| <= 1/2: a Chebyshev (near-minimax) fit of degree 6
+# in r^2; float32 error < 4e-7
+_COS_CYCLE_COEFFS = (0.9999999890918198, -19.739204502528644, 64.93911753913494, -85.45014035493759, 60.16763469358119, -25.967605621445244, 6.528659108394831)
+
+
+def cos_cycles(x):
+    """``cos(2 pi x)`` (``x`` in cycles) by exact range reduction and a degree-12 polynomial.
+
+    |error| < 4e-7 in float32 for any finite ``x``. XLA's CPU ``cos`` is not vectorised;
+    this is several times faster and differentiable.
+    """
+    r = x - jnp.round(x)
+    z = r * r
+    acc = jnp.full_like(z, _COS_CYCLE_COEFFS[-1])
+    for c in reversed(_COS_CYCLE_COEFFS[:-1]):
+        acc = acc * z + c
+    return acc
 
 
 def fast_cos(x):
-    """``cos(x)`` by range reduction and a degree-18 polynomial (|error| < 1e-7 + rounding).
-
-    XLA's CPU ``cos`` is not vectorised; this is about six times faster and differentiable.
-    """
-    r = x - (2 * math.pi) * jnp.round(x * (1 / (2 * math.pi)))
-    r = jnp.clip(r, -math.pi, math.pi)  # float32 reduction of huge |x| can overshoot
-    r2 = r * r
-    acc = jnp.full_like(r2, _COS_COEFFS[-1])
-    for c in reversed(_COS_COEFFS[:-1]):
-        acc = acc * r2 + c
-    return acc
+    """``cos(x)`` (radians) via ``cos_cycles``."""
+    return cos_cycles(x * (1 / (2 * math.pi)))
 
 
 def spec_of(tex: Textures, i: int) -> TextureSpec:
@@ -293,14 +300,15 @@ def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_im
     ``(s_uu, s_uv, s_vv)`` in m^2; ``t``: time in s. Returns intensity (...).
     """
     kvec, amp, ph = table
+    ph_cycles = ph * (1 / (2 * math.pi))
     uu = u - take(tex.velocity, tex_id) * t
     cuu, cuv, cvv = cov
     s = jnp.zeros_like(uu)
     def component(j, s):
         ku, kv = take(kvec[:, j, 0], tex_id), take(kvec[:, j, 1], tex_id)
-        arg = 2 * math.pi * (ku * uu + kv * v) + take(ph[:, j], tex_id)
+        arg = ku * uu + kv * v + take(ph_cycles[:, j], tex_id)  # cycles
         quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
-        return s + take(amp[:, j], tex_id) * jnp.exp(-2 * math.pi**2 * quad) * fast_cos(arg)
+        return s + take(amp[:, j], tex_id) * jnp.exp(-2 * math.pi**2 * quad) * cos_cycles(arg)
 
     # fully unrolled: with the texture tables indexed by selects the whole sum fuses into one
     # loop over the rays (2x faster than a rolled loop; compile stays under 1 s)
