@@ -201,16 +201,17 @@ def _support(window, n):
 
 
 def _lanczos_taps(m: np.ndarray, s, a: int = LANCZOS_RADIUS):
-    """``lanczos(m - s)`` for static integer taps ``m`` (T,) and shifts ``s`` (..., 1).
+    """``lanczos(m - s)`` (W, T) for static integer taps ``m`` (T,) and shifts ``s`` (W, 1).
 
     By angle addition only four sines/cosines of ``s`` are needed, not two per tap.
     """
     m = np.asarray(m, np.float64)
     sin_ps = jnp.sin(math.pi * s)
     sa, ca = jnp.sin(math.pi * s / a), jnp.cos(math.pi * s / a)
-    sign = jnp.asarray(-((-1.0) ** m), jnp.float32)  # sin(pi (m - s)) = -(-1)^m sin(pi s)
-    smt, cmt = jnp.asarray(np.sin(math.pi * m / a), jnp.float32), jnp.asarray(np.cos(math.pi * m / a), jnp.float32)
-    x = jnp.asarray(m, jnp.float32) - s
+    sign = jnp.asarray(-((-1.0) ** m), jnp.float32)[None, :]  # sin(pi (m - s)) = -(-1)^m sin(pi s)
+    smt = jnp.asarray(np.sin(math.pi * m / a), jnp.float32)[None, :]
+    cmt = jnp.asarray(np.cos(math.pi * m / a), jnp.float32)[None, :]
+    x = jnp.asarray(m, jnp.float32)[None, :] - s
     small = jnp.abs(x) < 1e-3
     xs = jnp.where(small, 1.0, x)
     k = a * (sign * sin_ps) * (smt * ca - cmt * sa) / (math.pi**2 * xs * xs)

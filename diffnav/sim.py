@@ -88,7 +88,7 @@ class Config:
     window_deg: float = 30.0  # width of each lateral field (box windows about +-90 deg)
     iterations: int = 4  # I2A iterations per measurement
     levels: int = 1  # I2A pyramid levels (n_units divisible by 2**(levels-1)); 1: local I2A
-    max_shift: float = 10.0  # ring units: largest image shift per step (rotation + motion) measured
+    max_shift: float = 6.0  # ring units: largest image shift per step beyond the known rotation
     speed_control: bool = False
     frontal_control: bool = False
     frontal_baseline: float = 0.02  # m, virtual peering baseline
