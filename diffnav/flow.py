@@ -280,11 +280,20 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         # layout copies cost more on the CPU)
         ref = sum(k_ref[:, j:j + 1] * row for j, row in enumerate(rows))
         d = sum(k_d[:, j:j + 1] * row for j, row in enumerate(rows))
-        num = jnp.sum(ww * (fw - ref) * d, axis=-1)
-        den = jnp.sum(ww * d * d, axis=-1)
+        num = _sum_unrolled(ww * (fw - ref) * d)
+        den = _sum_unrolled(ww * d * d)
         s = s + 2 * step * safe_div(num, den)
         energy = safe_div(den, mass * (2 * step) ** 2)
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
+
+
+def _sum_unrolled(x):
+    """Sum over the (short, static) last axis as a chain of adds: fuses with its producer,
+    where a reduction of a few tens of elements per robot goes to a slow library call."""
+    out = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        out = out + x[..., i]
+    return out
 
 
 # --------------------------------------------------------------------------- 2-D images
