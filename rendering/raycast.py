@@ -30,7 +30,6 @@ MAX_RANGE = 1000.0  # m: depth reported for rays that hit nothing
 _BIG = 1e7
 _NEAR = 1e-4  # m: hits closer than this are ignored
 _FOOT_MIN_COS = 0.05  # grazing incidence limit of the footprint computation
-_CHAIN_MAX = 0  # up to this many objects of a kind are searched by a running minimum (measured: slower)
 
 
 class Render(NamedTuple):
@@ -288,27 +287,15 @@ def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _
     interval, surface = _PRISMS[kind]
     q, z, caps, tex, mask = _prism_table(scene, kind)
     h = o[2]
-    K = mask.shape[0]
     dx, dy = jnp.broadcast_to(cosp[:, None], tau.shape), jnp.broadcast_to(sinp[:, None], tau.shape)
-    if K <= _CHAIN_MAX:
-        # few prisms: a running minimum over them, all elementwise (one fusion)
-        best = k = None
-        for j in range(K):
-            rin, rout, ok = interval([a[j] for a in q], o[0], o[1], dx, dy)
-            rh, _ = _vertical_hit(rin, rout, ok & mask[j], z[0][j], z[1][j], caps, h, tau)
-            if best is None:
-                best, k = rh, jnp.zeros(tau.shape, jnp.int32)
-            else:
-                closer = rh < best
-                best, k = jnp.where(closer, rh, best), jnp.where(closer, j, k)
-    else:
-        # search: rays (C, R, 1) against prisms (1, 1, K), one fused min-reduction
-        dx3, dy3 = cosp[:, None, None], sinp[:, None, None]
-        q3 = [a[None, None, :] for a in q]
-        rin, rout, ok = interval(q3, o[0], o[1], dx3, dy3)
-        rhit, _ = _vertical_hit(rin, rout, ok & mask[None, None, :], z[0][None, None, :], z[1][None, None, :],
-                                caps, h, tau[:, :, None])
-        k = _argmin_last(rhit)  # (C, R)
+    # search: rays (C, R, 1) against prisms (1, 1, K), one fused min-reduction (a running
+    # minimum over the prisms, elementwise, measured slower even for K = 2)
+    dx3, dy3 = cosp[:, None, None], sinp[:, None, None]
+    q3 = [a[None, None, :] for a in q]
+    rin, rout, ok = interval(q3, o[0], o[1], dx3, dy3)
+    rhit, _ = _vertical_hit(rin, rout, ok & mask[None, None, :], z[0][None, None, :], z[1][None, None, :],
+                            caps, h, tau[:, :, None])
+    k = _argmin_last(rhit)  # (C, R)
     # rebuild the winner's hit per ray
     qk = [take(a, k) for a in q]
     rin, rout, ok = interval(qk, o[0], o[1], dx, dy)
