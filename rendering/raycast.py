@@ -406,8 +406,12 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     Returns intensity, depth (m) and object id, each (C, R).
     """
     cap = scene.capacity
-    phi = heading + grid.azimuth
-    cosp, sinp = jnp.cos(phi), jnp.sin(phi)
+    # ray directions by angle addition: the camera's own azimuths are shared by every robot
+    # of a batch (computed once), only the heading is per robot; XLA's CPU sin and cos are
+    # scalar loops, and fused consumers would recompute them per ray several times
+    ca, sa = jnp.cos(grid.azimuth), jnp.sin(grid.azimuth)
+    ch, sh = jnp.cos(heading), jnp.sin(heading)
+    cosp, sinp = ch * ca - sh * sa, sh * ca + ch * sa
     tau = grid.tan_el
     o = (xy[0], xy[1], height)
     shape = tau.shape
