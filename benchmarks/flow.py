@@ -1,9 +1,10 @@
 """Image-motion accuracy and speed against OpenCV on the same frames, in one run.
 
 Run: ``diffnav bench flow`` (``--json``, ``--quick``). Global 0.7 px shifts (and 2 px on
-rings) of smooth random textures at 250x1 (panoramic ring), 64x48, 320x240 and 640x480:
-end-point error (px) and time per frame of ``diffnav.i2a`` / ``i2a_ring`` (batched over
-64 frames with ``vmap``) and of OpenCV's Farneback, DIS (ultrafast, medium) and pyramidal
+rings) of smooth random periodic textures (moved exactly by an FFT phase shift) at 250x1 (panoramic ring), 64x48, 320x240 and 640x480:
+end-point error (px) and time per frame of ``diffnav.flow.i2a_translation`` (iterated
+I2A with separable Lanczos warps, sums over ~5000 sampled pixels) / ``i2a_ring`` (64
+frames per call) and of OpenCV's Farneback, DIS (ultrafast, medium) and pyramidal
 Lucas-Kanade (200 points), each OpenCV method on one frame pair at a time. Then dense
 flow on rendered frames with varied depth (a peering camera before a field of textured
 cylinders, true flow ``focal * baseline / depth``): ``diffnav.flow_field`` against DIS
@@ -19,13 +20,16 @@ import time
 import numpy as np
 
 
-def _texture(shape, seed):
-    import cv2
-
+def _texture(shape, seed, sigma=2.0):
+    """Periodic smooth random texture (white noise low-passed by a Gaussian of ``sigma`` px
+    in the Fourier domain), so that ``_shift`` moves it exactly, with no seam at the border."""
     rng = np.random.default_rng(seed)
-    big = rng.random((shape[0] + 64, shape[1] + 64)).astype(np.float32)
-    img = cv2.GaussianBlur(big, (0, 0), 2.0)[32:-32, 32:-32]
-    return (img - img.min()) / (img.max() - img.min())
+    H, W = shape
+    ky = np.fft.fftfreq(H)[:, None]
+    kx = np.fft.fftfreq(W)[None, :]
+    g = np.exp(-2 * (np.pi * sigma) ** 2 * (kx**2 + ky**2))
+    img = np.real(np.fft.ifft2(np.fft.fft2(rng.random((H, W))) * g))
+    return ((img - img.min()) / (img.max() - img.min())).astype(np.float32)
 
 
 def _shift(img, dx, dy=0.0):
@@ -106,7 +110,12 @@ def run(quick: bool = False) -> dict:
             else:
                 f1 = [_shift(f, true_dx) for f in frames0]
                 a0, a1 = jnp.asarray(np.stack(frames0)), jnp.asarray(np.stack(f1))
-                fn = jax.jit(jax.vmap(lambda a, b: dn.i2a(a, b, iterations=2).value))
+                # global translation: i2a_translation on a grid of about 5000 sampled pixels,
+                # frames processed a few at a time (each frame's passes then stay in cache)
+                stride = max(1, round(math.sqrt(H * W / 4800)))
+                bs = max(2, 2**18 // (H * W))
+                one = lambda ab, st=stride: dn.flow.i2a_translation(ab[0], ab[1], iterations=2, stride=st).value  # noqa: E731
+                fn = jax.jit(lambda a, b, one=one, bs=bs: jax.lax.map(one, (a, b), batch_size=bs))
                 est = np.asarray(fn(a0, a1))
                 err = float(np.mean(np.hypot(est[:, 0] - true_dx, est[:, 1])))
                 dt = _time(lambda: fn(a0, a1).block_until_ready()) / B
@@ -114,6 +123,8 @@ def run(quick: bool = False) -> dict:
                 cv1 = [(f * 255).astype(np.uint8) for f in f1]
                 true = (true_dx, 0.0)
             row = dict(size=f"{W}x{H}", shift=true_dx, diffnav=dict(epe=err, s_per_frame=dt))
+            if H > 1:
+                row["diffnav"]["stride"] = stride
             for name, m in methods.items():
                 try:
                     errs = [_global_error(name, m(cv0[i], cv1[i]), true) for i in range(4)]

@@ -467,6 +467,104 @@ def _resize_window(window, lvl):
     return window
 
 
+def _interp_axis(img, taps, k, axis, start, count, stride):
+    """``out[j] = sum_m k[m] img[start + stride * j - taps[m]]`` along ``axis`` (static slices)."""
+    out = None
+    for j, m in enumerate(taps):
+        lo = start - int(m)
+        sl = jax.lax.slice_in_dim(img, lo, lo + stride * (count - 1) + 1, stride, axis=axis)
+        term = k[j] * sl
+        out = term if out is None else out + term
+    return out
+
+
+def i2a_translation(f0, f, *, window=None, iterations: int = 2, max_shift: float = 2.0,
+                    radius: int = LANCZOS_RADIUS, stride: int = 1) -> Estimate:
+    """Global translation (tx, ty) between 2-D images ``f0`` and ``f`` (H, W) by iterated I2A.
+
+    The first iteration is plain I2A with a reference step of 1 px (the references are
+    ``f0`` shifted by whole pixels: no interpolation). Each further iteration warps ``f0``
+    by the estimate with a separable Lanczos filter (``radius`` taps each side) of static
+    slices, no per-pixel gathers and no bilinear bias, and solves for the remainder with
+    the references' limit for a vanishing step (the warped image's exact derivatives):
+    Gauss-Newton, so two iterations reach ~1e-3 px on smooth textures.
+
+    The sums run over every ``stride``-th pixel in each direction (static; 1: all), which
+    divides the cost by about ``stride**2`` for the same model. Translations may reach
+    ``max_shift`` px (static); pixels within ``ceil(max_shift) + radius + 1`` of the border
+    carry no weight. ``window``: optional (H, W) weights. Returns ``(tx, ty)`` in pixels
+    (the pattern moved right / down) and the texture energy (0 for a textureless view,
+    where the estimate is a finite 0, also in gradients).
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    iterations = check_positive_int("iterations", iterations)
+    check_positive("max_shift", max_shift)
+    radius = check_positive_int("radius", radius)
+    stride = check_positive_int("stride", stride)
+    H, W = f0.shape
+    M = int(math.ceil(max_shift)) + radius
+    if min(H, W) <= 2 * M + 4:
+        raise ValueError(f"images of shape {(H, W)} are too small for max_shift={max_shift} and radius={radius} "
+                         f"(need more than {2 * M + 4} px each way)")
+    # sample grid: x = M + 1 + stride * j < W - M - 1 (likewise y)
+    x0 = y0 = M + 1
+    nx, ny = (W - 2 * M - 3) // stride + 1, (H - 2 * M - 3) // stride + 1
+
+    def grid(img, dy=0, dx=0):
+        return jax.lax.slice(img, (y0 + dy, x0 + dx), (y0 + dy + stride * (ny - 1) + 1, x0 + dx + stride * (nx - 1) + 1),
+                             (stride, stride))
+
+    if window is not None:
+        window = jnp.asarray(window, jnp.float32)
+        if window.shape != (H, W):
+            raise ValueError(f"window must have the image's shape {(H, W)}, got {window.shape}")
+        wc = grid(window)
+    else:
+        wc = None
+    taps = np.arange(-M, M + 1)
+    fc = grid(f)
+    p = jnp.zeros(2, jnp.float32)
+    energy = jnp.zeros((), jnp.float32)
+    for it in range(iterations):
+        if it == 0:  # p = 0: plain I2A, the references are f0 shifted by one pixel
+            r = grid(f0)
+            dx = grid(f0, 0, -1) - grid(f0, 0, 1)  # W(p + e_x) - W(p - e_x)
+            dy = grid(f0, -1, 0) - grid(f0, 1, 0)
+        else:
+            # refinement about p: the warped reference and its exact derivatives (the limit
+            # of I2A's reference differences for a vanishing step, scaled to a 1 px step:
+            # d = 2 dW/dp), by separable Lanczos filters and their derivatives
+            pc = jnp.clip(p, -max_shift, max_shift)
+            def kfun(q):  # Lanczos weights normalised to unit sum (no DC gain error)
+                k = _lanczos_taps(taps, q.reshape(1, 1), radius)[0]
+                return k / jnp.sum(k)
+
+            kx, dkx = jax.jvp(kfun, (pc[0],), (jnp.ones(()),))
+            ky, dky = jax.jvp(kfun, (pc[1],), (jnp.ones(()),))
+            # vertical pass first: it reads only the sampled rows' neighbourhoods, whole rows
+            # at a time (contiguous); the horizontal pass then runs on ny rows only
+            cols = f0[:, x0 - M:x0 + stride * (nx - 1) + M + 1]  # the columns the taps reach
+            gy = _interp_axis(cols, taps, ky, 0, y0, ny, stride)
+            gdy = _interp_axis(cols, taps, dky, 0, y0, ny, stride)
+            r = _interp_axis(gy, taps, kx, 1, M, nx, stride)
+            dx = 2 * _interp_axis(gy, taps, dkx, 1, M, nx, stride)
+            dy = 2 * _interp_axis(gdy, taps, kx, 1, M, nx, stride)
+        e = fc - r
+        dxw, dyw = (dx, dy) if wc is None else (wc * dx, wc * dy)
+        S = jnp.sum(jnp.stack([dxw * dx, dxw * dy, dyw * dy, dxw * e, dyw * e]), axis=(-2, -1))
+        a11, a12, a22 = S[0], S[1], S[2]
+        b1, b2 = 2 * S[3], 2 * S[4]
+        lam = 1e-6 * (a11 + a22) / 2 + 1e-20  # ridge, as ridge_solve
+        a11, a22 = a11 + lam, a22 + lam
+        det = a11 * a22 - a12 * a12
+        p = p + jnp.stack([safe_div(a22 * b1 - a12 * b2, det), safe_div(a11 * b2 - a12 * b1, det)])
+        mass = jnp.sum(wc) if wc is not None else float(nx * ny)
+        energy = safe_div((a11 + a22 - 2 * lam) / 2, mass)
+    return Estimate(p, energy)
+
+
 def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
                steps=None, iterations: int = 2, levels: int = 1) -> Estimate:
     """Local motion in square patches of a 2-D image by I2A.

@@ -136,6 +136,48 @@ def test_i2a_translation_2d(motion):
     np.testing.assert_allclose(est.value, motion, atol=0.02)
 
 
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), tx=st.floats(-1.8, 1.8), ty=st.floats(-1.8, 1.8), stride=st.sampled_from([1, 2, 3]))
+def test_i2a_translation_is_accurate_to_a_hundredth_of_a_pixel(seed, tx, ty, stride):
+    """Separable-Lanczos Gauss-Newton refinement: exact periodic motions of smooth textures."""
+    f0 = periodic_image(seed, shape=(64, 80))
+    f = periodic_image(seed, shape=(64, 80), shift=(tx, ty))
+    est = dn.i2a_translation(f0, f, iterations=3, stride=stride)
+    np.testing.assert_allclose(np.asarray(est.value), [tx, ty], atol=0.01)
+    assert float(est.confidence) > 0
+
+
+def test_i2a_translation_refinement_removes_plain_i2a_bias_and_handles_hard_input():
+    f0 = periodic_image(5, shape=(64, 80))
+    f = periodic_image(5, shape=(64, 80), shift=(0.5, -0.3))
+    e1 = np.abs(np.asarray(dn.i2a_translation(f0, f, iterations=1).value) - [0.5, -0.3]).max()
+    e2 = np.abs(np.asarray(dn.i2a_translation(f0, f, iterations=2).value) - [0.5, -0.3]).max()
+    assert e1 > 0.005 and e2 < e1 / 5
+    flat = jnp.full((40, 40), 0.3)
+    est = dn.i2a_translation(flat, flat)
+    assert np.all(np.asarray(est.value) == 0) and float(est.confidence) < 1e-12  # round-off of the interpolation
+    g = jax.grad(lambda c: jnp.sum(dn.i2a_translation(flat, flat + c).value))(0.0)
+    assert np.isfinite(float(g))
+    for kw, match in ((dict(max_shift=0.0), "max_shift"), (dict(stride=0), "stride"), (dict(radius=0), "radius"),
+                      (dict(window=jnp.ones((3, 3))), "window must have")):
+        with pytest.raises(ValueError, match=match):
+            dn.i2a_translation(f0, f, **kw)
+    with pytest.raises(ValueError, match="too small"):
+        dn.i2a_translation(jnp.zeros((12, 12)), jnp.zeros((12, 12)))
+
+
+def test_i2a_translation_gradient_and_batching():
+    f0 = periodic_image(6, shape=(48, 64))
+    f1 = periodic_image(6, shape=(48, 64), shift=(0.6, 0.2))
+    g, fd = _rel_fd(lambda m: dn.i2a_translation(f0, f0 + m * (f1 - f0)).value[0], 0.5, 1e-2)
+    assert abs(g - fd) < 0.03 * abs(fd)
+    a = jnp.stack([periodic_image(s, shape=(48, 64)) for s in range(3)])
+    b = jnp.stack([periodic_image(s, shape=(48, 64), shift=(0.3 * s, -0.2)) for s in range(3)])
+    batched = jax.jit(jax.vmap(lambda x, y: dn.i2a_translation(x, y, stride=2).value))(a, b)
+    looped = np.stack([np.asarray(dn.i2a_translation(a[i], b[i], stride=2).value) for i in range(3)])
+    np.testing.assert_allclose(batched, looped, atol=1e-5)
+
+
 def test_i2a_three_parameter_deformation():
     A = np.array([[0.03, -0.02], [0.0, 0.0]])  # du/dx = 0.03, du/dy = -0.02
     t = np.array([1.2, 0.0])
