@@ -49,6 +49,16 @@ def _time(fn, min_time=0.2):
     return (time.perf_counter() - t0) / max(n, 1)
 
 
+def _time_interleaved(fns: dict, rounds: int = 3, min_time: float = 0.1) -> dict:
+    """Best time of each function over ``rounds`` interleaved windows (this machine's speed
+    drifts by 2x over seconds: interleaving keeps the ratios between methods honest)."""
+    best = {k: float("inf") for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            best[k] = min(best[k], _time(fn, min_time))
+    return best
+
+
 def _opencv_methods():
     import cv2
 
@@ -91,7 +101,6 @@ def run(quick: bool = False) -> dict:
 
     B = 64
     rows = []
-    methods = _opencv_methods()
     sizes = [(1, 250), (48, 64), (240, 320)] + ([] if quick else [(480, 640)])
     for H, W in sizes:
         for true_dx in ((0.7, 2.0) if H == 1 else (0.7,)):
@@ -103,7 +112,6 @@ def run(quick: bool = False) -> dict:
                 fn = jax.jit(jax.vmap(lambda a, b: dn.i2a_ring(a, b, iterations=3, levels=2).value))
                 est = np.asarray(fn(a0, a1))
                 err = float(np.mean(np.abs(est - true_dx)))
-                dt = _time(lambda: fn(a0, a1).block_until_ready()) / B
                 cv0 = [(r[None, :] * 255).astype(np.uint8) for r in rings0]
                 cv1 = [(r[None, :] * 255).astype(np.uint8) for r in rings1]
                 true = (true_dx, 0.0)
@@ -113,25 +121,32 @@ def run(quick: bool = False) -> dict:
                 # global translation: i2a_translation on a grid of about 5000 sampled pixels,
                 # frames processed a few at a time (each frame's passes then stay in cache)
                 stride = max(1, round(math.sqrt(H * W / 4800)))
-                bs = max(2, 2**18 // (H * W))
+                bs = B if H * W < 10_000 else 4  # (a batch size dividing B: a remainder costs a second body)
                 one = lambda ab, st=stride: dn.flow.i2a_translation(ab[0], ab[1], iterations=2, stride=st).value  # noqa: E731
                 fn = jax.jit(lambda a, b, one=one, bs=bs: jax.lax.map(one, (a, b), batch_size=bs))
                 est = np.asarray(fn(a0, a1))
                 err = float(np.mean(np.hypot(est[:, 0] - true_dx, est[:, 1])))
-                dt = _time(lambda: fn(a0, a1).block_until_ready()) / B
                 cv0 = [(f * 255).astype(np.uint8) for f in frames0]
                 cv1 = [(f * 255).astype(np.uint8) for f in f1]
                 true = (true_dx, 0.0)
-            row = dict(size=f"{W}x{H}", shift=true_dx, diffnav=dict(epe=err, s_per_frame=dt))
+            # fresh OpenCV objects per size: DIS keeps state from the sizes it saw before
+            # (after 64x48 frames it ran 20x slower, and more accurately, on 320x240)
+            methods = _opencv_methods()
+            timers = {"diffnav": lambda fn=fn, a0=a0, a1=a1: fn(a0, a1).block_until_ready()}
+            row = dict(size=f"{W}x{H}", shift=true_dx, diffnav=dict(epe=err))
             if H > 1:
                 row["diffnav"]["stride"] = stride
             for name, m in methods.items():
                 try:
                     errs = [_global_error(name, m(cv0[i], cv1[i]), true) for i in range(4)]
-                    t = _time(lambda: m(cv0[0], cv1[0]))
-                    row[name] = dict(epe=float(np.mean(errs)), s_per_frame=t)
+                    row[name] = dict(epe=float(np.mean(errs)))
+                    timers[name] = lambda m=m: m(cv0[0], cv1[0])
                 except Exception as exc:  # OpenCV's dense methods fail on thin images
                     row[name] = dict(error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:80]}")
+            times = _time_interleaved(timers, rounds=1 if quick else 3)
+            for name, t in times.items():
+                row[name]["s_per_frame"] = t / (B if name == "diffnav" else 1)
+            dt = row["diffnav"]["s_per_frame"]
             ok = [v for k, v in row.items() if isinstance(v, dict) and "epe" in v and k != "diffnav"]
             row["best_opencv_epe"] = min((v["epe"] for v in ok), default=None)
             du = row.get("dis_ultrafast", {})
