@@ -168,22 +168,29 @@ def _dense(quick):
 
     W, H = (160, 120) if quick else (320, 240)
     cam = R.Pinhole(width=W, height=H, fov=math.radians(70))
-    scene = R.worlds.obstacle_field(12, seed=4, extent=(0.4, 3.0, -1.2, 1.2), clear=((0.0, 0.0, 0.35),))
+    # a textured floor: with the default plain floor three quarters of the evaluated points
+    # see no texture at all, where no method can measure motion
+    scene = R.worlds.obstacle_field(12, seed=4, extent=(0.4, 3.0, -1.2, 1.2), clear=((0.0, 0.0, 0.35),),
+                                    floor=R.textures.noise(0.03, seed=99))
     b = 0.004
     r0 = R.render(scene, cam, jnp.array([0.0, 0.0, 0.0]))
     r1 = R.render(scene, cam, jnp.array([0.0, b, 0.0]))
     f0, f1 = np.asarray(r0.intensity), np.asarray(r1.intensity)
     true_u = float(cam.focal) * b / np.asarray(r0.depth)
     patch, stride = 8, 8
-    fn = jax.jit(lambda a, c: dn.flow_field(a, c, patch=patch, stride=stride, iterations=3, levels=2).value)
-    est = np.asarray(fn(jnp.asarray(f0), jnp.asarray(f1)))
     cx, cy = dn.flow.patch_centers(H, W, patch, stride)
     xi, yi = np.round(cx).astype(int), np.round(cy).astype(int)
     tu = true_u[np.ix_(yi, xi)]
     mask = np.isfinite(tu) & (np.asarray(r0.depth)[np.ix_(yi, xi)] < 50)
-    ours = float(np.mean(np.hypot(est[..., 0] - tu, est[..., 1])[mask]))
-    t_ours = _time(lambda: fn(jnp.asarray(f0), jnp.asarray(f1)).block_until_ready())
-    out = dict(size=f"{W}x{H}", diffnav=dict(epe=ours, s_per_frame=t_ours))
+    out = dict(size=f"{W}x{H}", points=int(mask.sum()))
+    ours = {"diffnav": lambda a, c: dn.flow_translation(a, c, patch=patch, stride=stride, levels=1, iterations=2).value,
+            "diffnav_flow_field": lambda a, c: dn.flow_field(a, c, patch=patch, stride=stride, iterations=3, levels=2).value}
+    for name, f in ours.items():
+        fn = jax.jit(f)
+        est = np.asarray(fn(jnp.asarray(f0), jnp.asarray(f1)))
+        epe = float(np.mean(np.hypot(est[..., 0] - tu, est[..., 1])[mask]))
+        t = _time(lambda fn=fn: fn(jnp.asarray(f0), jnp.asarray(f1)).block_until_ready())
+        out[name] = dict(epe=epe, s_per_frame=t)
     a, c = (f0 * 255).astype(np.uint8), (f1 * 255).astype(np.uint8)
     for name, preset in (("dis_medium", cv2.DISOPTICAL_FLOW_PRESET_MEDIUM), ("dis_ultrafast", cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)):
         d = cv2.DISOpticalFlow_create(preset)
@@ -205,7 +212,8 @@ def _fmt(row):
 
 
 def _fmt_dense(d):
-    return (f"dense {d['size']}: diffnav epe {d['diffnav']['epe']:.3f} px {d['diffnav']['s_per_frame'] * 1e3:.1f} ms | "
+    return (f"dense {d['size']}: diffnav flow_translation epe {d['diffnav']['epe']:.3f} px {d['diffnav']['s_per_frame'] * 1e3:.1f} ms | "
+            f"flow_field {d['diffnav_flow_field']['epe']:.3f} px {d['diffnav_flow_field']['s_per_frame'] * 1e3:.1f} ms | "
             f"DIS medium {d['dis_medium']['epe']:.3f} px {d['dis_medium']['s_per_frame'] * 1e3:.1f} ms | "
             f"DIS ultrafast {d['dis_ultrafast']['epe']:.3f} px {d['dis_ultrafast']['s_per_frame'] * 1e3:.1f} ms")
 

@@ -614,6 +614,78 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     return Estimate(p.reshape(len(oy), len(ox), k), energy.reshape(len(oy), len(ox)))
 
 
+def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels: int = 2,
+                     iterations: int = 2) -> Estimate:
+    """Local translation in square patches of a 2-D image by integer-reference I2A.
+
+    A fast alternative to ``flow_field`` for translation fields: on each pyramid level
+    (coarsest first) and iteration, each patch's reference is ``f0`` moved by the current
+    estimate rounded to whole pixels, and plain I2A with a 1 px reference step (references
+    one more pixel either way) solves for the remainder, which is then under a pixel, where
+    plain I2A is accurate. No interpolation: one gather of each patch's neighbourhood per
+    iteration, and sums over the patch. Patches and centres are those of ``flow_field``
+    (``patch_centers``); ``patch`` and ``stride`` must be divisible by ``2**(levels-1)``.
+    Returns values (Py, Px, 2) = (u, v) in pixels (the pattern moved right / down) and the
+    texture energy (Py, Px); a textureless patch gives a finite 0 with zero confidence.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    patch = check_positive_int("patch", patch, minimum=2)
+    stride = patch if stride is None else check_positive_int("stride", stride)
+    levels = check_positive_int("levels", levels)
+    iterations = check_positive_int("iterations", iterations)
+    H, W = f0.shape
+    if patch > min(H, W):
+        raise ValueError(f"patch ({patch}) must not exceed the image size {(H, W)}")
+    q = 2 ** (levels - 1)
+    if patch % q or stride % q or patch // q < 2:
+        raise ValueError(f"patch ({patch}) and stride ({stride}) must be divisible by 2**(levels-1) = {q}, "
+                         f"with patches of at least 2 px on the coarsest level")
+    oy, ox = patch_origins(H, W, patch, stride)
+    pyr = [(f0, f)]
+    for _ in range(levels - 1):
+        a, b = pyr[-1]
+        h2, w2 = a.shape[0] // 2 * 2, a.shape[1] // 2 * 2  # 2x2 block means
+        pyr.append(tuple(x[:h2, :w2].reshape(h2 // 2, 2, w2 // 2, 2).mean(axis=(1, 3)) for x in (a, b)))
+    p = jnp.zeros((len(oy), len(ox), 2), jnp.float32)  # (u, v) at the current level
+    energy = jnp.zeros((len(oy), len(ox)), jnp.float32)
+    for lvl in range(levels - 1, -1, -1):
+        a, b = pyr[lvl]
+        h, w = a.shape
+        sz = patch >> lvl
+        gy = (oy >> lvl)[:, None] + np.arange(sz)[None, :]  # (Py, sz) static rows of each patch
+        gx = (ox >> lvl)[:, None] + np.arange(sz)[None, :]
+        fb = b.reshape(-1)[jnp.asarray(gy[:, None, :, None] * w + gx[None, :, None, :])]  # (Py, Px, sz, sz)
+        ext = np.arange(-1, sz + 1)
+        for _ in range(iterations):
+            k = jnp.round(jax.lax.stop_gradient(p)).astype(jnp.int32)
+            ry = (oy >> lvl)[:, None, None] + ext[None, None, :] - k[..., 1:2]  # (Py, Px, sz+2) rows of f0
+            rx = (ox >> lvl)[None, :, None] + ext[None, None, :] - k[..., 0:1]
+            oky, okx = (ry >= 0) & (ry < h), (rx >= 0) & (rx < w)
+            # one flat gather (index arithmetic fuses; 2-D index gathers are several times slower)
+            flat = jnp.clip(ry, 0, h - 1)[..., :, None] * w + jnp.clip(rx, 0, w - 1)[..., None, :]
+            N = a.reshape(-1)[flat]  # (Py, Px, sz+2, sz+2)
+            valid = (oky[..., :, None] & okx[..., None, :]).astype(jnp.float32)
+            wgt = valid[..., :-2, 1:-1] * valid[..., 2:, 1:-1] * valid[..., 1:-1, :-2] * valid[..., 1:-1, 2:]
+            r = N[..., 1:-1, 1:-1]
+            dx = N[..., 1:-1, :-2] - N[..., 1:-1, 2:]  # W(k + e_x) f0 - W(k - e_x) f0
+            dy = N[..., :-2, 1:-1] - N[..., 2:, 1:-1]
+            e = fb - r
+            dxw, dyw = wgt * dx, wgt * dy
+            a11, a12, a22 = (jnp.sum(x, axis=(-2, -1)) for x in (dxw * dx, dxw * dy, dyw * dy))
+            b1, b2 = (2 * jnp.sum(x, axis=(-2, -1)) for x in (dxw * e, dyw * e))
+            lam = 1e-6 * (a11 + a22) / 2 + 1e-20
+            a11, a22 = a11 + lam, a22 + lam
+            det = a11 * a22 - a12 * a12
+            delta = jnp.stack([safe_div(a22 * b1 - a12 * b2, det), safe_div(a11 * b2 - a12 * b1, det)], -1)
+            p = k.astype(jnp.float32) + jnp.clip(delta, -1.5, 1.5)
+            energy = safe_div((a11 + a22 - 2 * lam) / 2, jnp.sum(wgt, axis=(-2, -1)))
+        if lvl:
+            p = 2 * p
+    return Estimate(p, energy)
+
+
 def patch_origins(H: int, W: int, patch: int, stride: int):
     """Top-left (row, column) of each patch of ``flow_field``: two int arrays."""
     return np.arange(0, H - patch + 1, stride), np.arange(0, W - patch + 1, stride)

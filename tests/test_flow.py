@@ -196,6 +196,40 @@ def test_flow_field_follows_an_affine_field():
     np.testing.assert_allclose(est.value[..., 0], np.broadcast_to(want, est.value.shape[:2]), atol=0.05)
 
 
+@pytest.mark.parametrize("levels", [1, 2])
+def test_flow_translation_follows_a_smooth_field(levels):
+    """Per-patch translations of an expansion field (0 at the centre, ~1.6 px at the edges)."""
+    A = ((0.05, 0.0), (0.0, 0.05))
+    f0 = periodic_image(3, shape=(64, 64), kmax=0.1)
+    f = periodic_image(3, shape=(64, 64), kmax=0.1, field=(np.array(A), np.zeros(2)))
+    est = dn.flow_translation(f0, f, patch=8, levels=levels, iterations=2)
+    cx, cy = dn.flow.patch_centers(64, 64, 8)
+    tu = (cx[None, :] - 31.5) * 0.05 + 0 * cy[:, None]
+    tv = (cy[:, None] - 31.5) * 0.05 + 0 * cx[None, :]
+    v = np.asarray(est.value)
+    inner = (slice(1, -1), slice(1, -1))  # border patches lose their outer references
+    assert np.median(np.abs(v[..., 0] - tu)[inner]) < 0.1 and np.median(np.abs(v[..., 1] - tv)[inner]) < 0.1
+    assert np.all(np.isfinite(v))
+
+
+def test_flow_translation_hard_input_gradient_and_batching():
+    flat = jnp.full((32, 32), 0.4)
+    est = dn.flow_translation(flat, flat)
+    assert np.all(np.asarray(est.value) == 0) and np.all(np.asarray(est.confidence) == 0)
+    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.flow_translation(flat, flat + c).value))(0.0)))
+    with pytest.raises(ValueError, match="divisible"):
+        dn.flow_translation(flat, flat, patch=6, levels=3)
+    with pytest.raises(ValueError, match="patch"):
+        dn.flow_translation(flat, flat, patch=64)
+    a = jnp.stack([periodic_image(s, shape=(32, 32)) for s in range(2)])
+    b = jnp.stack([periodic_image(s, shape=(32, 32), shift=(0.4, -0.3)) for s in range(2)])
+    batched = jax.jit(jax.vmap(lambda x, y: dn.flow_translation(x, y).value))(a, b)
+    for i in range(2):
+        np.testing.assert_allclose(batched[i], dn.flow_translation(a[i], b[i]).value, atol=1e-5)
+    g, fd = _rel_fd(lambda m: dn.flow_translation(a[0], a[0] + m * (b[0] - a[0])).value[1, 1, 0], 0.5, 0.05)
+    assert abs(g - fd) < 0.05 * abs(fd) + 1e-3
+
+
 def test_gradient_flow_global_and_local():
     f0, f = periodic_image(4, kmax=0.08), periodic_image(4, kmax=0.08, shift=(0.3, -0.2))
     np.testing.assert_allclose(dn.gradient_flow(f0, f).value, (0.3, -0.2), atol=0.02)
