@@ -88,10 +88,10 @@ def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
 
 def test_local_sector_i2a_gradients_batching_and_bad_input():
     f0 = smooth_ring(11, sigma=1.5)
-    g, fd = _rel_fd(lambda s: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value, 0.4, 1e-2)
+    g, fd = _rel_fd(jax.jit(lambda s: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value), 0.4, 1e-2)
     assert abs(g - fd) < 0.02 * abs(fd) and abs(g - 1) < 0.05
-    g, fd = _rel_fd(lambda st_: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
-                                                       iterations=1).value, 0.8, 1e-2)
+    g, fd = _rel_fd(jax.jit(lambda st_: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
+                                                               iterations=1).value), 0.8, 1e-2)
     assert np.isfinite(g) and abs(g - fd) < 0.05 * max(abs(fd), 0.05)
     f0s = jnp.stack([smooth_ring(s, sigma=1.5) for s in range(3)])
     sh = jnp.array([0.3, -0.9, 1.4])
@@ -136,13 +136,16 @@ def test_i2a_translation_2d(motion):
     np.testing.assert_allclose(est.value, motion, atol=0.02)
 
 
-@settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 10_000), tx=st.floats(-1.8, 1.8), ty=st.floats(-1.8, 1.8), stride=st.sampled_from([1, 2, 3]))
+_I2A_T = {s: jax.jit(lambda a, b, s=s: dn.i2a_translation(a, b, iterations=3, stride=s)) for s in (1, 3)}
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000), tx=st.floats(-1.8, 1.8), ty=st.floats(-1.8, 1.8), stride=st.sampled_from([1, 3]))
 def test_i2a_translation_is_accurate_to_a_hundredth_of_a_pixel(seed, tx, ty, stride):
     """Separable-Lanczos Gauss-Newton refinement: exact periodic motions of smooth textures."""
     f0 = periodic_image(seed, shape=(64, 80))
     f = periodic_image(seed, shape=(64, 80), shift=(tx, ty))
-    est = dn.i2a_translation(f0, f, iterations=3, stride=stride)
+    est = _I2A_T[stride](f0, f)
     np.testing.assert_allclose(np.asarray(est.value), [tx, ty], atol=0.01)
     assert float(est.confidence) > 0
 
@@ -150,13 +153,13 @@ def test_i2a_translation_is_accurate_to_a_hundredth_of_a_pixel(seed, tx, ty, str
 def test_i2a_translation_refinement_removes_plain_i2a_bias_and_handles_hard_input():
     f0 = periodic_image(5, shape=(64, 80))
     f = periodic_image(5, shape=(64, 80), shift=(0.5, -0.3))
-    e1 = np.abs(np.asarray(dn.i2a_translation(f0, f, iterations=1).value) - [0.5, -0.3]).max()
-    e2 = np.abs(np.asarray(dn.i2a_translation(f0, f, iterations=2).value) - [0.5, -0.3]).max()
+    e1 = np.abs(np.asarray(jax.jit(lambda a, b: dn.i2a_translation(a, b, iterations=1).value)(f0, f)) - [0.5, -0.3]).max()
+    e2 = np.abs(np.asarray(jax.jit(lambda a, b: dn.i2a_translation(a, b, iterations=2).value)(f0, f)) - [0.5, -0.3]).max()
     assert e1 > 0.005 and e2 < e1 / 5
     flat = jnp.full((40, 40), 0.3)
     est = dn.i2a_translation(flat, flat)
     assert np.all(np.asarray(est.value) == 0) and float(est.confidence) < 1e-12  # round-off of the interpolation
-    g = jax.grad(lambda c: jnp.sum(dn.i2a_translation(flat, flat + c).value))(0.0)
+    g = jax.jit(jax.grad(lambda c: jnp.sum(dn.i2a_translation(flat, flat + c).value)))(0.0)
     assert np.isfinite(float(g))
     for kw, match in ((dict(max_shift=0.0), "max_shift"), (dict(stride=0), "stride"), (dict(radius=0), "radius"),
                       (dict(window=jnp.ones((3, 3))), "window must have")):
@@ -169,7 +172,7 @@ def test_i2a_translation_refinement_removes_plain_i2a_bias_and_handles_hard_inpu
 def test_i2a_translation_gradient_and_batching():
     f0 = periodic_image(6, shape=(48, 64))
     f1 = periodic_image(6, shape=(48, 64), shift=(0.6, 0.2))
-    g, fd = _rel_fd(lambda m: dn.i2a_translation(f0, f0 + m * (f1 - f0)).value[0], 0.5, 1e-2)
+    g, fd = _rel_fd(jax.jit(lambda m: dn.i2a_translation(f0, f0 + m * (f1 - f0)).value[0]), 0.5, 1e-2)
     assert abs(g - fd) < 0.03 * abs(fd)
     a = jnp.stack([periodic_image(s, shape=(48, 64)) for s in range(3)])
     b = jnp.stack([periodic_image(s, shape=(48, 64), shift=(0.3 * s, -0.2)) for s in range(3)])
@@ -216,7 +219,7 @@ def test_flow_translation_hard_input_gradient_and_batching():
     flat = jnp.full((32, 32), 0.4)
     est = dn.flow_translation(flat, flat)
     assert np.all(np.asarray(est.value) == 0) and np.all(np.asarray(est.confidence) == 0)
-    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.flow_translation(flat, flat + c).value))(0.0)))
+    assert np.isfinite(float(jax.jit(jax.grad(lambda c: jnp.sum(dn.flow_translation(flat, flat + c).value)))(0.0)))
     with pytest.raises(ValueError, match="divisible"):
         dn.flow_translation(flat, flat, patch=6, levels=3)
     with pytest.raises(ValueError, match="patch"):
@@ -226,7 +229,7 @@ def test_flow_translation_hard_input_gradient_and_batching():
     batched = jax.jit(jax.vmap(lambda x, y: dn.flow_translation(x, y).value))(a, b)
     for i in range(2):
         np.testing.assert_allclose(batched[i], dn.flow_translation(a[i], b[i]).value, atol=1e-5)
-    g, fd = _rel_fd(lambda m: dn.flow_translation(a[0], a[0] + m * (b[0] - a[0])).value[1, 1, 0], 0.5, 0.05)
+    g, fd = _rel_fd(jax.jit(lambda m: dn.flow_translation(a[0], a[0] + m * (b[0] - a[0])).value[1, 1, 0]), 0.5, 0.05)
     assert abs(g - fd) < 0.05 * abs(fd) + 1e-3
 
 

@@ -116,14 +116,16 @@ def test_texture_and_camera_gradients(small_ring):
 
 
 def test_no_nan_gradients_on_hard_views():
-    sc = R.worlds.obstacle_field(8, seed=1)
+    sc = R.worlds.obstacle_field(8, seed=1, capacity=R.Capacity(walls=0, boxes=0, cylinders=8, planes=1, spheres=0,
+                                                                quads=0, textures=9))
     for cam in (R.Ring(n_units=60), R.Pinhole(width=16, height=12)):
-        grad = jax.jit(jax.grad(lambda p: R.render(sc, cam, p).intensity.sum()))
+        # the scene is an argument: captured as a constant it compiles several times slower
+        grad = jax.jit(jax.grad(lambda p, s: R.render(s, cam, p).intensity.sum()))
         for pose in (jnp.array([0.0, 0.0, 0.0]), jnp.array([0.0, 0.0, math.pi])):
-            g = grad(pose)
+            g = grad(pose, sc)
             assert np.all(np.isfinite(np.asarray(g)))
     flat = R.worlds.corridor(left=tx.constant(0.5), right=tx.constant(0.5), floor=None)
-    g = jax.jit(jax.grad(lambda p: R.render(flat, R.Ring(n_units=30), p).intensity.sum()))(jnp.array([1.0, 0.0, 0.0]))
+    g = jax.jit(jax.grad(lambda p, s: R.render(s, R.Ring(n_units=30), p).intensity.sum()))(jnp.array([1.0, 0.0, 0.0]), flat)
     np.testing.assert_allclose(np.asarray(g), 0.0, atol=1e-6)
 
 
