@@ -175,17 +175,6 @@ def gradient_ring(f0, f, *, window=None) -> Estimate:
 LANCZOS_RADIUS = 6
 
 
-def lanczos(x, a: int = LANCZOS_RADIUS) -> jax.Array:
-    """The Lanczos kernel ``sinc(x) sinc(x / a)`` for ``|x| < a`` (0 outside); C1, finite gradients."""
-    x = jnp.asarray(x, jnp.float32)
-    small = jnp.abs(x) < 1e-3
-    xs = jnp.where(small, 1.0, x)
-    px = math.pi * xs
-    k = a * jnp.sin(px) * jnp.sin(px / a) / (px * px)
-    k = jnp.where(small, 1.0 - (math.pi * x) ** 2 * (1.0 + 1.0 / a**2) / 6.0, k)
-    return jnp.where(jnp.abs(x) < a, k, 0.0)
-
-
 def _support(window, n):
     """Static (start, length) of the circularly contiguous support of a concrete window."""
     w = np.asarray(window) != 0
@@ -201,7 +190,8 @@ def _support(window, n):
 
 
 def _lanczos_taps(m: np.ndarray, s, a: int = LANCZOS_RADIUS):
-    """``lanczos(m - s)`` (W, T) for static integer taps ``m`` (T,) and shifts ``s`` (W, 1).
+    """The Lanczos kernel ``L(x) = sinc(x) sinc(x / a)`` (0 for ``|x| >= a``) at ``x = m - s``: (W, T)
+    for static integer taps ``m`` (T,) and shifts ``s`` (W, 1); C1, with finite gradients.
 
     By angle addition only four sines/cosines of ``s`` are needed, not two per tap.
     """

@@ -112,6 +112,17 @@ def test_local_sector_i2a_gradients_batching_and_bad_input():
         dn.flow.i2a_ring_local(f0, f0, window=LATERAL, max_shift=-1.0)
 
 
+def test_lanczos_taps_match_the_kernel_and_have_finite_gradients():
+    taps = np.arange(-9, 10)
+    s = np.array([[0.0], [0.37], [-2.5], [1e-4]], np.float32)
+    x = taps[None, :] - s.astype(np.float64)
+    a = dn.flow.LANCZOS_RADIUS
+    ref = np.where(np.abs(x) < a, np.sinc(x) * np.sinc(x / a), 0.0)
+    np.testing.assert_allclose(np.asarray(dn.flow._lanczos_taps(taps, jnp.asarray(s))), ref, atol=2e-6)
+    g = jax.grad(lambda v: jnp.sum(dn.flow._lanczos_taps(taps, v.reshape(1, 1)) * jnp.arange(19.0)[None, :]))
+    assert all(np.isfinite(float(g(jnp.float32(v)))) for v in (0.0, 1.0, 0.5, -3.0))
+
+
 def test_blur_ring_is_the_circular_gaussian_and_differentiable_in_sigma():
     f = jnp.asarray(np.random.default_rng(0).random((2, N)), jnp.float32)
     k = np.asarray(dn.gaussian_kernel(1.5, 6))
