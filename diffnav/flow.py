@@ -457,6 +457,19 @@ def _resize_window(window, lvl):
     return window
 
 
+def _ridge_solve2(a11, a12, a22, b1, b2):
+    """Closed-form ``ridge_solve`` for the symmetric 2x2 normal equations of a translation.
+
+    Returns the solution (..., 2) and the mean diagonal ``(a11 + a22) / 2`` (texture energy
+    before the ridge). Finite zeros for a zero system, also in gradients.
+    """
+    lam = 1e-6 * (a11 + a22) / 2 + 1e-20  # the ridge of ridge_solve
+    c11, c22 = a11 + lam, a22 + lam
+    det = c11 * c22 - a12 * a12
+    x = jnp.stack([safe_div(c22 * b1 - a12 * b2, det), safe_div(c11 * b2 - a12 * b1, det)], -1)
+    return x, (a11 + a22) / 2
+
+
 def _interp_axis(img, taps, k, axis, start, count, stride):
     """``out[j] = sum_m k[m] img[start + stride * j - taps[m]]`` along ``axis`` (static slices)."""
     out = None
@@ -515,6 +528,7 @@ def i2a_translation(f0, f, *, window=None, iterations: int = 2, max_shift: float
         wc = None
     taps = np.arange(-M, M + 1)
     fc = grid(f)
+    mass = jnp.sum(wc) if wc is not None else float(nx * ny)
     p = jnp.zeros(2, jnp.float32)
     energy = jnp.zeros((), jnp.float32)
     for it in range(iterations):
@@ -544,14 +558,9 @@ def i2a_translation(f0, f, *, window=None, iterations: int = 2, max_shift: float
         e = fc - r
         dxw, dyw = (dx, dy) if wc is None else (wc * dx, wc * dy)
         S = jnp.sum(jnp.stack([dxw * dx, dxw * dy, dyw * dy, dxw * e, dyw * e]), axis=(-2, -1))
-        a11, a12, a22 = S[0], S[1], S[2]
-        b1, b2 = 2 * S[3], 2 * S[4]
-        lam = 1e-6 * (a11 + a22) / 2 + 1e-20  # ridge, as ridge_solve
-        a11, a22 = a11 + lam, a22 + lam
-        det = a11 * a22 - a12 * a12
-        p = p + jnp.stack([safe_div(a22 * b1 - a12 * b2, det), safe_div(a11 * b2 - a12 * b1, det)])
-        mass = jnp.sum(wc) if wc is not None else float(nx * ny)
-        energy = safe_div((a11 + a22 - 2 * lam) / 2, mass)
+        delta, diag = _ridge_solve2(S[0], S[1], S[2], 2 * S[3], 2 * S[4])
+        p = p + delta
+        energy = safe_div(diag, mass)
     return Estimate(p, energy)
 
 
@@ -665,12 +674,9 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
             dxw, dyw = wgt * dx, wgt * dy
             a11, a12, a22 = (jnp.sum(x, axis=(-2, -1)) for x in (dxw * dx, dxw * dy, dyw * dy))
             b1, b2 = (2 * jnp.sum(x, axis=(-2, -1)) for x in (dxw * e, dyw * e))
-            lam = 1e-6 * (a11 + a22) / 2 + 1e-20
-            a11, a22 = a11 + lam, a22 + lam
-            det = a11 * a22 - a12 * a12
-            delta = jnp.stack([safe_div(a22 * b1 - a12 * b2, det), safe_div(a11 * b2 - a12 * b1, det)], -1)
+            delta, diag = _ridge_solve2(a11, a12, a22, b1, b2)
             p = k.astype(jnp.float32) + jnp.clip(delta, -1.5, 1.5)
-            energy = safe_div((a11 + a22 - 2 * lam) / 2, jnp.sum(wgt, axis=(-2, -1)))
+            energy = safe_div(diag, jnp.sum(wgt, axis=(-2, -1)))
         if lvl:
             p = 2 * p
     return Estimate(p, energy)

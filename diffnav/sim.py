@@ -146,13 +146,13 @@ class Env:
         self.config = config or Config()
         c = self.config
         self.ring = R.Ring(n_units=c.n_units, acceptance=2 * math.pi / c.n_units)
-        self.windows = flow.ring_windows(c.n_units, (math.pi / 2, -math.pi / 2), math.radians(c.window_deg),
-                                         shape="box")
+        # concrete (NumPy) weights: i2a_ring_local reads the windows' supports statically
+        self.windows = np.asarray(flow.ring_windows(c.n_units, (math.pi / 2, -math.pi / 2), math.radians(c.window_deg),
+                                                    shape="box"))
         # a wall parallel to the path moves at v sin^2(theta) / d: the window's mean of sin^2
         # converts its measured speed to the perpendicular (theta = 90 deg) value v / d
         az = 2 * math.pi * np.arange(c.n_units) / c.n_units
-        self.windows_np = np.asarray(self.windows)
-        w0 = self.windows_np[0]
+        w0 = self.windows[0]
         self.sin2 = float((w0 * np.sin(az) ** 2).sum() / w0.sum())
         w, h = c.frontal_size
         self.frontal = R.paraxial_pair(c.frontal_baseline, R.Pinhole(width=w, height=h, fov=math.radians(40)))
@@ -204,7 +204,7 @@ class Env:
         # turned, is the reference (the rotation is the estimate's starting point)
         rot = -state.turn * dt / unit
         if c.levels == 1:
-            est = flow.i2a_ring_local(state.ring, ring, step=params.ref_step, window=self.windows_np,
+            est = flow.i2a_ring_local(state.ring, ring, step=params.ref_step, window=self.windows,
                                       iterations=c.iterations, initial=rot, max_shift=c.max_shift)
             value = est.value - rot
         else:  # coarse to fine needs the whole ring: FFT shifts

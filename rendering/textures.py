@@ -230,11 +230,6 @@ def cos_cycles(x):
     return acc
 
 
-def fast_cos(x):
-    """``cos(x)`` (radians) via ``cos_cycles``."""
-    return cos_cycles(x * (1 / (2 * math.pi)))
-
-
 def spec_of(tex: Textures, i: int) -> TextureSpec:
     """The ``TextureSpec`` of table row ``i`` (needs concrete values; images from the atlas)."""
     g = lambda a: np.asarray(a)[i]  # noqa: E731
