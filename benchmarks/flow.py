@@ -7,8 +7,10 @@ I2A with separable Lanczos warps, sums over ~5000 sampled pixels) / ``i2a_ring``
 frames per call) and of OpenCV's Farneback, DIS (ultrafast, medium) and pyramidal
 Lucas-Kanade (200 points), each OpenCV method on one frame pair at a time. Then dense
 flow on rendered frames with varied depth (a peering camera before a field of textured
-cylinders, true flow ``focal * baseline / depth``): ``diffnav.flow_field`` against DIS
-medium and ultrafast. Ratios are against DIS ultrafast measured in the same run.
+cylinders and a textured floor, true flow ``focal * baseline / depth``, 8x8 patches):
+``diffnav.flow_translation`` (with and without its 3x3 median; one frame, and per frame of
+a batch of 64) and ``flow_field`` against DIS medium and ultrafast, all timed in
+interleaved windows. Ratios are against DIS ultrafast measured in the same run.
 """
 
 from __future__ import annotations
@@ -183,20 +185,39 @@ def _dense(quick):
     tu = true_u[np.ix_(yi, xi)]
     mask = np.isfinite(tu) & (np.asarray(r0.depth)[np.ix_(yi, xi)] < 50)
     out = dict(size=f"{W}x{H}", points=int(mask.sum()))
-    ours = {"diffnav": lambda a, c: dn.flow_translation(a, c, patch=patch, stride=stride, levels=1, iterations=2).value,
+    ours = {"diffnav": lambda a, c: dn.flow_translation(a, c, patch=patch, stride=stride).value,
+            "diffnav_raw": lambda a, c: dn.flow_translation(a, c, patch=patch, stride=stride, post=None).value,
             "diffnav_flow_field": lambda a, c: dn.flow_field(a, c, patch=patch, stride=stride, iterations=3, levels=2).value}
+    A, C = jnp.asarray(f0), jnp.asarray(f1)
+    B = 16 if quick else 64
+    AA, CC = jnp.broadcast_to(A, (B,) + A.shape), jnp.broadcast_to(C, (B,) + C.shape)
+    timers = {}
     for name, f in ours.items():
         fn = jax.jit(f)
-        est = np.asarray(fn(jnp.asarray(f0), jnp.asarray(f1)))
+        est = np.asarray(fn(A, C))
         epe = float(np.mean(np.hypot(est[..., 0] - tu, est[..., 1])[mask]))
-        t = _time(lambda fn=fn: fn(jnp.asarray(f0), jnp.asarray(f1)).block_until_ready())
-        out[name] = dict(epe=epe, s_per_frame=t)
+        out[name] = dict(epe=epe)
+        timers[name] = lambda fn=fn: fn(A, C).block_until_ready()
+    # the same frame pair batched (lax.map in fours): time per frame of a batch, as for global motion
+    batched = jax.jit(lambda x, y: jax.lax.map(lambda ac: ours["diffnav"](*ac), (x, y), batch_size=4))
+    batched(AA, CC).block_until_ready()
+    timers["diffnav_batched"] = lambda: batched(AA, CC).block_until_ready()
     a, c = (f0 * 255).astype(np.uint8), (f1 * 255).astype(np.uint8)
     for name, preset in (("dis_medium", cv2.DISOPTICAL_FLOW_PRESET_MEDIUM), ("dis_ultrafast", cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)):
         d = cv2.DISOpticalFlow_create(preset)
         fl = d.calc(a, c, None)
         e = np.hypot(fl[yi][:, xi, 0] - tu, fl[yi][:, xi, 1])[mask]
-        out[name] = dict(epe=float(np.mean(e)), s_per_frame=_time(lambda: d.calc(a, c, None)))
+        out[name] = dict(epe=float(np.mean(e)))
+        timers[name] = lambda d=d: d.calc(a, c, None)
+    times = _time_interleaved(timers, rounds=2 if quick else 4)
+    for name, t in times.items():
+        if name == "diffnav_batched":
+            out["diffnav"]["s_per_frame_batched"] = t / B
+        else:
+            out[name]["s_per_frame"] = t
+    du = out["dis_ultrafast"]["s_per_frame"]
+    out["time_ratio_vs_dis_ultrafast"] = out["diffnav"]["s_per_frame"] / du
+    out["batched_time_ratio_vs_dis_ultrafast"] = out["diffnav"]["s_per_frame_batched"] / du
     return out
 
 
@@ -212,10 +233,16 @@ def _fmt(row):
 
 
 def _fmt_dense(d):
-    return (f"dense {d['size']}: diffnav flow_translation epe {d['diffnav']['epe']:.3f} px {d['diffnav']['s_per_frame'] * 1e3:.1f} ms | "
-            f"flow_field {d['diffnav_flow_field']['epe']:.3f} px {d['diffnav_flow_field']['s_per_frame'] * 1e3:.1f} ms | "
-            f"DIS medium {d['dis_medium']['epe']:.3f} px {d['dis_medium']['s_per_frame'] * 1e3:.1f} ms | "
-            f"DIS ultrafast {d['dis_ultrafast']['epe']:.3f} px {d['dis_ultrafast']['s_per_frame'] * 1e3:.1f} ms")
+    def ms(k):
+        return d[k]["s_per_frame"] * 1e3
+
+    return (f"dense {d['size']} ({d['points']} points): diffnav flow_translation epe {d['diffnav']['epe']:.3f} px "
+            f"{ms('diffnav'):.3f} ms (batched {d['diffnav']['s_per_frame_batched'] * 1e3:.3f} ms/frame) | "
+            f"raw (no median) {d['diffnav_raw']['epe']:.3f} px {ms('diffnav_raw'):.3f} ms | "
+            f"flow_field {d['diffnav_flow_field']['epe']:.3f} px {ms('diffnav_flow_field'):.1f} ms | "
+            f"DIS medium {d['dis_medium']['epe']:.3f} px {ms('dis_medium'):.3f} ms | "
+            f"DIS ultrafast {d['dis_ultrafast']['epe']:.3f} px {ms('dis_ultrafast'):.3f} ms | "
+            f"time ratio vs DIS ultrafast {d['time_ratio_vs_dis_ultrafast']:.2f} (batched {d['batched_time_ratio_vs_dis_ultrafast']:.2f})")
 
 
 def main(argv=None) -> int:

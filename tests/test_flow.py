@@ -226,6 +226,75 @@ def test_flow_translation_follows_a_smooth_field(levels):
     assert np.all(np.isfinite(v))
 
 
+def _flow_translation_reference(f0, f, patch, stride, iterations):
+    """flow_translation (levels=1, no median) written patch by patch in NumPy (float64)."""
+    f0, f = np.asarray(f0, np.float64), np.asarray(f, np.float64)
+    H, W = f0.shape
+    oy, ox = dn.flow.patch_origins(H, W, patch, stride)
+    out = np.zeros((len(oy), len(ox), 2))
+    for a, y0 in enumerate(oy):
+        for b, x0 in enumerate(ox):
+            p = np.zeros(2)
+            for _ in range(iterations):
+                k = np.round(p).astype(int)
+                A, rhs = np.zeros((2, 2)), np.zeros(2)
+                for y in range(y0, y0 + patch):
+                    for x in range(x0, x0 + patch):
+                        ys, xs = y - k[1], x - k[0]  # the reference pixel and its 4 neighbours
+                        if not (1 <= ys < H - 1 and 1 <= xs < W - 1):
+                            continue
+                        # a window row whose run of pixels would start before the image's first
+                        # pixel or end after its last is dropped (the corners; documented)
+                        runs = [r * W + x0 - k[0] - 1 for r in (ys - 1, ys, ys + 1)]
+                        if not all(0 <= r0 and r0 + patch + 2 <= H * W for r0 in runs):
+                            continue
+                        d = np.array([f0[ys, xs - 1] - f0[ys, xs + 1], f0[ys - 1, xs] - f0[ys + 1, xs]])
+                        A += np.outer(d, d)
+                        rhs += 2 * d * (f[y, x] - f0[ys, xs])
+                lam = 1e-6 * np.trace(A) / 2 + 1e-20
+                delta = np.linalg.solve(A + lam * np.eye(2), rhs) if np.trace(A) > 0 else np.zeros(2)
+                p = k + np.clip(delta, -1.5, 1.5)
+            out[a, b] = p
+    return out
+
+
+@pytest.mark.parametrize("shape, patch, stride", [((48, 64), 8, 8), ((45, 61), 8, 4), ((40, 40), 6, 5)])
+def test_flow_translation_matches_a_patch_by_patch_reference(shape, patch, stride):
+    """The fast paths (whole-image first iteration, row-run gathers, separable weights) are
+    the plain per-patch algorithm, border patches and motions beyond a pixel included."""
+    A = ((0.06, 0.02), (-0.03, 0.05))
+    f0 = periodic_image(5, shape=shape, kmax=0.1)
+    f = periodic_image(5, shape=shape, kmax=0.1, field=(np.array(A), np.array([0.8, -0.6])))
+    est = dn.flow_translation(f0, f, patch=patch, stride=stride, iterations=3, post=None)
+    ref = _flow_translation_reference(f0, f, patch, stride, 3)
+    assert np.abs(ref).max() > 1.5  # some patches needed integer realignment
+    np.testing.assert_allclose(np.asarray(est.value), ref, atol=2e-3)
+
+
+def test_median3x3_matches_numpy_and_is_differentiable():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(5, 7, 2)).astype(np.float32)
+    xp = np.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    want = np.median(np.stack([xp[i:i + 5, j:j + 7] for i in range(3) for j in range(3)]), axis=0)
+    np.testing.assert_allclose(np.asarray(dn.median3x3(x)), want, rtol=1e-6)
+    g = jax.grad(lambda v: jnp.sum(dn.median3x3(v) * jnp.arange(70.0).reshape(5, 7, 2)))(jnp.asarray(x))
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.sum(jnp.abs(g))) > 0
+    batched = jax.vmap(dn.median3x3)(jnp.stack([x, -x]))
+    np.testing.assert_allclose(np.asarray(batched[1]), np.asarray(dn.median3x3(-x)), rtol=1e-6)
+    with pytest.raises(ValueError, match="field"):
+        dn.median3x3(jnp.zeros(4))
+
+
+def test_median_removes_an_isolated_outlier_patch():
+    f0 = periodic_image(2, shape=(48, 64), kmax=0.1)
+    f = periodic_image(2, shape=(48, 64), kmax=0.1, shift=(0.6, 0.2))
+    f = f.at[16:24, 24:32].set(0.5)  # one patch goes blank: its estimate is garbage
+    raw = np.asarray(dn.flow_translation(f0, f, post=None).value)
+    med = np.asarray(dn.flow_translation(f0, f).value)
+    assert np.hypot(*(raw[2, 3] - (0.6, 0.2))) > 0.2
+    assert np.hypot(*(med[2, 3] - (0.6, 0.2))) < 0.05
+
+
 def test_flow_translation_hard_input_gradient_and_batching():
     flat = jnp.full((32, 32), 0.4)
     est = dn.flow_translation(flat, flat)
@@ -235,6 +304,8 @@ def test_flow_translation_hard_input_gradient_and_batching():
         dn.flow_translation(flat, flat, patch=6, levels=3)
     with pytest.raises(ValueError, match="patch"):
         dn.flow_translation(flat, flat, patch=64)
+    with pytest.raises(TypeError, match="post"):
+        dn.flow_translation(flat, flat, post="median")
     a = jnp.stack([periodic_image(s, shape=(32, 32)) for s in range(2)])
     b = jnp.stack([periodic_image(s, shape=(32, 32), shift=(0.4, -0.3)) for s in range(2)])
     batched = jax.jit(jax.vmap(lambda x, y: dn.flow_translation(x, y).value))(a, b)
