@@ -42,6 +42,14 @@ class RayGrid(NamedTuple):
     sigma_v: jax.Array
 
 
+def _sample_spread(s: int) -> tuple[float, float]:
+    """(sigma_w, spacing) in units of the acceptance sigma for ``s`` > 1 samples spread over
+    +-1.5 sigma_w: spacing = 3 sigma_w / (s - 1), and sigma_w^2 + spacing^2 = 1."""
+    r = 3.0 / (s - 1)
+    sw = 1.0 / math.sqrt(1.0 + r * r)
+    return sw, r * sw
+
+
 @pytree_dataclass(static=("n_units", "samples"))
 class Ring:
     """A panoramic ring of ``n_units`` photoreceptors around the horizon.
@@ -78,9 +86,14 @@ class Ring:
         sig = jnp.asarray(self.acceptance) * FWHM_TO_SIGMA
         base = jnp.arange(n, dtype=jnp.float32) * (2 * math.pi / n)
         if s > 1:
-            off = jnp.linspace(-1.5, 1.5, s)  # in units of sigma
+            # samples at +-1.5 sigma_w (Gaussian weights of sigma_w), each filtered by a
+            # Gaussian as wide as the sample spacing (narrower ones alias: the comb of
+            # samples then passes texture detail that moves erratically as the ring
+            # turns), with sigma_w^2 + spacing^2 = sigma^2: the acceptance is kept
+            sw, step = _sample_spread(s)
+            off = jnp.asarray(np.linspace(-1.5, 1.5, s) * sw, jnp.float32)  # in units of sigma
             az = (base[:, None] + off[None, :] * sig).reshape(-1)
-            sig_h = sig * (3.0 / s) / math.sqrt(12.0) + jnp.zeros_like(az)
+            sig_h = sig * step + jnp.zeros_like(az)
         else:
             az = base
             sig_h = sig + jnp.zeros_like(az)
@@ -91,7 +104,7 @@ class Ring:
         """Reduce a (C, R) rendered grid to the image: acceptance-weighted over samples."""
         if self.samples == 1:
             return x[:, 0]
-        off = np.linspace(-1.5, 1.5, self.samples)
+        off = np.linspace(-1.5, 1.5, self.samples)  # in units of sigma_w
         w = np.exp(-0.5 * off**2)
         w = jnp.asarray(w / w.sum(), jnp.float32)
         return x[:, 0].reshape(self.n_units, self.samples) @ w

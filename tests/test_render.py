@@ -199,3 +199,21 @@ def test_samples_smooth_occlusion_edges():
     hard = np.abs(np.diff(profile(R.Ring(n_units=60)))).max()
     soft = np.abs(np.diff(profile(R.Ring(n_units=60, samples=8)))).max()
     assert soft < hard
+
+
+@pytest.mark.parametrize("samples", [1, 4, 8])
+def test_a_wide_acceptance_ring_turns_without_aliasing(samples):
+    """Turning by 3.5 units gives the software-rotated ring (band-limited by the
+    acceptance): rays spread over the acceptance are each filtered as wide as their
+    spacing (narrower per-ray filters passed texture detail that moved erratically:
+    40 % of the signal with 4 rays before)."""
+    sc = R.worlds.textured_room(n_objects=4, seed=1)
+    ring = R.Ring(n_units=250, samples=samples, acceptance=2.5 * (2 * math.pi / 250))
+    p = np.array([0.1, -0.2, 0.3])
+    f0 = R.render(sc, ring, jnp.asarray(p, jnp.float32)).intensity
+    f = R.render(sc, ring, jnp.asarray(p + [0.0, 0.0, math.radians(5.0)], jnp.float32)).intensity
+    k = np.fft.rfftfreq(250)
+    rot = np.fft.irfft(np.fft.rfft(np.asarray(f0, np.float64)) * np.exp(2j * np.pi * k * 5.0 / 1.44), n=250)
+    resid = np.sum((np.asarray(f, np.float64) - rot) ** 2)
+    signal = np.sum((np.asarray(f, np.float64) - np.asarray(f0, np.float64)) ** 2)
+    assert resid < 0.04 * signal

@@ -72,13 +72,18 @@ def test_peering_range_map_separates_near_and_far():
 
 @pytest.mark.parametrize("step, turn", [(0.04, 1.0), (0.03, -5.0), (0.04, 10.0)])
 def test_egomotion_on_rendered_rings(step, turn):
-    """Steps of 3/4 and one ring separation: distance within 2 %, rotation within 0.5 deg."""
+    """Steps of 3/4 and one ring separation: distance within 2 %, rotation within 0.5 deg.
+
+    The rings' acceptance (2 units FWHM, 4 rays per unit) keeps them nearly free of
+    aliasing: with the default 1 unit, texture detail beyond the rings' resolution moves
+    erratically as the robot turns by fractions of a unit, and no blur after rendering
+    removes it (measured: 2.5-4 % distance errors at one separation)."""
     sc = R.worlds.textured_room(n_objects=4, seed=1)
     L = 0.04
-    rig = R.ring_pair(L, R.Ring(n_units=250, samples=4))
+    rig = R.ring_pair(L, R.Ring(n_units=250, samples=4, acceptance=2 * (2 * math.pi / 250)))
     p0 = np.array([0.1, -0.2, 0.3])
     refs = R.render(sc, rig, jnp.asarray(p0, jnp.float32)).intensity
-    blur = lambda x: dn.blur_ring(x, 2.0)  # noqa: E731
+    blur = lambda x: dn.blur_ring(x, 1.0)  # noqa: E731
     p = jnp.array([p0[0] + step * math.cos(p0[2]), p0[1] + step * math.sin(p0[2]), p0[2] + math.radians(turn)],
                   jnp.float32)
     cur = R.render(sc, rig, p).intensity[0]
