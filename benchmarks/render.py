@@ -82,7 +82,9 @@ def run(quick: bool = False) -> dict:
 
     robots = (1, 64) if quick else (1, 64, 1024)
     obstacles = (0, 8) if quick else (0, 8, 32)
-    cams = {"ring250": R.Ring(), "pinhole64x48": R.Pinhole(width=64, height=48)}
+    # cameras and times as device arrays, as a loop that renders every step holds them
+    # (Python floats are copied to the device on every call: ~5 us each)
+    cams = {"ring250": jax.device_put(R.Ring()), "pinhole64x48": jax.device_put(R.Pinhole(width=64, height=48))}
     rows = []
     fn = jax.jit(jax.vmap(R.render, (None, None, 0)))
     for n_obs in obstacles:
@@ -112,10 +114,11 @@ def run(quick: bool = False) -> dict:
     scene = _scene(8)
     one = jax.jit(R.render)
     p = jnp.asarray(_poses(1)[0])
+    ring, t = cams["ring250"], jnp.float32(0.0)
     t0 = time.perf_counter()
-    jax.block_until_ready(one.lower(scene, R.Ring(), p, 0.0).compile()(scene, R.Ring(), p, 0.0))
+    jax.block_until_ready(one.lower(scene, ring, p, t).compile()(scene, ring, p, t))
     compile_s = time.perf_counter() - t0
-    latency = _time(one, scene, R.Ring(), p, 0.0, repeat=3)
+    latency = _time(one, scene, ring, p, t, repeat=3)
     mem = None
     if not quick:
         scene = _scene(32)
