@@ -4,7 +4,8 @@ Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` f
 ``--quick`` for a short run. Prints rays/s and frames/s of ``rendering.render`` (jit +
 vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
 in fields of 0, 8 and 32 cylinders (capacity sized to each scene), the same for ``mj_multiRay`` (one call per robot,
-the C loop over rays), and their ratio. Also: one robot's ring latency, compile time,
+the C loop over rays), and their ratio; also ``rendering.render_depth`` (depth and object id
+only, mj_multiRay's outputs) and its ratio. Also: one robot's ring latency, compile time,
 and the compiled program's temporary memory for 1024 robots.
 """
 
@@ -87,6 +88,8 @@ def run(quick: bool = False) -> dict:
     cams = {"ring250": jax.device_put(R.Ring()), "pinhole64x48": jax.device_put(R.Pinhole(width=64, height=48))}
     rows = []
     fn = jax.jit(jax.vmap(R.render, (None, None, 0)))
+    # depth and object id only: the same outputs as mj_multiRay (like for like)
+    fd = jax.jit(jax.vmap(R.render_depth, (None, None, 0)))
     for n_obs in obstacles:
         scene = _scene(n_obs)
         model = mujoco.MjModel.from_xml_string(mjcf.dump(scene))
@@ -102,13 +105,17 @@ def run(quick: bool = False) -> dict:
                 jax.block_until_ready(fn(scene, cam, poses))
                 compile_s = time.perf_counter() - t0
                 dt = _time(fn, scene, cam, poses, repeat=3 if not quick else 1)
+                dd = _time(fd, scene, cam, poses, repeat=3 if not quick else 1)
+                mj = rays / mj_frame
                 rows.append(dict(camera=cname, obstacles=n_obs, robots=n, rays_per_frame=rays,
                                  frame_s=dt, rays_per_s=n * rays / dt, frames_per_s=n / dt,
-                                 mj_rays_per_s=rays / mj_frame, ratio=(n * rays / dt) / (rays / mj_frame),
+                                 mj_rays_per_s=mj, ratio=(n * rays / dt) / mj,
+                                 depth_only_rays_per_s=n * rays / dd, depth_only_ratio=(n * rays / dd) / mj,
                                  first_call_s=compile_s))
                 print(f"{cname:13s} obstacles={n_obs:2d} robots={n:4d}  {n * rays / dt / 1e6:8.2f} Mray/s "
-                      f"{n / dt:10.0f} frame/s   mj_multiRay {rays / mj_frame / 1e6:6.2f} Mray/s   "
-                      f"ratio {(n * rays / dt) / (rays / mj_frame):7.2f}   first call {compile_s:5.2f} s",
+                      f"{n / dt:10.0f} frame/s   mj_multiRay {mj / 1e6:6.2f} Mray/s   "
+                      f"ratio {(n * rays / dt) / mj:7.2f}   depth only {n * rays / dd / 1e6:8.2f} Mray/s "
+                      f"ratio {(n * rays / dd) / mj:7.2f}   first call {compile_s:5.2f} s",
                       file=sys.stderr, flush=True)
     # single-robot ring latency and compile time of one render
     scene = _scene(8)

@@ -774,7 +774,9 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
             dy = N[:-2, :, 1:-1] - N[2:, :, 1:-1]
             e = fb - N[1:-1, :, 1:-1]
             # sums over a window's rows first (row weights inside, vectorised along its
-            # columns), stacked so that they are computed once; then over its columns
+            # columns), then over its columns by a small dot each (a dot is not fused with
+            # its producer, which keeps the row sums vectorised; measured 10 % faster than
+            # one stacked sum, 2x faster than reducing inside the products' loop)
             q = (dx * dx, dx * dy, dy * dy, dx * e, dy * e)
             ones = jnp.ones((sz,), jnp.float32)
             a11, a12, a22, b1, b2 = (jnp.dot(_tree_add([wy[i][:, None] * x[i] for i in range(sz)]) * wx, ones) for x in q)

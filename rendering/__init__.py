@@ -5,14 +5,14 @@ Imports nothing else of diffnav. Frame: x forward, y left, z up; metres, radians
 
 from . import textures, worlds
 from .cameras import Pinhole, RayGrid, Rig, Ring, lateral_pair, paraxial_pair, ring_pair
-from .raycast import MAX_RANGE, Render, check_pose, render
+from .raycast import MAX_RANGE, Range, Render, check_pose, render, render_depth
 from .scene import (Boxes, Capacity, Cylinders, Planes, Quads, Scene, SceneBuilder, Spheres,
                     Walls, stack)
 from .textures import TextureSpec
 
 __all__ = [
     "Boxes", "Capacity", "Cylinders", "MAX_RANGE", "Pinhole", "Planes", "Quads", "RayGrid",
-    "Render", "Rig", "Ring", "Scene", "SceneBuilder", "Spheres", "TextureSpec", "Walls",
-    "check_pose", "lateral_pair", "paraxial_pair", "render", "ring_pair", "stack", "textures",
+    "Range", "Render", "Rig", "Ring", "Scene", "SceneBuilder", "Spheres", "TextureSpec", "Walls",
+    "check_pose", "lateral_pair", "paraxial_pair", "render", "render_depth", "ring_pair", "stack", "textures",
     "worlds",
 ]

@@ -72,6 +72,30 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
     return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
 
 
+class Range(NamedTuple):
+    """What a range sensor sees: ``depth`` (m, ``MAX_RANGE`` on a miss) and the int32
+    ``object_id`` (-1 on a miss), each ``camera.image_shape``; as ``Render`` without the
+    intensity."""
+
+    depth: jax.Array
+    object_id: jax.Array
+
+
+def render_depth(scene: Scene, camera: Ring | Pinhole | Rig, pose) -> Range:
+    """Depth and object id only (no shading): what ``render`` returns besides intensity,
+    equal to it, for a fraction of the cost (the textures' sinusoids are most of a render).
+
+    Like ``mujoco.mj_multiRay``'s distances and geom ids. Works under ``jit``, ``vmap`` and
+    ``grad`` (depth is differentiable in pose and geometry away from occlusion edges).
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
+    if not isinstance(camera, (Ring, Pinhole, Rig)):
+        raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
+    check_pose(pose)
+    return _render_depth(scene, camera, jnp.asarray(pose, jnp.float32))
+
+
 @jax.jit
 def _render(scene, camera, pose, t) -> Render:
     if isinstance(camera, Rig):
@@ -80,13 +104,26 @@ def _render(scene, camera, pose, t) -> Render:
     return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), t)
 
 
-def _render_view(scene, cam, pose, mount, t) -> Render:
+@jax.jit
+def _render_depth(scene, camera, pose) -> Range:
+    if isinstance(camera, Rig):
+        cam = camera.camera
+        return jax.vmap(lambda m: _render_view(scene, cam, pose, m, None))(camera.mounts)
+    return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), None)
+
+
+def _render_view(scene, cam, pose, mount, t):
+    """One view; ``t=None``: depth and ids only (a ``Range``)."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ox = pose[0] + c * mount[0] - s * mount[1]
     oy = pose[1] + s * mount[0] + c * mount[1]
     h = jnp.asarray(cam.height if isinstance(cam, Ring) else cam.mount_height, jnp.float32)
     grid = cam.grid()
-    inten, depth, oid = cast(scene, grid, jnp.stack([ox, oy]), h, pose[2] + mount[2], t)
+    xy, heading = jnp.stack([ox, oy]), pose[2] + mount[2]
+    if t is None:
+        depth, oid = cast_depth(scene, grid, xy, h, heading)
+        return Range(cam.combine(depth), cam.combine_ids(oid))
+    inten, depth, oid = cast(scene, grid, xy, h, heading, t)
     return Render(cam.combine(inten), cam.combine(depth), cam.combine_ids(oid))
 
 
@@ -405,6 +442,34 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 
     Returns intensity, depth (m) and object id, each (C, R).
     """
+    hit, ry = _nearest_hit(scene, grid, xy, height, heading)
+    cap = scene.capacity
+    valid = hit.rho < _BIG
+    dist = jnp.where(valid, hit.rho, 1.0) / ry.inv
+    cov = hit.cov
+    table = tx.fourier_table(scene.textures, cap.components)
+    u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
+    # materialise the shading inputs: without the barrier XLA may fuse the whole hit
+    # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work)
+    tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, cov))
+    inten = tx.shade(scene.textures, table, tex_id, u, v, cov, t,
+                     components=cap.components, has_images=cap.images > 0)
+    inten = jnp.where(valid, inten, scene.background)
+    depth = jnp.where(valid, dist, MAX_RANGE)
+    # materialise the image: consumers that read it at several offsets (filters) would
+    # otherwise have the whole shading fused, and recomputed, into them
+    return jax.lax.optimization_barrier((inten, depth, hit.oid))
+
+
+def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
+    """``cast`` without shading: depth (m) and object id, each (C, R)."""
+    hit, ry = _nearest_hit(scene, grid, xy, height, heading)
+    valid = hit.rho < _BIG
+    return jnp.where(valid, hit.rho / ry.inv, MAX_RANGE), hit.oid
+
+
+def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
+    """The nearest hit of every ray of the grid, and the rays' shared quantities."""
     cap = scene.capacity
     # ray directions by angle addition: the camera's own azimuths are shared by every robot
     # of a batch (computed once), only the heading is per robot; XLA's CPU sin and cos are
@@ -430,20 +495,4 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
             hits.append(_sphere_hit(scene, o, D, ry))
         if cap.quads:
             hits.append(_quad_hit(scene, o, D, ry))
-    hit = _nearest(hits) if hits else _miss_hit(shape)
-
-    valid = hit.rho < _BIG
-    dist = jnp.where(valid, hit.rho, 1.0) / ry.inv
-    cov = hit.cov
-    table = tx.fourier_table(scene.textures, cap.components)
-    u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
-    # materialise the shading inputs: without the barrier XLA may fuse the whole hit
-    # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work)
-    tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, cov))
-    inten = tx.shade(scene.textures, table, tex_id, u, v, cov, t,
-                     components=cap.components, has_images=cap.images > 0)
-    inten = jnp.where(valid, inten, scene.background)
-    depth = jnp.where(valid, dist, MAX_RANGE)
-    # materialise the image: consumers that read it at several offsets (filters) would
-    # otherwise have the whole shading fused, and recomputed, into them
-    return jax.lax.optimization_barrier((inten, depth, hit.oid))
+    return (_nearest(hits) if hits else _miss_hit(shape)), ry

@@ -217,3 +217,26 @@ def test_a_wide_acceptance_ring_turns_without_aliasing(samples):
     resid = np.sum((np.asarray(f, np.float64) - rot) ** 2)
     signal = np.sum((np.asarray(f, np.float64) - np.asarray(f0, np.float64)) ** 2)
     assert resid < 0.04 * signal
+
+
+@pytest.mark.parametrize("camera", [R.Ring(n_units=60, samples=3), R.Pinhole(width=16, height=12),
+                                    R.lateral_pair(R.Pinhole(width=8, height=6))], ids=["ring", "pinhole", "rig"])
+def test_render_depth_is_render_without_intensity(camera):
+    sc = R.worlds.obstacle_field(6, seed=2, extent=(0.4, 2.0, -1.0, 1.0), clear=((0.0, 0.0, 0.3),))
+    poses = jnp.array([[0.0, 0.0, 0.0], [0.1, -0.05, 0.7], [-0.1, 0.1, -2.0]])
+    full = jax.vmap(lambda p: R.render(sc, camera, p))(poses)
+    rng = jax.jit(jax.vmap(lambda p: R.render_depth(sc, camera, p)))(poses)
+    np.testing.assert_allclose(np.asarray(rng.depth), np.asarray(full.depth), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(rng.object_id), np.asarray(full.object_id))
+    one = R.render_depth(sc, camera, poses[1])
+    np.testing.assert_allclose(np.asarray(one.depth), np.asarray(rng.depth[1]), rtol=1e-6)
+
+
+def test_render_depth_gradient_and_bad_input(corridor, small_ring):
+    # unit 15 of 60 looks left at the wall 0.3 m from the axis: depth = 0.3 - y
+    d = lambda y: R.render_depth(corridor, small_ring, jnp.array([20.0, y, 0.0])).depth[15]  # noqa: E731
+    assert float(jax.grad(d)(0.05)) == pytest.approx(-1.0, rel=1e-4)
+    with pytest.raises(ValueError, match="pose"):
+        R.render_depth(corridor, small_ring, jnp.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="camera"):
+        R.render_depth(corridor, "ring", jnp.zeros(3))
