@@ -5,8 +5,9 @@ Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` f
 vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
 in fields of 0, 8 and 32 cylinders (capacity sized to each scene), the same for ``mj_multiRay`` (one call per robot,
 the C loop over rays), and their ratio; also ``rendering.render_depth`` (depth and object id
-only, mj_multiRay's outputs) and its ratio. Also: one robot's ring latency, compile time,
-and the compiled program's temporary memory for 1024 robots.
+only, mj_multiRay's outputs) and its ratio. Also: one robot's ring latency (a call from
+Python, and each of 256 renders in a compiled ``lax.scan``), compile time, and the compiled
+program's temporary memory for 1024 robots.
 """
 
 from __future__ import annotations
@@ -126,6 +127,14 @@ def run(quick: bool = False) -> dict:
     jax.block_until_ready(one.lower(scene, ring, p, t).compile()(scene, ring, p, t))
     compile_s = time.perf_counter() - t0
     latency = _time(one, scene, ring, p, t, repeat=3)
+    # the same render one robot at a time inside a compiled loop (as in a rollout): the
+    # standalone call above is mostly XLA's per-call and per-thunk overhead
+    ps = jnp.asarray(_poses(256))
+    w = jnp.arange(250.0)
+    loop = jax.jit(lambda sc, c, q: jax.lax.scan(
+        lambda acc, x: (acc + jnp.sum(R.render(sc, c, x).intensity * w), None), 0.0, q)[0])
+    jax.block_until_ready(loop(scene, ring, ps))
+    latency_loop = _time(loop, scene, ring, ps, repeat=3) / len(ps)
     mem = None
     if not quick:
         scene = _scene(32)
@@ -133,11 +142,13 @@ def run(quick: bool = False) -> dict:
         ma = lowered.compile().memory_analysis()
         if ma is not None:
             mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
-    return dict(rows=rows, ring_latency_s=latency, compile_s=compile_s, pinhole1024_obs32_bytes=mem)
+    return dict(rows=rows, ring_latency_s=latency, ring_latency_in_loop_s=latency_loop, compile_s=compile_s,
+                pinhole1024_obs32_bytes=mem)
 
 
 def _summary(res) -> str:
-    out = [f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms; "
+    out = [f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms a call, "
+           f"{res['ring_latency_in_loop_s'] * 1e3:.3f} ms each in a compiled loop; "
            f"compile of one render: {res['compile_s']:.2f} s"]
     if res["pinhole1024_obs32_bytes"] is not None:
         out.append(f"memory, 1024 robots x 64x48 pinhole, 32 obstacles: {res['pinhole1024_obs32_bytes'] / 2**20:.0f} MiB")
