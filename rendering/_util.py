@@ -102,3 +102,30 @@ def take(table, idx):
     for j in range(1, n):
         out = jnp.where(sel == j, table[j], out)
     return out
+
+
+_COS_CYCLE_COEFFS = (0.9999999890918198, -19.739204502528644, 64.93911753913494, -85.45014035493759, 60.16763469358119, -25.967605621445244, 6.528659108394831)
+
+
+def cos_cycles(x):
+    """``cos(2 pi x)`` (``x`` in cycles) by exact range reduction and a degree-12 polynomial.
+
+    |error| < 4e-7 in float32 for any finite ``x``. XLA's CPU ``cos`` is not vectorised;
+    this is several times faster and differentiable.
+    """
+    r = x - jnp.round(x)
+    z = r * r
+    acc = jnp.full_like(z, _COS_CYCLE_COEFFS[-1])
+    for c in reversed(_COS_CYCLE_COEFFS[:-1]):
+        acc = acc * z + c
+    return acc
+
+
+def cos_sin(x):
+    """``(cos x, sin x)`` of angles ``x`` (rad) by ``cos_cycles``: vectorised, |error| < 1e-6.
+
+    Use it for angles that feed per-ray work: XLA fuses an elementwise producer into each
+    of its consumers, and its CPU ``cos``/``sin`` are scalar loops.
+    """
+    c = x * (1.0 / (2.0 * math.pi))
+    return cos_cycles(c), cos_cycles(c - 0.25)

@@ -84,7 +84,7 @@ class Ring:
     def grid(self) -> RayGrid:
         n, s = self.n_units, self.samples
         sig = jnp.asarray(self.acceptance) * FWHM_TO_SIGMA
-        base = jnp.arange(n, dtype=jnp.float32) * (2 * math.pi / n)
+        base = (np.arange(n) * (2 * math.pi / n)).astype(np.float32)  # static: constant trigonometry
         if s > 1:
             # samples at +-1.5 sigma_w (Gaussian weights of sigma_w), each filtered by a
             # Gaussian as wide as the sample spacing (narrower ones alias: the comb of

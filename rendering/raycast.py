@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from ._util import is_concrete, safe_div, safe_sqrt, take
+from ._util import cos_sin, is_concrete, safe_div, safe_sqrt, take
 from .cameras import Pinhole, RayGrid, Rig, Ring
 from .scene import Scene
 
@@ -114,7 +114,7 @@ def _render_depth(scene, camera, pose) -> Range:
 
 def _render_view(scene, cam, pose, mount, t):
     """One view; ``t=None``: depth and ids only (a ``Range``)."""
-    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    c, s = cos_sin(pose[2])
     ox = pose[0] + c * mount[0] - s * mount[1]
     oy = pose[1] + s * mount[0] + c * mount[1]
     h = jnp.asarray(cam.height if isinstance(cam, Ring) else cam.mount_height, jnp.float32)
@@ -283,7 +283,7 @@ def _prism_table(scene: Scene, kind: str):
         return jnp.stack([w.p0[:, 0], w.p0[:, 1], e[:, 0], e[:, 1]]), w.z.T, False, w.tex, w.mask
     if kind == "boxes":
         b = scene.boxes
-        q = jnp.stack([b.center[:, 0], b.center[:, 1], jnp.cos(b.yaw), jnp.sin(b.yaw), b.half[:, 0], b.half[:, 1]])
+        q = jnp.stack([b.center[:, 0], b.center[:, 1], *cos_sin(b.yaw), b.half[:, 0], b.half[:, 1]])
         return q, b.z.T, True, b.tex, b.mask
     c = scene.cylinders
     return jnp.stack([c.center[:, 0], c.center[:, 1], c.radius]), c.z.T, True, c.tex, c.mask
@@ -471,12 +471,19 @@ def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
 def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
     """The nearest hit of every ray of the grid, and the rays' shared quantities."""
     cap = scene.capacity
-    # ray directions by angle addition: the camera's own azimuths are shared by every robot
-    # of a batch (computed once), only the heading is per robot; XLA's CPU sin and cos are
-    # scalar loops, and fused consumers would recompute them per ray several times
-    ca, sa = jnp.cos(grid.azimuth), jnp.sin(grid.azimuth)
-    ch, sh = jnp.cos(heading), jnp.sin(heading)
-    cosp, sinp = ch * ca - sh * sa, sh * ca + ch * sa
+    # ray directions: the camera's own azimuths (constants when they are static) turned by
+    # the heading with one small matrix product. Elementwise, XLA would fuse the cos and sin
+    # into each of the dozen per-ray loops that use the directions (measured: 4 scalar
+    # trigonometric calls per ray in each); a dot's result is computed once and stored.
+    az = grid.azimuth
+    if is_concrete(az):
+        a64 = np.asarray(az, np.float64)
+        cs = jnp.asarray(np.stack([np.cos(a64), np.sin(a64)]), jnp.float32)
+    else:
+        cs = jnp.stack(cos_sin(az))
+    ch, sh = cos_sin(heading)
+    rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
+    cosp, sinp = jnp.dot(rot, cs, precision=jax.lax.Precision.HIGHEST)
     tau = grid.tan_el
     o = (xy[0], xy[1], height)
     shape = tau.shape

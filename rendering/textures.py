@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._util import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt, take
+from ._util import check_finite, check_int, check_positive, cos_cycles, pytree_dataclass, safe_sqrt, take
 
 KINDS = ("constant", "sine", "square", "checker", "noise", "image")
 KIND_ID = {name: i for i, name in enumerate(KINDS)}
@@ -213,23 +213,6 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
 
 # cos(2 pi r) = sum_i c_i (r^2)^i on |r| <= 1/2: a Chebyshev (near-minimax) fit of degree 6
 # in r^2; float32 error < 4e-7
-_COS_CYCLE_COEFFS = (0.9999999890918198, -19.739204502528644, 64.93911753913494, -85.45014035493759, 60.16763469358119, -25.967605621445244, 6.528659108394831)
-
-
-def cos_cycles(x):
-    """``cos(2 pi x)`` (``x`` in cycles) by exact range reduction and a degree-12 polynomial.
-
-    |error| < 4e-7 in float32 for any finite ``x``. XLA's CPU ``cos`` is not vectorised;
-    this is several times faster and differentiable.
-    """
-    r = x - jnp.round(x)
-    z = r * r
-    acc = jnp.full_like(z, _COS_CYCLE_COEFFS[-1])
-    for c in reversed(_COS_CYCLE_COEFFS[:-1]):
-        acc = acc * z + c
-    return acc
-
-
 def spec_of(tex: Textures, i: int) -> TextureSpec:
     """The ``TextureSpec`` of table row ``i`` (needs concrete values; images from the atlas)."""
     g = lambda a: np.asarray(a)[i]  # noqa: E731

@@ -226,10 +226,10 @@ def test_render_depth_is_render_without_intensity(camera):
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, -0.05, 0.7], [-0.1, 0.1, -2.0]])
     full = jax.vmap(lambda p: R.render(sc, camera, p))(poses)
     rng = jax.jit(jax.vmap(lambda p: R.render_depth(sc, camera, p)))(poses)
-    np.testing.assert_allclose(np.asarray(rng.depth), np.asarray(full.depth), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(rng.depth), np.asarray(full.depth), rtol=1e-5)  # separate programs: float32 rounding
     np.testing.assert_array_equal(np.asarray(rng.object_id), np.asarray(full.object_id))
     one = R.render_depth(sc, camera, poses[1])
-    np.testing.assert_allclose(np.asarray(one.depth), np.asarray(rng.depth[1]), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(one.depth), np.asarray(rng.depth[1]), rtol=1e-5)
 
 
 def test_render_depth_gradient_and_bad_input(corridor, small_ring):
