@@ -121,11 +121,20 @@ def cos_cycles(x):
     return acc
 
 
+# 2 pi in three parts (Cody-Waite): n * _TWO_PI_A is exact in float32 for |n| < 2**15
+_TWO_PI_A = 6.28125
+_TWO_PI_B = float(np.float32(2 * math.pi - _TWO_PI_A))
+_TWO_PI_C = 2 * math.pi - _TWO_PI_A - _TWO_PI_B
+
+
 def cos_sin(x):
-    """``(cos x, sin x)`` of angles ``x`` (rad) by ``cos_cycles``: vectorised, |error| < 1e-6.
+    """``(cos x, sin x)`` of angles ``x`` (rad) by ``cos_cycles``: vectorised; |error| < 1e-6
+    up to |x| = 1e4 rad (exact range reduction by whole turns first).
 
     Use it for angles that feed per-ray work: XLA fuses an elementwise producer into each
     of its consumers, and its CPU ``cos``/``sin`` are scalar loops.
     """
-    c = x * (1.0 / (2.0 * math.pi))
+    n = jnp.round(x * (1.0 / (2.0 * math.pi)))
+    r = ((x - n * _TWO_PI_A) - n * _TWO_PI_B) - n * _TWO_PI_C
+    c = r * (1.0 / (2.0 * math.pi))
     return cos_cycles(c), cos_cycles(c - 0.25)

@@ -240,3 +240,14 @@ def test_render_depth_gradient_and_bad_input(corridor, small_ring):
         R.render_depth(corridor, small_ring, jnp.array([0.0, np.nan, 0.0]))
     with pytest.raises(ValueError, match="camera"):
         R.render_depth(corridor, "ring", jnp.zeros(3))
+
+
+def test_cos_sin_polynomial_is_accurate_and_differentiable():
+    from rendering._util import cos_sin
+
+    x = np.concatenate([np.linspace(-7, 7, 10001), np.linspace(-1e4, 1e4, 10001)]).astype(np.float32)
+    c, s = jax.jit(cos_sin)(jnp.asarray(x))
+    assert np.abs(np.asarray(c) - np.cos(x.astype(np.float64))).max() < 1e-6
+    assert np.abs(np.asarray(s) - np.sin(x.astype(np.float64))).max() < 1e-6
+    g = jax.vmap(jax.grad(lambda a: cos_sin(a)[1]))(jnp.asarray(x[:100]))
+    np.testing.assert_allclose(np.asarray(g), np.cos(x[:100].astype(np.float64)), atol=2e-5)
