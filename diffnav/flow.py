@@ -670,8 +670,9 @@ def _median9(v):
     network: elementwise, fused and differentiable (the gradient goes to the median)."""
     v = list(v)
 
-    def s(i, j):
-        v[i], v[j] = jnp.minimum(v[i], v[j]), jnp.maximum(v[i], v[j])
+    def s(i, j):  # one compare and two selects (XLA's NaN-aware min/max are several times dearer)
+        lt = v[i] < v[j]
+        v[i], v[j] = jnp.where(lt, v[i], v[j]), jnp.where(lt, v[j], v[i])
 
     for i, j in ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3), (5, 8),
                  (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2)):
@@ -690,12 +691,14 @@ def median3x3(field):
     if field.ndim < 2:
         raise ValueError(f"field must have at least 2 axes (Py, Px, ...), got shape {field.shape}")
     Py, Px = field.shape[:2]
-    # trailing axes first: the min/max network then runs vectorised along Px
-    g = jnp.moveaxis(field.reshape(Py, Px, -1), -1, 0)
-    pad = jnp.concatenate([g[:, :1], g, g[:, -1:]], 1)
-    pad = jnp.concatenate([pad[:, :, :1], pad, pad[:, :, -1:]], 2)
-    med = _median9([pad[:, i:i + Py, j:j + Px] for i in range(3) for j in range(3)])
-    return jnp.moveaxis(med, 0, -1).reshape(field.shape)
+    # the trailing axes folded into the columns (a free reshape): a neighbour in x is C
+    # columns away, and the exchange network runs vectorised along the rows, no transpose
+    C = int(np.prod(field.shape[2:], dtype=int))
+    g = field.reshape(Py, Px * C)
+    pad = jnp.concatenate([g[:1], g, g[-1:]], 0)
+    pad = jnp.concatenate([pad[:, :C], pad, pad[:, -C:]], 1)
+    med = _median9([pad[i:i + Py, j * C:j * C + Px * C] for i in range(3) for j in range(3)])
+    return med.reshape(field.shape)
 
 
 def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels: int = 1,
