@@ -777,13 +777,13 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
             dy = N[:-2, :, 1:-1] - N[2:, :, 1:-1]
             e = fb - N[1:-1, :, 1:-1]
             # sums over a window's rows first (row weights inside, vectorised along its
-            # columns), then over its columns by one small dot (a dot is not fused with its
-            # producer, which keeps the row sums vectorised; reducing inside the products'
-            # loop was 2x slower)
+            # columns), then over its columns by a small dot each (a dot is not fused with
+            # its producer, which keeps the row sums vectorised; measured: as fast as one
+            # stacked sum on one frame and 5 % faster batched, 2x faster than reducing
+            # inside the products' loop)
             q = (dx * dx, dx * dy, dy * dy, dx * e, dy * e)
             ones = jnp.ones((sz,), jnp.float32)
-            rows = jnp.stack([_tree_add([wy[i][:, None] * x[i] for i in range(sz)]) for x in q]) * wx[None]
-            a11, a12, a22, b1, b2 = jnp.dot(rows, ones, precision=jax.lax.Precision.HIGHEST)
+            a11, a12, a22, b1, b2 = (jnp.dot(_tree_add([wy[i][:, None] * x[i] for i in range(sz)]) * wx, ones) for x in q)
             m = jnp.sum(wy, 0) * jnp.sum(wx, 1)
             delta, diag = _ridge_solve2(a11, a12, a22, 2 * b1, 2 * b2)
             p = k.astype(jnp.float32) + jnp.clip(delta, -1.5, 1.5).T
