@@ -762,7 +762,10 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
                 p, energy = _translation_whole(a, b, oy >> lvl, ox >> lvl, sz)
                 continue
             if fb is None:  # (sz, P, sz) patches of f, once per level
-                fb = _gather_runs(b, jnp.asarray(oyl + np.arange(sz)[:, None]), jnp.asarray(oxl))[0]
+                if stride == patch:  # patches tile the image: a reshape and a row permutation
+                    fb = b[:Py * sz, :Px * sz].reshape(Py, sz, Px * sz).transpose(1, 0, 2).reshape(sz, Py * Px, sz)
+                else:
+                    fb = _gather_runs(b, jnp.asarray(oyl + np.arange(sz)[:, None]), jnp.asarray(oxl))[0]
             k = jnp.round(jax.lax.stop_gradient(p)).astype(jnp.int32)
             ry = ext[:, None] + oyl[None, :] - k[1][None, :]  # (sz+2, P) rows of f0
             rx = ext[:, None] + oxl[None, :] - k[0][None, :]
