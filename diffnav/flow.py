@@ -665,21 +665,6 @@ def _box_inner(q, origins, size, axis):
     return out
 
 
-def _median9(v):
-    """Median of the 9 arrays in ``v`` (a list) by the 19 min/max exchanges of Paeth's
-    network: elementwise, fused and differentiable (the gradient goes to the median)."""
-    v = list(v)
-
-    def s(i, j):  # one compare and two selects (XLA's NaN-aware min/max are several times dearer)
-        lt = v[i] < v[j]
-        v[i], v[j] = jnp.where(lt, v[i], v[j]), jnp.where(lt, v[j], v[i])
-
-    for i, j in ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3), (5, 8),
-                 (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2)):
-        s(i, j)
-    return v[4]
-
-
 def median3x3(field):
     """3x3 median of a field (Py, Px, ...) over its first two axes, edges replicated.
 
@@ -697,8 +682,34 @@ def median3x3(field):
     g = field.reshape(Py, Px * C)
     pad = jnp.concatenate([g[:1], g, g[-1:]], 0)
     pad = jnp.concatenate([pad[:, :C], pad, pad[:, -C:]], 1)
-    med = _median9([pad[i:i + Py, j * C:j * C + Px * C] for i in range(3) for j in range(3)])
+    # sort each vertical triple once; the median of the 3x3 is then the median of the
+    # largest low, the median of the middles and the smallest high of three columns
+    lo, mid, hi = _sort3(pad[:-2], pad[1:-1], pad[2:])  # (Py, (Px + 2) C)
+    col = lambda a, j: a[:, j * C:j * C + Px * C]  # noqa: E731
+    big_lo = _max(_max(col(lo, 0), col(lo, 1)), col(lo, 2))
+    small_hi = _min(_min(col(hi, 0), col(hi, 1)), col(hi, 2))
+    med = _median3(big_lo, _median3(col(mid, 0), col(mid, 1), col(mid, 2)), small_hi)
     return med.reshape(field.shape)
+
+
+# compare-and-select exchanges: XLA's NaN-aware min/max cost several times more here
+def _min(a, b):
+    return jnp.where(a < b, a, b)
+
+
+def _max(a, b):
+    return jnp.where(a < b, b, a)
+
+
+def _sort3(a, b, c):
+    a, b = _min(a, b), _max(a, b)
+    b, c = _min(b, c), _max(b, c)
+    a, b = _min(a, b), _max(a, b)
+    return a, b, c
+
+
+def _median3(a, b, c):
+    return _max(_min(a, b), _min(_max(a, b), c))
 
 
 def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels: int = 1,
