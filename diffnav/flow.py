@@ -634,17 +634,16 @@ def _tree_add(terms):
     return terms[0]
 
 
-def _box_inner(q, origins, size, axis):
-    """Box sums of an image's interior: ``q`` along ``axis`` holds pixels 1 .. L (its
-    index is the pixel minus 1: the border pixels, which carry no weight, are left out);
-    ``out[a] = sum of q over pixels origins[a] .. origins[a] + size - 1`` for evenly spaced
-    ``origins``. Strided static slices, grouped by the patches they cover; only the small
-    partial sums at the ends are padded (no gather, no reduction, no padded image)."""
-    L, n = q.shape[axis], len(origins)
-    st = int(origins[1] - origins[0]) if n > 1 else 1
+def _box_sums(q, first, size, axis):
+    """``out[a] = sum_{i < size} q[first[a] + i]`` along ``axis`` over the indices inside
+    ``q``, for evenly spaced ``first`` (static). Strided static slices, grouped by the
+    outputs they cover; only the small partial sums at the ends are padded (no gather, no
+    reduction, no padded image)."""
+    L, n = q.shape[axis], len(first)
+    st = int(first[1] - first[0]) if n > 1 else 1
     groups: dict = {}
     for i in range(size):
-        r = np.asarray(origins) - 1 + i
+        r = np.asarray(first) + i
         ok = np.flatnonzero((r >= 0) & (r < L))
         if ok.size:
             lo, hi = int(ok[0]), int(ok[-1]) + 1
@@ -721,10 +720,12 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
     estimate rounded to whole pixels, and plain I2A with a 1 px reference step (references
     one more pixel either way) solves for the remainder, which is then under a pixel, where
     plain I2A is accurate. No interpolation. The first iteration (zero estimate) works on
-    whole-image products summed over patches by strided slices; later ones gather each
-    patch's neighbourhood as runs of the flattened image (a window row whose run would
-    start before the image's first pixel or end after its last, at two corners, is left
-    out). ``post`` is applied to the field: ``median3x3`` (default: isolated outliers at
+    whole-image products summed over patches by strided slices, on every other row and
+    column when more iterations follow and the patch grid is even (it only chooses the
+    integer references then: measured, the final error is unchanged); later iterations
+    gather each patch's neighbourhood as runs of the flattened image (a window row whose
+    run would start before the image's first pixel or end after its last, at two corners,
+    is left out). ``post`` is applied to the field: ``median3x3`` (default: isolated outliers at
     occlusion edges and textureless patches replaced by their neighbours' median; on the
     rendered benchmark scene it lowers the mean error from 0.20 to 0.17 px), another
     function of a (Py, Px, 2) field, or None. Patches and centres are those of
@@ -770,7 +771,11 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
         ext = np.arange(-1, sz + 1)
         for it in range(iterations):
             if p is None:
-                p, energy = _translation_whole(a, b, oy >> lvl, ox >> lvl, sz)
+                # with more iterations to come, this one only picks the integer references:
+                # every other pixel does (when the patch grid allows)
+                sub = 2 if (iterations > 1 and sz % 2 == 0 and ((oy >> lvl) % 2 == 0).all()
+                            and ((ox >> lvl) % 2 == 0).all()) else 1
+                p, energy = _translation_whole(a, b, oy >> lvl, ox >> lvl, sz, sub)
                 continue
             if fb is None:  # (sz, P, sz) patches of f, once per level
                 if stride == patch:  # patches tile the image: a reshape and a row permutation
@@ -829,27 +834,27 @@ def _gather_runs(a, ry, x0):
     return g, lo == start
 
 
-def _translation_whole(a, b, oy, ox, sz):
+def _translation_whole(a, b, oy, ox, sz, step=1):
     """First integer-reference I2A iteration (zero estimate) of ``flow_translation``:
     products over the image's interior (where all four neighbours exist), summed over each
-    patch by strided slices (no gather, no padded copy). Returns the estimate (2, P) and
-    the texture energy (P,)."""
+    patch by strided slices (no gather, no padded copy). ``step=2`` uses every other row
+    and column only (a quarter of the work: enough when the estimate only chooses the next
+    iteration's integer reference; needs even origins and patch size). Returns the
+    estimate (2, P) and the texture energy (P,) per sample."""
     h, w = a.shape
-    dx = a[1:-1, :-2] - a[1:-1, 2:]
-    dy = a[:-2, 1:-1] - a[2:, 1:-1]
-    e = b[1:-1, 1:-1] - a[1:-1, 1:-1]
-
-    # rows of each patch by strided slices (contiguous, vectorised); then its columns by one
-    # small matmul with the patch-membership matrix (a dot is never fused with its
-    # producers, so the row sums are computed once; strided column slices run scalar)
-    rows = jnp.stack([_box_inner(x, oy, sz, 0) for x in (dx * dx, dx * dy, dy * dy, dx * e, dy * e)])
-    cols = np.arange(1, w - 1)[:, None]
-    member = ((cols >= ox[None, :]) & (cols < ox[None, :] + sz)).astype(np.float32)  # (w-2, Px)
-    sums = _box_inner(rows, ox, sz, 2).reshape(5, -1)
-    a11, a12, a22, b1, b2 = sums
+    s_ = slice(None, None, step)
+    dx = (a[1:-1, :-2] - a[1:-1, 2:])[s_, s_]  # sample (r, c) is pixel (1 + step r, 1 + step c)
+    dy = (a[:-2, 1:-1] - a[2:, 1:-1])[s_, s_]
+    e = (b[1:-1, 1:-1] - a[1:-1, 1:-1])[s_, s_]
+    # first sample of each patch (pixels o .. o + sz - 1), and samples per patch
+    fy, fx = -((1 - oy) // step), -((1 - ox) // step)
+    n = -(-sz // step)
+    # rows of each patch by strided slices (contiguous, vectorised), then its columns
+    rows = jnp.stack([_box_sums(x, fy, n, 0) for x in (dx * dx, dx * dy, dy * dy, dx * e, dy * e)])
+    a11, a12, a22, b1, b2 = _box_sums(rows, fx, n, 2).reshape(5, -1)
     delta, diag = _ridge_solve2(a11, a12, a22, 2 * b1, 2 * b2)
-    rows_in = np.minimum(oy + sz, h - 1) - np.maximum(oy, 1)
-    mass = (rows_in[:, None] * member.sum(0)[None, :]).reshape(-1).astype(np.float32)
+    cnt = lambda f, L: np.clip(f + n, 0, L) - np.clip(f, 0, L)  # noqa: E731
+    mass = (cnt(fy, dx.shape[0])[:, None] * cnt(fx, dx.shape[1])[None, :]).reshape(-1).astype(np.float32)
     return jnp.clip(delta, -1.5, 1.5).T, safe_div(diag, jnp.asarray(mass))
 
 

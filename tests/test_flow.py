@@ -232,14 +232,19 @@ def _flow_translation_reference(f0, f, patch, stride, iterations):
     H, W = f0.shape
     oy, ox = dn.flow.patch_origins(H, W, patch, stride)
     out = np.zeros((len(oy), len(ox), 2))
+    # with more iterations to come, the first one uses every other row and column (odd
+    # pixels) when the patch grid is even
+    sub = iterations > 1 and patch % 2 == 0 and (oy % 2 == 0).all() and (ox % 2 == 0).all()
     for a, y0 in enumerate(oy):
         for b, x0 in enumerate(ox):
             p = np.zeros(2)
-            for _ in range(iterations):
+            for it in range(iterations):
                 k = np.round(p).astype(int)
                 A, rhs = np.zeros((2, 2)), np.zeros(2)
                 for y in range(y0, y0 + patch):
                     for x in range(x0, x0 + patch):
+                        if it == 0 and sub and (y % 2 == 0 or x % 2 == 0):
+                            continue
                         ys, xs = y - k[1], x - k[0]  # the reference pixel and its 4 neighbours
                         if not (1 <= ys < H - 1 and 1 <= xs < W - 1):
                             continue
