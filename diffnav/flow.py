@@ -613,22 +613,8 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     return Estimate(p.reshape(len(oy), len(ox), k), energy.reshape(len(oy), len(ox)))
 
 
-def _lead_sum(x):
-    """Sum over the two leading (short, static) axes as a tree of adds: one fused loop
-    vectorised over the trailing axis (a reduction goes to a slow library path here)."""
-    for _ in range(2):
-        n = x.shape[0]
-        while n > 1:
-            h = n // 2
-            s = x[:h] + x[h:2 * h]
-            if n % 2:
-                s = s.at[0].add(x[2 * h])
-            x, n = s, h
-        x = x[0]
-    return x
-
-
 def _tree_add(terms):
+    """Sum of a list of arrays as a balanced tree of adds (one fused loop, short chains)."""
     while len(terms) > 1:
         terms = [terms[i] + terms[i + 1] if i + 1 < len(terms) else terms[i] for i in range(0, len(terms), 2)]
     return terms[0]
