@@ -282,8 +282,13 @@ def test_median3x3_matches_numpy_and_is_differentiable():
     xp = np.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
     want = np.median(np.stack([xp[i:i + 5, j:j + 7] for i in range(3) for j in range(3)]), axis=0)
     np.testing.assert_allclose(np.asarray(dn.median3x3(x)), want, rtol=1e-6)
-    g = jax.grad(lambda v: jnp.sum(dn.median3x3(v) * jnp.arange(70.0).reshape(5, 7, 2)))(jnp.asarray(x))
+    wts = jnp.arange(70.0).reshape(5, 7, 2)
+    loss = lambda v: jnp.sum(dn.median3x3(v) * wts)  # noqa: E731
+    g = jax.grad(loss)(jnp.asarray(x))
     assert np.all(np.isfinite(np.asarray(g))) and float(jnp.sum(jnp.abs(g))) > 0
+    d = jnp.asarray(rng.normal(size=x.shape), jnp.float32)  # piecewise linear: exact away from ties
+    fd = (float(loss(jnp.asarray(x) + 1e-3 * d)) - float(loss(jnp.asarray(x) - 1e-3 * d))) / 2e-3
+    assert abs(float(jnp.sum(g * d)) - fd) < 1e-2 * abs(fd) + 1e-3
     batched = jax.vmap(dn.median3x3)(jnp.stack([x, -x]))
     np.testing.assert_allclose(np.asarray(batched[1]), np.asarray(dn.median3x3(-x)), rtol=1e-6)
     with pytest.raises(ValueError, match="field"):
