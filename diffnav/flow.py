@@ -827,7 +827,6 @@ def _translation_whole(a, b, oy, ox, sz, step=1):
     and column only (a quarter of the work: enough when the estimate only chooses the next
     iteration's integer reference; needs even origins and patch size). Returns the
     estimate (2, P) and the texture energy (P,) per sample."""
-    h, w = a.shape
     s_ = slice(None, None, step)
     dx = (a[1:-1, :-2] - a[1:-1, 2:])[s_, s_]  # sample (r, c) is pixel (1 + step r, 1 + step c)
     dy = (a[:-2, 1:-1] - a[2:, 1:-1])[s_, s_]

@@ -104,6 +104,8 @@ def take(table, idx):
     return out
 
 
+# cos(2 pi r) = sum_i c_i (r^2)^i on |r| <= 1/2: a Chebyshev (near-minimax) fit of degree 6
+# in r^2; float32 error < 4e-7
 _COS_CYCLE_COEFFS = (0.9999999890918198, -19.739204502528644, 64.93911753913494, -85.45014035493759, 60.16763469358119, -25.967605621445244, 6.528659108394831)
 
 

@@ -42,12 +42,13 @@ class RayGrid(NamedTuple):
     sigma_v: jax.Array
 
 
-def _sample_spread(s: int) -> tuple[float, float]:
-    """(sigma_w, spacing) in units of the acceptance sigma for ``s`` > 1 samples spread over
-    +-1.5 sigma_w: spacing = 3 sigma_w / (s - 1), and sigma_w^2 + spacing^2 = 1."""
+def _sample_spread(s: int) -> tuple[np.ndarray, float, float]:
+    """For ``s`` > 1 rays per unit: their offsets in units of sigma_w (+-1.5), sigma_w and
+    the ray spacing in units of the acceptance sigma: spacing = 3 sigma_w / (s - 1), and
+    sigma_w^2 + spacing^2 = 1."""
     r = 3.0 / (s - 1)
     sw = 1.0 / math.sqrt(1.0 + r * r)
-    return sw, r * sw
+    return np.linspace(-1.5, 1.5, s), sw, r * sw
 
 
 @pytree_dataclass(static=("n_units", "samples"))
@@ -90,8 +91,8 @@ class Ring:
             # Gaussian as wide as the sample spacing (narrower ones alias: the comb of
             # samples then passes texture detail that moves erratically as the ring
             # turns), with sigma_w^2 + spacing^2 = sigma^2: the acceptance is kept
-            sw, step = _sample_spread(s)
-            off = jnp.asarray(np.linspace(-1.5, 1.5, s) * sw, jnp.float32)  # in units of sigma
+            off, sw, step = _sample_spread(s)
+            off = jnp.asarray(off * sw, jnp.float32)  # in units of sigma
             az = (base[:, None] + off[None, :] * sig).reshape(-1)
             sig_h = sig * step + jnp.zeros_like(az)
         else:
@@ -104,7 +105,7 @@ class Ring:
         """Reduce a (C, R) rendered grid to the image: acceptance-weighted over samples."""
         if self.samples == 1:
             return x[:, 0]
-        off = np.linspace(-1.5, 1.5, self.samples)  # in units of sigma_w
+        off = _sample_spread(self.samples)[0]  # in units of sigma_w
         w = np.exp(-0.5 * off**2)
         w = jnp.asarray(w / w.sum(), jnp.float32)
         return x[:, 0].reshape(self.n_units, self.samples) @ w

@@ -62,14 +62,18 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
     Works under ``jit``, ``vmap`` (over poses, scenes, cameras, times) and ``grad``.
     Output shapes are ``camera.image_shape``.
     """
+    _check_inputs(scene, camera, pose)
+    if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
+        raise ValueError(f"t must be finite, got {t!r}")
+    return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
+
+
+def _check_inputs(scene, camera, pose) -> None:
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
     if not isinstance(camera, (Ring, Pinhole, Rig)):
         raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
     check_pose(pose)
-    if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
-        raise ValueError(f"t must be finite, got {t!r}")
-    return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
 
 
 class Range(NamedTuple):
@@ -88,28 +92,17 @@ def render_depth(scene: Scene, camera: Ring | Pinhole | Rig, pose) -> Range:
     Like ``mujoco.mj_multiRay``'s distances and geom ids. Works under ``jit``, ``vmap`` and
     ``grad`` (depth is differentiable in pose and geometry away from occlusion edges).
     """
-    if not isinstance(scene, Scene):
-        raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
-    if not isinstance(camera, (Ring, Pinhole, Rig)):
-        raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
-    check_pose(pose)
-    return _render_depth(scene, camera, jnp.asarray(pose, jnp.float32))
+    _check_inputs(scene, camera, pose)
+    return _render(scene, camera, jnp.asarray(pose, jnp.float32), None)
 
 
 @jax.jit
-def _render(scene, camera, pose, t) -> Render:
+def _render(scene, camera, pose, t):
+    """A ``Render``, or a ``Range`` for ``t=None`` (a pytree without leaves: its own trace)."""
     if isinstance(camera, Rig):
         cam = camera.camera
         return jax.vmap(lambda m: _render_view(scene, cam, pose, m, t))(camera.mounts)
     return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), t)
-
-
-@jax.jit
-def _render_depth(scene, camera, pose) -> Range:
-    if isinstance(camera, Rig):
-        cam = camera.camera
-        return jax.vmap(lambda m: _render_view(scene, cam, pose, m, None))(camera.mounts)
-    return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), None)
 
 
 def _render_view(scene, cam, pose, mount, t):
@@ -445,7 +438,6 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     hit, ry = _nearest_hit(scene, grid, xy, height, heading)
     cap = scene.capacity
     valid = hit.rho < _BIG
-    dist = jnp.where(valid, hit.rho, 1.0) / ry.inv
     cov = hit.cov
     table = tx.fourier_table(scene.textures, cap.components)
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
@@ -455,7 +447,7 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     inten = tx.shade(scene.textures, table, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
     inten = jnp.where(valid, inten, scene.background)
-    depth = jnp.where(valid, dist, MAX_RANGE)
+    depth = _depth(hit, ry)
     # materialise the image: consumers that read it at several offsets (filters) would
     # otherwise have the whole shading fused, and recomputed, into them
     return jax.lax.optimization_barrier((inten, depth, hit.oid))
@@ -464,8 +456,13 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
     """``cast`` without shading: depth (m) and object id, each (C, R)."""
     hit, ry = _nearest_hit(scene, grid, xy, height, heading)
+    return _depth(hit, ry), hit.oid
+
+
+def _depth(hit: _Hit, ry: _Rays):
+    """Euclidean distance of each hit (``MAX_RANGE`` on a miss; no gradient through misses)."""
     valid = hit.rho < _BIG
-    return jnp.where(valid, hit.rho / ry.inv, MAX_RANGE), hit.oid
+    return jnp.where(valid, jnp.where(valid, hit.rho, 1.0) / ry.inv, MAX_RANGE)
 
 
 def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):

@@ -211,8 +211,6 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     return Textures(*(jnp.asarray(a) for a in arrs))
 
 
-# cos(2 pi r) = sum_i c_i (r^2)^i on |r| <= 1/2: a Chebyshev (near-minimax) fit of degree 6
-# in r^2; float32 error < 4e-7
 def spec_of(tex: Textures, i: int) -> TextureSpec:
     """The ``TextureSpec`` of table row ``i`` (needs concrete values; images from the atlas)."""
     g = lambda a: np.asarray(a)[i]  # noqa: E731
