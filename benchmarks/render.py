@@ -5,9 +5,10 @@ Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` f
 vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
 in fields of 0, 8 and 32 cylinders (capacity sized to each scene), the same for ``mj_multiRay`` (one call per robot,
 the C loop over rays), and their ratio; also ``rendering.render_depth`` (depth and object id
-only, mj_multiRay's outputs) and its ratio. Also: one robot's ring latency (a call from
-Python, and each of 256 renders in a compiled ``lax.scan``), compile time, and the compiled
-program's temporary memory for 1024 robots.
+only, mj_multiRay's outputs) and its ratio. Also: one robot's ring latency (the median
+single call from Python, with JAX's default asynchronous dispatch and, in a fresh process,
+with inline dispatch; and each of 256 renders in a compiled ``lax.scan``), compile time,
+and the compiled program's temporary memory for 1024 robots.
 """
 
 from __future__ import annotations
@@ -126,7 +127,10 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(one.lower(scene, ring, p, t).compile()(scene, ring, p, t))
     compile_s = time.perf_counter() - t0
-    latency = _time(one, scene, ring, p, t, repeat=3)
+    latency = _call_latency(one, (scene, ring, p, t), 300 if quick else 2000)
+    # with inline dispatch (the computation runs on the calling thread: no hand-off to
+    # XLA's worker thread); JAX reads the option once, so it is measured in a fresh process
+    latency_inline = _inline_latency(300 if quick else 2000)
     # the same render one robot at a time inside a compiled loop (as in a rollout): the
     # standalone call above is mostly XLA's per-call and per-thunk overhead
     ps = jnp.asarray(_poses(256))
@@ -142,12 +146,48 @@ def run(quick: bool = False) -> dict:
         ma = lowered.compile().memory_analysis()
         if ma is not None:
             mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
-    return dict(rows=rows, ring_latency_s=latency, ring_latency_in_loop_s=latency_loop, compile_s=compile_s,
-                pinhole1024_obs32_bytes=mem)
+    return dict(rows=rows, ring_latency_s=latency, ring_latency_inline_s=latency_inline,
+                ring_latency_in_loop_s=latency_loop, compile_s=compile_s, pinhole1024_obs32_bytes=mem)
+
+
+def _call_latency(f, args, n: int) -> float:
+    """Median wall time (s) of ``n`` single calls from Python, each waited for."""
+    jax.block_until_ready(f(*args))
+    ts = []
+    for _ in range(n + n // 5):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts[n // 5:]))
+
+
+_INLINE = """
+import jax
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+import jax.numpy as jnp
+import rendering as R
+from benchmarks.render import _call_latency, _poses, _scene
+f = jax.jit(R.render)
+args = (_scene(8), jax.device_put(R.Ring()), jnp.asarray(_poses(1)[0]), jnp.float32(0.0))
+print(_call_latency(f, args, {n}))
+"""
+
+
+def _inline_latency(n: int) -> float:
+    """``_call_latency`` of the single-robot ring in a process with inline CPU dispatch."""
+    import os
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", _INLINE.format(n=n)], capture_output=True, text=True,
+                         cwd=root, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def _summary(res) -> str:
-    out = [f"single-robot ring render: {res['ring_latency_s'] * 1e3:.3f} ms a call, "
+    out = [f"single-robot ring render (median of single calls): {res['ring_latency_s'] * 1e3:.3f} ms a call, "
+           f"{res['ring_latency_inline_s'] * 1e3:.3f} ms with inline dispatch "
+           f"(jax_cpu_enable_async_dispatch=False), "
            f"{res['ring_latency_in_loop_s'] * 1e3:.3f} ms each in a compiled loop; "
            f"compile of one render: {res['compile_s']:.2f} s"]
     if res["pinhole1024_obs32_bytes"] is not None:

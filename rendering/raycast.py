@@ -60,7 +60,9 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
     """Render what ``camera`` sees from robot ``pose = (x, y, yaw)`` at time ``t`` (s).
 
     Works under ``jit``, ``vmap`` (over poses, scenes, cameras, times) and ``grad``.
-    Output shapes are ``camera.image_shape``.
+    Output shapes are ``camera.image_shape``. One robot at a time from Python: start the
+    program with ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` (calls then
+    run on the calling thread, about half the time a call; see the README).
     """
     _check_inputs(scene, camera, pose)
     if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
@@ -480,7 +482,10 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
         cs = jnp.stack(cos_sin(az))
     ch, sh = cos_sin(heading)
     rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
-    cosp, sinp = jnp.dot(rot, cs, precision=jax.lax.Precision.HIGHEST)
+    if is_concrete(az):
+        cosp, sinp = ch * cs[0] - sh * cs[1], sh * cs[0] + ch * cs[1]
+    else:
+        cosp, sinp = jnp.dot(rot, cs, precision=jax.lax.Precision.HIGHEST)
     tau = grid.tan_el
     o = (xy[0], xy[1], height)
     shape = tau.shape

@@ -252,21 +252,24 @@ def fourier_table(tex: Textures, components: int):
     nz_amp = jnp.full((1, K), math.sqrt(2.0 / K) / 6.0)
     nz_ph = 2 * math.pi * tex.noise[..., 2]
 
-    # wave vectors in the pattern's own frame (a along orientation, b perpendicular)
-    ka = jnp.select(
-        [kind == 1, kind == 2, kind == 3, kind == 4],
-        [jnp.broadcast_to(base, (base.shape[0], K)), n * base, cn[None] * base,
-         r * jnp.cos(ang)], 0.0)
-    kb = jnp.select([kind == 3, kind == 4], [(csign * cm)[None] * base, r * jnp.sin(ang)], 0.0)
-    amp = jnp.select([kind == 1, kind == 2, kind == 3, kind == 4],
-                     [jnp.broadcast_to(sine_amp, ka.shape), jnp.broadcast_to(sq_amp, ka.shape),
-                      jnp.broadcast_to(jnp.asarray(ch_amp, jnp.float32), ka.shape),
-                      jnp.broadcast_to(nz_amp, ka.shape)], 0.0)
-    ph = jnp.select([kind == 1, kind == 2, kind == 4],
-                    [jnp.broadcast_to(tex.phase[:, None], ka.shape), sq_ph, nz_ph], 0.0)
+    # wave vectors in the pattern's own frame (a along orientation, b perpendicular);
+    # where-chains rather than jnp.select (which adds a reduction and its own loops)
+    shape = (base.shape[0], K)
+    ka = _by_kind(kind, {1: base, 2: n * base, 3: cn[None] * base, 4: r * jnp.cos(ang)}, shape)
+    kb = _by_kind(kind, {3: (csign * cm)[None] * base, 4: r * jnp.sin(ang)}, shape)
+    amp = _by_kind(kind, {1: sine_amp, 2: sq_amp, 3: jnp.asarray(ch_amp, jnp.float32)[None], 4: nz_amp}, shape)
+    ph = _by_kind(kind, {1: tex.phase[:, None], 2: sq_ph, 4: nz_ph}, shape)
     ku = ka * ca - kb * sa
     kv = ka * sa + kb * ca
     return jnp.stack([ku, kv], axis=-1), amp, ph
+
+
+def _by_kind(kind, values: dict, shape):
+    """``values[kind]`` per row (0 for kinds not listed), broadcast to ``shape``."""
+    out = jnp.zeros(shape, jnp.float32)
+    for k, val in values.items():
+        out = jnp.where(kind == k, jnp.broadcast_to(val, shape), out)
+    return out
 
 
 def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_images: bool):
