@@ -140,3 +140,30 @@ def cos_sin(x):
     r = ((x - n * _TWO_PI_A) - n * _TWO_PI_B) - n * _TWO_PI_C
     c = r * (1.0 / (2.0 * math.pi))
     return cos_cycles(c), cos_cycles(c - 0.25)
+
+
+# atan(a) = a * sum_i c_i (a^2)^i on 0 <= a <= 1: a weighted least-squares fit on Chebyshev
+# nodes, degree 7 in a^2; float32 error < 2e-7 rad
+_ATAN_COEFFS = (0.9999994368431476, -0.3333010667768914, 0.19948508985769234, -0.13915802260706203,
+                0.09656256470489163, -0.056063176729476465, 0.021946611032880165, -0.0040733094645497405)
+
+
+def atan2(y, x):
+    """``arctan2(y, x)`` (rad, in [-pi, pi]) by octant reduction and a polynomial.
+
+    |error| < 3e-7 rad in float32. XLA's CPU ``atan2`` is a scalar loop (several ns an
+    element); this vectorises. ``atan2(0, 0) = 0`` with a zero gradient (no NaN);
+    elsewhere the gradient is ``(x, -y) / (x^2 + y^2)`` up to rounding.
+    """
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    pos = hi > 0
+    a = jnp.where(pos, lo / jnp.where(pos, hi, 1.0), 0.0)
+    z = a * a
+    acc = jnp.full_like(z, _ATAN_COEFFS[-1])
+    for c in reversed(_ATAN_COEFFS[:-1]):
+        acc = acc * z + c
+    r = acc * a
+    r = jnp.where(ay > ax, math.pi / 2 - r, r)
+    r = jnp.where(x < 0, math.pi - r, r)
+    return jnp.where(y < 0, -r, r)

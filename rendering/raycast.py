@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from ._util import cos_sin, is_concrete, safe_div, safe_sqrt, take
+from ._util import atan2, cos_sin, is_concrete, safe_div, safe_sqrt, take
 from .cameras import Pinhole, RayGrid, Rig, Ring
 from .scene import Scene
 
@@ -266,7 +266,7 @@ def _cylinder_surface(q, px, py):
     r = q[2]
     nx, ny = (px - q[0]) / r, (py - q[1]) / r
     ok = nx * nx + ny * ny > 1e-12
-    u = r * jnp.arctan2(jnp.where(ok, ny, 0.0), jnp.where(ok, nx, 1.0))
+    u = r * atan2(jnp.where(ok, ny, 0.0), jnp.where(ok, nx, 1.0))
     return u, nx, ny, -ny, nx
 
 
@@ -393,9 +393,10 @@ def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     rad = take(sp.radius, k)
     n = tuple((o[i] + rho * D[i] - take(sp.center[:, i], k)) / rad for i in range(3))
     n = _pick3(valid, n, (jnp.ones_like(rho), jnp.zeros_like(rho), jnp.zeros_like(rho)))
-    lon = jnp.arctan2(n[1], n[0])
+    lon = atan2(n[1], n[0])
     zeros = jnp.zeros_like(rho)
-    eu = (-jnp.sin(lon), jnp.cos(lon), zeros)
+    c_lon, s_lon = cos_sin(lon)
+    eu = (-s_lon, c_lon, zeros)
     ev = (zeros, zeros, jnp.ones_like(rho))
     oid = jnp.where(valid, scene.capacity.offsets()["spheres"] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(sp.tex, k), rad * lon, o[2] + rho * D[2], _foot_general(rho, ry, n, eu, ev))

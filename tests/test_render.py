@@ -251,3 +251,22 @@ def test_cos_sin_polynomial_is_accurate_and_differentiable():
     assert np.abs(np.asarray(s) - np.sin(x.astype(np.float64))).max() < 1e-6
     g = jax.vmap(jax.grad(lambda a: cos_sin(a)[1]))(jnp.asarray(x[:100]))
     np.testing.assert_allclose(np.asarray(g), np.cos(x[:100].astype(np.float64)), atol=2e-5)
+
+
+def test_atan2_polynomial_is_accurate_and_differentiable():
+    from rendering._util import atan2
+
+    rng = np.random.default_rng(3)
+    y, x = rng.normal(size=(2, 20000)) * np.exp(rng.uniform(-8, 8, (2, 20000)))
+    y[:8], x[:8] = [0, 0, 1, -1, 0, 0, 1, -1], [0, 1, 0, 0, -1, 2, 1, -1]
+    got = np.asarray(jax.jit(atan2)(jnp.asarray(y, jnp.float32), jnp.asarray(x, jnp.float32)))
+    want = np.arctan2(y.astype(np.float32).astype(np.float64), x.astype(np.float32).astype(np.float64))
+    # atan2(-0., -1) is -pi for NumPy and +pi here: compare angles modulo 2 pi
+    err = np.abs((got - want + np.pi) % (2 * np.pi) - np.pi)
+    assert err.max() < 5e-7
+    gy, gx = jax.vmap(jax.grad(atan2, (0, 1)))(jnp.asarray(y[8:200], jnp.float32), jnp.asarray(x[8:200], jnp.float32))
+    r2 = x[8:200] ** 2 + y[8:200] ** 2
+    np.testing.assert_allclose(np.asarray(gy), x[8:200] / r2, rtol=2e-4, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(gx), -y[8:200] / r2, rtol=2e-4, atol=1e-6)
+    g0 = jax.grad(atan2, (0, 1))(0.0, 0.0)
+    assert np.all(np.isfinite(np.asarray(g0)))
