@@ -83,19 +83,20 @@ def safe_sqrt(x, *, eps: float = TINY):
 
 
 SELECT_MAX = 16  # tables up to this many rows are indexed by a chain of selects (measured:
-# 16 is the crossover; 32-row select chains ran 1.5x slower than gathers and compiled 35 % longer)
+# 16 is the crossover for the prisms' parameters; the nine per-ray texture numbers gain
+# from selects up to 64 rows: 1.5x faster shading at 38 textures)
 
 
-def take(table, idx):
+def take(table, idx, *, select_max: int = SELECT_MAX):
     """``table[idx]`` for a small ``table`` (n, ...) and integer ``idx`` (any shape).
 
     XLA on the CPU runs gathers element by element and does not fuse them with their
-    consumers; for tables of up to ``SELECT_MAX`` rows a chain of ``where`` selects is
+    consumers; for tables of up to ``select_max`` rows a chain of ``where`` selects is
     several times faster and fuses. Differentiable in ``table``.
     """
     n = table.shape[0]
     shape = idx.shape + table.shape[1:]
-    if n > SELECT_MAX:
+    if n > select_max:
         return table[idx]
     out = jnp.broadcast_to(table[0], shape)
     sel = idx.reshape(idx.shape + (1,) * (table.ndim - 1))

@@ -442,12 +442,11 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     cap = scene.capacity
     valid = hit.rho < _BIG
     cov = hit.cov
-    table = tx.fourier_table(scene.textures, cap.components)
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
     # materialise the shading inputs: without the barrier XLA may fuse the whole hit
     # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work)
     tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, cov))
-    inten = tx.shade(scene.textures, table, tex_id, u, v, cov, t,
+    inten = tx.shade(scene.textures, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
     inten = jnp.where(valid, inten, scene.background)
     depth = _depth(hit, ry)

@@ -10,7 +10,8 @@ bee experiments). Filtering a sinusoid with a Gaussian pixel footprint of covari
 ``Sigma`` (in texture metres^2) multiplies it by ``exp(-2 pi^2 k^T Sigma k)``: the images are
 exactly anti-aliased and smooth in pose, camera and texture parameters. Square waves and
 checkerboards are their Fourier series truncated to ``K`` terms; band-limited noise is ``K``
-random sinusoids drawn from a seed. Image textures (photographs) are stored as a stack of
+sinusoids of wavelengths ``period`` to ``4 period`` on a golden-angle spiral of directions,
+turned by an angle and given phases drawn from its seed. Image textures (photographs) are stored as a stack of
 Gaussian-blurred copies and sampled bilinearly at the blur matching the footprint.
 """
 
@@ -148,8 +149,9 @@ class Textures:
 
     All fields are traced leaves, so texture parameters can be differentiated and batched.
     ``kind`` (T,) int32 indexes ``KINDS``; ``seed`` (T,) is each noise texture's seed
-    (informational: the numbers it drew are in ``noise``); ``noise`` (T, K, 3) holds uniform random numbers
-    (radius fraction, angle, phase) from each noise texture's seed; ``atlas``
+    (informational: the numbers it drew are in ``noise``); ``noise`` (T, 3) holds uniform random numbers
+    from each noise texture's seed (rotation as a fraction of a turn, and the phase coefficients
+    c1, c2 of its sinusoids: phase_j = c1 j + c2 j^2 cycles); ``atlas``
     (I, L, H, W) holds the blurred copies of the image textures, ``image_index`` (T,)
     the atlas row of each image texture and ``image_size`` (T, 2) its tile size in metres.
     """
@@ -193,7 +195,7 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     kind, mean, contrast, period = np.zeros(T, np.int32), f(), f(), np.ones(T, np.float32)
     orient, phase, vel = f(), f(), f()
     seed = np.zeros(T, np.int32)
-    nz = np.zeros((T, K, 3), np.float32)
+    nz = np.zeros((T, 3), np.float32)
     img_idx = np.zeros(T, np.int32)
     img_size = np.ones((T, 2), np.float32)
     atlas_size = image_size if images > 0 else 1
@@ -202,7 +204,7 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     for i, s in enumerate(specs):
         kind[i], mean[i], contrast[i], period[i] = KIND_ID[s.kind], s.mean, s.contrast, s.period
         orient[i], phase[i], vel[i], seed[i] = s.orientation, s.phase, s.velocity, s.seed
-        nz[i] = np.random.default_rng(s.seed).random((K, 3))
+        nz[i] = np.random.default_rng(s.seed).random(3)
         if s.kind == "image":
             atlas[j] = _blur_stack(s.image, image_size)
             img_idx[i], img_size[i] = j, s.size
@@ -223,80 +225,119 @@ def spec_of(tex: Textures, i: int) -> TextureSpec:
                        int(g(tex.seed)), img, tuple(float(x) for x in g(tex.image_size)))
 
 
-def fourier_table(tex: Textures, components: int):
-    """Wave vectors (T, K, 2) in cycles/m, amplitudes (T, K) and phases (T, K)."""
-    K = components
-    kind = tex.kind[:, None]
-    base = 1.0 / tex.period[:, None]
-    ca, sa = jnp.cos(tex.orientation)[:, None], jnp.sin(tex.orientation)[:, None]
-    j = jnp.arange(K, dtype=jnp.float32)[None, :]
+# Every procedural texture is a sum of K sinusoids whose wave vectors, in the pattern's own
+# frame (a along ``orientation``, b across it) and in units of 1 / period, are constants of
+# its kind; a texture only adds its period (a scale), a rotation, and phases that are a
+# quadratic in the component index: phase_j = c0 + c1 j + c2 j^2 (cycles). Shading then
+# looks up nine numbers per ray (not four per sinusoid), and chooses each sinusoid's
+# constants among the kinds with two or three selects.
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
-    # sine: one component
-    sine_amp = jnp.where(j == 0, 1.0, 0.0)
+
+def _kind_constants(components: int):
+    """NumPy (K,) arrays ``(ka, kb, amp)`` per kind id (1..4): each sinusoid's wave vector in
+    the pattern frame (units of 1 / period) and amplitude."""
+    K = components
+    j = np.arange(K, dtype=np.float64)
+    # sine: one sinusoid of the base frequency
+    sine = (np.ones(K), np.zeros(K), np.where(j == 0, 1.0, 0.0))
     # square wave: odd harmonics n = 1, 3, 5, ...; sq(x) = 4/pi sum sin(n x)/n
     n = 2.0 * j + 1.0
-    sq_amp = 4.0 / (math.pi * n)
-    sq_ph = n * tex.phase[:, None] - math.pi / 2
+    square = (n, np.zeros(K), 4.0 / (math.pi * n))
     # checkerboard: sq(x) sq(y) = sum_{n,m} 8/(pi^2 n m) [cos(nx - my) - cos(nx + my)]
     M = max(int(math.isqrt(K // 2)), 1)
     idx = np.arange(K)
     pair = idx // 2
-    cn = 2.0 * (pair // M % M) + 1.0
-    cm = 2.0 * (pair % M) + 1.0
+    cn, cm = 2.0 * (pair // M % M) + 1.0, 2.0 * (pair % M) + 1.0
     csign = np.where(idx % 2 == 0, -1.0, 1.0)  # -m for even (difference term), +m for odd
-    valid_c = idx < 2 * M * M
-    ch_amp = np.where(valid_c, np.where(idx % 2 == 0, 1.0, -1.0) * 8.0 / (math.pi**2 * cn * cm), 0.0)
-    # noise: K random sinusoids, |k| in [1/(4 period), 1/period]
-    r = (0.25 + 0.75 * tex.noise[..., 0]) * base
-    ang = 2 * math.pi * tex.noise[..., 1]
-    nz_amp = jnp.full((1, K), math.sqrt(2.0 / K) / 6.0)
-    nz_ph = 2 * math.pi * tex.noise[..., 2]
+    ch_amp = np.where(idx < 2 * M * M, np.where(idx % 2 == 0, 1.0, -1.0) * 8.0 / (math.pi**2 * cn * cm), 0.0)
+    checker = (cn, csign * cm, ch_amp)
+    # noise: K sinusoids with |k| spread evenly over [1/4, 1] and directions on a golden-angle
+    # spiral (each texture turns the whole set by an angle drawn from its seed); equal
+    # amplitudes for an intensity standard deviation of 1/6
+    r = 0.25 + 0.75 * (j + 0.5) / K
+    ang = 2.0 * math.pi * _GOLDEN * j
+    noise = (r * np.cos(ang), r * np.sin(ang), np.full(K, math.sqrt(2.0 / K) / 6.0))
+    return {1: sine, 2: square, 3: checker, 4: noise}
 
-    # wave vectors in the pattern's own frame (a along orientation, b perpendicular);
-    # where-chains rather than jnp.select (which adds a reduction and its own loops)
-    shape = (base.shape[0], K)
-    ka = _by_kind(kind, {1: base, 2: n * base, 3: cn[None] * base, 4: r * jnp.cos(ang)}, shape)
-    kb = _by_kind(kind, {3: (csign * cm)[None] * base, 4: r * jnp.sin(ang)}, shape)
-    amp = _by_kind(kind, {1: sine_amp, 2: sq_amp, 3: jnp.asarray(ch_amp, jnp.float32)[None], 4: nz_amp}, shape)
-    ph = _by_kind(kind, {1: tex.phase[:, None], 2: sq_ph, 4: nz_ph}, shape)
-    ku = ka * ca - kb * sa
-    kv = ka * sa + kb * ca
+
+def _texture_rows(tex: Textures):
+    """The numbers shading looks up per ray, each (T,): scale 1/period (cycles/m), cos and
+    sin of the pattern's rotation, phase coefficients c0, c1, c2 (cycles), velocity, mean,
+    contrast. Differentiable in the texture parameters."""
+    kind = tex.kind
+    phc = tex.phase * (1.0 / (2.0 * math.pi))
+    is_sq, is_ch, is_nz = kind == KIND_ID["square"], kind == KIND_ID["checker"], kind == KIND_ID["noise"]
+    rot = tex.orientation + jnp.where(is_nz, 2.0 * math.pi * tex.noise[:, 0], 0.0)
+    zero = jnp.zeros_like(phc)
+    c0 = jnp.where(is_sq, phc - 0.25, jnp.where(is_ch, zero, phc))
+    c1 = jnp.where(is_sq, 2.0 * phc, jnp.where(is_nz, tex.noise[:, 1], zero))
+    c2 = jnp.where(is_nz, tex.noise[:, 2], zero)
+    return (1.0 / tex.period, jnp.cos(rot), jnp.sin(rot), c0, c1, c2, tex.velocity, tex.mean, tex.contrast)
+
+
+def fourier_table(tex: Textures, components: int):
+    """The explicit sinusoids of every texture: wave vectors (T, K, 2) in cycles/m along
+    ``(u, v)``, amplitudes (T, K) and phases (T, K) in rad, so that a procedural texture is
+    ``mean + contrast * sum_k amp cos(2 pi k . (u - c t, v) + phase)`` before filtering.
+    ``shade`` evaluates the same sum without building this table."""
+    K = components
+    consts = _kind_constants(K)
+    scale, cr, sr, c0, c1, c2 = _texture_rows(tex)[:6]
+    kind = tex.kind[:, None]
+    shape = (tex.kind.shape[0], K)
+
+    def pick(i):
+        out = jnp.zeros(shape, jnp.float32)
+        for k, c in consts.items():
+            out = jnp.where(kind == k, jnp.asarray(c[i], jnp.float32)[None], out)
+        return out
+
+    ka, kb, amp = pick(0), pick(1), pick(2)
+    sc, cr, sr = scale[:, None], cr[:, None], sr[:, None]
+    ku, kv = sc * (ka * cr - kb * sr), sc * (ka * sr + kb * cr)
+    j = jnp.arange(K, dtype=jnp.float32)[None]
+    ph = 2.0 * math.pi * (c0[:, None] + c1[:, None] * j + c2[:, None] * j * j)
     return jnp.stack([ku, kv], axis=-1), amp, ph
 
 
-def _by_kind(kind, values: dict, shape):
-    """``values[kind]`` per row (0 for kinds not listed), broadcast to ``shape``."""
-    out = jnp.zeros(shape, jnp.float32)
-    for k, val in values.items():
-        out = jnp.where(kind == k, jnp.broadcast_to(val, shape), out)
-    return out
-
-
-def shade(tex: Textures, table, tex_id, u, v, cov, t, *, components: int, has_images: bool):
+def shade(tex: Textures, tex_id, u, v, cov, t, *, components: int, has_images: bool):
     """Footprint-filtered intensity at texture coordinates.
 
     ``tex_id``, ``u``, ``v``: (...) arrays; ``cov``: 3 arrays (...), the footprint covariance
     ``(s_uu, s_uv, s_vv)`` in m^2; ``t``: time in s. Returns intensity (...).
     """
-    kvec, amp, ph = table
-    ph_cycles = ph * (1 / (2 * math.pi))
-    uu = u - take(tex.velocity, tex_id) * t
+    K = components
+    sine, square, checker, noise = (_kind_constants(K)[k] for k in (1, 2, 3, 4))
+    scale, cr, sr, c0, c1, c2, vel, mean, contrast = (take(a, tex_id, select_max=64) for a in _texture_rows(tex))
+    kind = take(tex.kind, tex_id, select_max=64)
+    is_sq, is_ch, is_nz = kind == KIND_ID["square"], kind == KIND_ID["checker"], kind == KIND_ID["noise"]
+    uu = u - vel * t
+    # coordinates along the pattern's axes (in base periods) and the footprint covariance
+    # there, times -2 pi^2 (a sinusoid of wave vector k is filtered by exp(-2 pi^2 k' S k))
+    A = scale * (cr * uu + sr * v)
+    B = scale * (cr * v - sr * uu)
     cuu, cuv, cvv = cov
-    s = jnp.zeros_like(uu)
-    def component(j, s):
-        ku, kv = take(kvec[:, j, 0], tex_id), take(kvec[:, j, 1], tex_id)
-        arg = ku * uu + kv * v + take(ph_cycles[:, j], tex_id)  # cycles
-        quad = ku * ku * cuu + 2 * ku * kv * cuv + kv * kv * cvv
-        return s + take(amp[:, j], tex_id) * jnp.exp(-2 * math.pi**2 * quad) * cos_cycles(arg)
-
-    # fully unrolled: with the texture tables indexed by selects the whole sum fuses into one
-    # loop over the rays (2x faster than a rolled loop; compile stays under 1 s)
-    s = jax.lax.fori_loop(0, components, component, s, unroll=True)
-    out = take(tex.mean, tex_id) + take(tex.contrast, tex_id) * s
+    s2 = -2.0 * math.pi**2 * scale * scale
+    cc, ss, cs = cr * cr, sr * sr, cr * sr
+    Saa = s2 * (cc * cuu + 2.0 * cs * cuv + ss * cvv)
+    Sbb = s2 * (ss * cuu - 2.0 * cs * cuv + cc * cvv)
+    Sab2 = 2.0 * s2 * ((cc - ss) * cuv + cs * (cvv - cuu))
+    acc = jnp.zeros_like(A)
+    for j in range(K):  # unrolled: one fused loop over the rays
+        # the kind's constants (sine shares square's wave vectors; its other amplitudes are 0)
+        ka = jnp.where(is_nz, noise[0][j], jnp.where(is_ch, checker[0][j], square[0][j]))
+        kb = jnp.where(is_nz, noise[1][j], jnp.where(is_ch, checker[1][j], 0.0))
+        amp = jnp.where(is_nz, noise[2][j], jnp.where(is_ch, checker[2][j],
+                                                      jnp.where(is_sq, square[2][j], sine[2][j])))
+        arg = ka * A + kb * B + (c0 + c1 * float(j) + c2 * float(j * j))
+        quad = ka * (ka * Saa + kb * Sab2) + kb * kb * Sbb
+        acc = acc + amp * jnp.exp(quad) * cos_cycles(arg)
+    procedural = (kind >= KIND_ID["sine"]) & (kind <= KIND_ID["noise"])
+    out = mean + jnp.where(procedural, contrast, 0.0) * acc
     if has_images:
         img = _sample_image(tex, tex_id, uu, v, cov)
-        out = jnp.where(take(tex.kind, tex_id) == KIND_ID["image"],
-                        take(tex.mean, tex_id) + take(tex.contrast, tex_id) * (img - 0.5), out)
+        out = jnp.where(kind == KIND_ID["image"], mean + contrast * (img - 0.5), out)
     return out
 
 

@@ -270,3 +270,45 @@ def test_atan2_polynomial_is_accurate_and_differentiable():
     np.testing.assert_allclose(np.asarray(gx), -y[8:200] / r2, rtol=2e-4, atol=1e-6)
     g0 = jax.grad(atan2, (0, 1))(0.0, 0.0)
     assert np.all(np.isfinite(np.asarray(g0)))
+
+
+def test_shade_is_the_filtered_fourier_sum_of_every_kind():
+    specs = [tx.constant(0.4), tx.sine_grating(0.08, orientation=0.3, phase=0.7, velocity=0.05),
+             tx.square_grating(0.1, orientation=-1.1, phase=2.0), tx.checkerboard(0.12, orientation=0.5),
+             tx.noise(0.05, seed=4), tx.noise(0.03, seed=5, velocity=-0.1)]
+    K = 16
+    table = tx.build_table(specs, capacity=8, components=K, images=0, image_size=1)
+    rng = np.random.default_rng(0)
+    n = 4000
+    tid = rng.integers(0, len(specs), n)
+    u, v = rng.uniform(-3, 3, n), rng.uniform(0, 1, n)
+    la, lb, lc = rng.normal(0, 0.01, (3, n))  # footprints L L^T, L = [[la, 0], [lb, lc]] (m)
+    cov = (la * la, la * lb, lb * lb + lc * lc)
+    t = 1.7
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    got = jax.jit(lambda *a: tx.shade(table, *a, components=K, has_images=False))(
+        jnp.asarray(tid, jnp.int32), f32(u), f32(v), tuple(f32(c) for c in cov), f32(t))
+    kvec, amp, ph = (np.asarray(x, np.float64) for x in tx.fourier_table(table, K))
+    mean, contrast, vel = (np.asarray(getattr(table, f), np.float64) for f in ("mean", "contrast", "velocity"))
+    k, uu = kvec[tid], u - vel[tid] * t
+    quad = k[..., 0] ** 2 * cov[0][:, None] + 2 * k[..., 0] * k[..., 1] * cov[1][:, None] + k[..., 1] ** 2 * cov[2][:, None]
+    want = mean[tid] + contrast[tid] * np.sum(amp[tid] * np.exp(-2 * np.pi**2 * quad)
+                                              * np.cos(2 * np.pi * (k[..., 0] * uu[:, None] + k[..., 1] * v[:, None]) + ph[tid]), 1)
+    np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+    # the series are what each kind should be, unfiltered, at points off the edges
+    x = np.concatenate([np.linspace(0.03, 0.47, 25), np.linspace(0.53, 0.97, 25)])
+    sq = tx.build_table([tx.square_grating(1.0)], capacity=1, components=64, images=0, image_size=1)
+    z = jnp.zeros(50)
+    img = np.asarray(tx.shade(sq, jnp.zeros(50, jnp.int32), f32(x), z, (z, z, z), 0.0, components=64, has_images=False))
+    np.testing.assert_allclose(img, np.where(x < 0.5, 1.0, 0.0), atol=0.05)
+    # noise: wavelengths in [period, 4 period], intensity standard deviation about 1/6
+    nz = tx.build_table([tx.noise(0.05, seed=s) for s in range(4)], capacity=4, components=K, images=0, image_size=1)
+    kv_, _, _ = tx.fourier_table(nz, K)
+    wl = 1.0 / np.linalg.norm(np.asarray(kv_), axis=-1)
+    assert wl.min() >= 0.05 * 0.999 and wl.max() <= 0.2 * 1.001
+    pts = rng.uniform(0, 20, (2, 20000))
+    vals = [np.asarray(tx.shade(nz, jnp.full(20000, i, jnp.int32), f32(pts[0]), f32(pts[1]),
+                                (jnp.zeros(20000),) * 3, 0.0, components=K, has_images=False)) for i in range(4)]
+    sd = [float(np.std(w)) for w in vals]
+    assert all(abs(s - 1 / 6) < 0.02 for s in sd), sd
+    assert abs(np.corrcoef(vals[0], vals[1])[0, 1]) < 0.1  # seeds give different patterns
