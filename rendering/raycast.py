@@ -117,22 +117,22 @@ def _render_view(scene, cam, pose, mount, t):
     xy, heading = jnp.stack([ox, oy]), pose[2] + mount[2]
     if t is None:
         depth, oid = cast_depth(scene, grid, xy, h, heading)
-        return Range(cam.combine(depth), cam.combine_ids(oid))
+        return Range(cam.combine(depth.T), cam.combine_ids(oid.T))
     inten, depth, oid = cast(scene, grid, xy, h, heading, t)
-    return Render(cam.combine(inten), cam.combine(depth), cam.combine_ids(oid))
+    return Render(cam.combine(inten.T), cam.combine(depth.T), cam.combine_ids(oid.T))
 
 
 class _Hit(NamedTuple):
-    rho: jax.Array  # (C, R) horizontal distance, _BIG on a miss
-    oid: jax.Array  # (C, R) int32
-    tex: jax.Array  # (C, R) int32
+    rho: jax.Array  # (R, C) horizontal distance, _BIG on a miss
+    oid: jax.Array  # (R, C) int32
+    tex: jax.Array  # (R, C) int32
     u: jax.Array
     v: jax.Array
-    cov: tuple  # 3 arrays (C, R): footprint covariance (uu, uv, vv) in texture m^2
+    cov: tuple  # 3 arrays (R, C): footprint covariance (uu, uv, vv) in texture m^2
 
 
 class _Rays(NamedTuple):
-    """Per-ray quantities shared by every kind's footprint (all broadcast to (C, R))."""
+    """Per-ray quantities shared by every kind's footprint (all broadcast to (R, C))."""
 
     c: jax.Array  # cos of the column azimuth (world frame)
     s: jax.Array
@@ -203,9 +203,9 @@ def _cross2(ax, ay, bx, by):
 
 # Vertical prisms (walls, boxes, cylinders). Each kind has an ``_interval`` function giving
 # the horizontal entry and exit distances of a column's vertical plane through the prism.
-# They broadcast: called once with parameters shaped (1, 1, K) against rays (C, R, 1) to
+# They broadcast: called once with parameters shaped (1, 1, K) against rays (R, C, 1) to
 # find the nearest prism of each ray (a fused min-reduction, nothing (C, R, K) is kept),
-# then again with the winner's parameters gathered per ray (C, R) to rebuild its hit.
+# then again with the winner's parameters gathered per ray (R, C) to rebuild its hit.
 
 def _wall_interval(q, cx, cy, dx, dy):
     p0x, p0y, ex, ey = q[0], q[1], q[2], q[3]
@@ -319,15 +319,15 @@ def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _
     interval, surface = _PRISMS[kind]
     q, z, caps, tex, mask = _prism_table(scene, kind)
     h = o[2]
-    dx, dy = jnp.broadcast_to(cosp[:, None], tau.shape), jnp.broadcast_to(sinp[:, None], tau.shape)
-    # search: rays (C, R, 1) against prisms (1, 1, K), one fused min-reduction (a running
+    dx, dy = jnp.broadcast_to(cosp[None, :], tau.shape), jnp.broadcast_to(sinp[None, :], tau.shape)
+    # search: rays (R, C, 1) against prisms (1, 1, K), one fused min-reduction (a running
     # minimum over the prisms, elementwise, measured slower even for K = 2)
-    dx3, dy3 = cosp[:, None, None], sinp[:, None, None]
+    dx3, dy3 = cosp[None, :, None], sinp[None, :, None]
     q3 = [a[None, None, :] for a in q]
     rin, rout, ok = interval(q3, o[0], o[1], dx3, dy3)
     rhit, _ = _vertical_hit(rin, rout, ok & mask[None, None, :], z[0][None, None, :], z[1][None, None, :],
                             caps, h, tau[:, :, None])
-    k = _argmin_last(rhit)  # (C, R)
+    k = _argmin_last(rhit)  # (R, C)
     # rebuild the winner's hit per ray
     qk = [take(a, k) for a in q]
     rin, rout, ok = interval(qk, o[0], o[1], dx, dy)
@@ -364,7 +364,7 @@ def _plane_hit(scene, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
     k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
     rho = jnp.where(valid, safe_div(take(pl.z, k) - h, tau, eps=1e-9), _BIG)
-    px, py = o[0] + rho * cosp[:, None], o[1] + rho * sinp[:, None]
+    px, py = o[0] + rho * cosp[None, :], o[1] + rho * sinp[None, :]
     cov = _foot_horizontal(rho, ry, jnp.where(tau < 0, 1.0, -1.0))
     oid = jnp.where(valid, scene.capacity.offsets()["planes"] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(pl.tex, k), px, py, cov)
@@ -375,7 +375,7 @@ def _dot3(a, b):
 
 
 def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
-    """D: ray direction per unit horizontal distance, 3 arrays (C, R)."""
+    """D: ray direction per unit horizontal distance, 3 arrays (R, C)."""
     sp = scene.spheres
     f = tuple(o[i] - sp.center[None, None, :, i] for i in range(3))  # (1, 1, S) each
     Dx, Dy, Dz = (d[..., None] for d in D)
@@ -436,7 +436,7 @@ def _nearest(hits: list[_Hit]) -> _Hit:
 def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     """Cast a camera's ray grid from ``(xy, height)`` facing ``heading`` (rad) at time ``t``.
 
-    Returns intensity, depth (m) and object id, each (C, R).
+    Returns intensity, depth (m) and object id, each (R, C): the grid's transpose.
     """
     hit, ry = _nearest_hit(scene, grid, xy, height, heading)
     cap = scene.capacity
@@ -456,7 +456,7 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 
 
 def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
-    """``cast`` without shading: depth (m) and object id, each (C, R)."""
+    """``cast`` without shading: depth (m) and object id, each (R, C)."""
     hit, ry = _nearest_hit(scene, grid, xy, height, heading)
     return _depth(hit, ry), hit.oid
 
@@ -486,12 +486,14 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
         cosp, sinp = ch * cs[0] - sh * cs[1], sh * cs[0] + ch * cs[1]
     else:
         cosp, sinp = jnp.dot(rot, cs, precision=jax.lax.Precision.HIGHEST)
-    tau = grid.tan_el
+    # rays are laid out (R, C), rows major: an image's row order, so a pinhole's image needs
+    # no transposing copy, and the columns (the widest axis) are the vectorised one
+    tau = grid.tan_el.T
     o = (xy[0], xy[1], height)
     shape = tau.shape
     b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
-    ry = _Rays(b(cosp[:, None]), b(sinp[:, None]), tau, jax.lax.rsqrt(1.0 + tau * tau),
-               b(grid.sigma_h**2), b(grid.sigma_v**2))
+    ry = _Rays(b(cosp[None, :]), b(sinp[None, :]), tau, jax.lax.rsqrt(1.0 + tau * tau),
+               b(grid.sigma_h.T**2), b(grid.sigma_v.T**2))
     hits = []
     for kind in ("walls", "boxes", "cylinders"):
         if getattr(cap, kind):

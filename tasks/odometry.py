@@ -96,30 +96,49 @@ def format_table1(res: dict) -> str:
 
 
 def bee_tunnel(*, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, target: float = 0.6,
-               speed: float = 0.02, horizon: int = 900, seed: int = 0) -> dict:
+               speed: float = 0.02, horizon: int = 900, seed: int = 0, texture_seeds=(6, 7, 8, 9)) -> dict:
     """Calibrate the Distance2 odometer in a 14 cm tunnel; robots stop in proportion to width.
 
+    One robot per wall texture (noise of each seed in ``texture_seeds``, batched over
+    stacked scenes), as bees are tested in groups: each robot's set value is its own
+    reading after ``target`` metres in the calibration tunnel, and ``ratio`` is the mean
+    over the robots of their stop distance in each tunnel over that in the calibration
+    tunnel (``ratio_per_texture`` lists them: single textures scatter by several %).
     Also runs the 14 cm tunnel lined with axial stripes: the odometer gathers almost
     nothing and the robot does not stop.
     """
     env = sim.Env(sim.Config(horizon=horizon, robot_radius=0.01))
     params = sim.Params(cruise_speed=speed, max_speed=0.05)
-    t = R.textures.noise(0.02, seed=6)
     cap = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
-    scenes = {w: R.worlds.corridor(4.0, w, left=t, right=t, capacity=cap) for w in widths}
-    _, cal = _common.run(env, params, scenes[calibration_width], np.array([[0.3, 0.0, 0.0]]))
-    setv = float(np.interp(target, np.asarray(cal.travelled[0]), np.asarray(cal.distance2[0])))
+    n = len(texture_seeds)
+    if n < 1:
+        raise ValueError("texture_seeds must name at least one seed")
+    starts = np.tile([[0.3, 0.0, 0.0]], (n, 1))
+
+    def tunnels(w):
+        return R.stack([R.worlds.corridor(4.0, w, left=R.textures.noise(0.02, seed=s),
+                                          right=R.textures.noise(0.02, seed=s), capacity=cap)
+                        for s in texture_seeds])
+
+    run = lambda sc: _common.run(env, params, sc, starts, seed=seed, scene_batched=True)[1]  # noqa: E731
+    cal = run(tunnels(calibration_width))
+    cal_travelled, cal_d2 = np.asarray(cal.travelled), np.asarray(cal.distance2)
+    setv = np.array([np.interp(target, cal_travelled[i], cal_d2[i]) for i in range(n)])
     stops = {}
     for w in widths:
-        _, sig = _common.run(env, params, scenes[w], np.array([[0.3, 0.0, 0.0]]), seed=seed)
-        stops[w] = float(_stop_distance(sig.distance2, sig.travelled, setv)[0])
-    stripes = R.worlds.corridor(4.0, calibration_width, left=R.textures.axial_stripes(0.02),
-                                right=R.textures.axial_stripes(0.02), capacity=cap)
+        sig = cal if w == calibration_width else run(tunnels(w))
+        d2, tr = np.asarray(sig.distance2), np.asarray(sig.travelled)
+        stops[w] = np.array([_stop_distance(d2[i:i + 1], tr[i:i + 1], setv[i])[0] for i in range(n)])
+    stripe = R.textures.axial_stripes(0.02)
+    stripes = R.worlds.corridor(4.0, calibration_width, left=stripe, right=stripe, capacity=cap)
     _, st = _common.run(env, params, stripes, np.array([[0.3, 0.0, 0.0]]), seed=seed)
     gathered = float(np.asarray(st.distance2[0, -1]))
-    normal = float(np.interp(float(np.asarray(st.travelled[0, -1])), np.asarray(cal.travelled[0]),
-                             np.asarray(cal.distance2[0])))
-    ratios = {w: stops[w] / stops[calibration_width] for w in widths}
-    return dict(stop_distance=stops, ratio=ratios, width_ratio={w: w / calibration_width for w in widths},
-                stripes_fraction=gathered / normal, stripes_stopped=bool(gathered >= setv),
-                stripes_travelled=float(np.asarray(st.travelled[0, -1])), set_value=setv, reference=REFERENCE)
+    travelled = float(np.asarray(st.travelled[0, -1]))
+    normal = float(np.mean([np.interp(travelled, cal_travelled[i], cal_d2[i]) for i in range(n)]))
+    per = {w: stops[w] / stops[calibration_width] for w in widths}
+    return dict(stop_distance={w: float(np.mean(stops[w])) for w in widths},
+                ratio={w: float(np.mean(per[w])) for w in widths},
+                ratio_per_texture={w: [float(x) for x in per[w]] for w in widths},
+                width_ratio={w: w / calibration_width for w in widths},
+                stripes_fraction=gathered / normal, stripes_stopped=bool(gathered >= float(np.min(setv))),
+                stripes_travelled=travelled, set_value=float(np.mean(setv)), reference=REFERENCE)
