@@ -26,10 +26,11 @@ from rendering import mjcf
 
 
 def _scene(n_obstacles: int):
-    # capacity sized to the scene, as a user would allocate it (a shared 32-obstacle
-    # capacity makes the 0- and 8-obstacle scenes cost as much as the 32-obstacle one)
-    cap = R.Capacity(walls=4, boxes=0, cylinders=max(n_obstacles, 1), planes=1, spheres=0, quads=0,
-                     textures=n_obstacles + 6)
+    # capacity sized to the scene, as a user would allocate it: n cylinders, the floor, one
+    # texture each (a shared 32-obstacle capacity makes the 0- and 8-obstacle scenes cost as
+    # much as the 32-obstacle one; unused kinds cost a search and a rebuild each)
+    cap = R.Capacity(walls=0, boxes=0, cylinders=n_obstacles, planes=1, spheres=0, quads=0,
+                     textures=n_obstacles + 1)
     return R.worlds.obstacle_field(n_obstacles, seed=1, extent=(-2.0, 2.0, -2.0, 2.0),
                                    clear=((0.0, 0.0, 0.6),), capacity=cap)
 
