@@ -363,8 +363,11 @@ def warp_points(f0, defs, p, X, center):
     return bilinear(f0, src[:, 0], src[:, 1])
 
 
-def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations):
-    """I2A at points X (n, 2) with weights psi (n,) about ``center`` (2,), starting at p0."""
+def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_update=None):
+    """I2A at points X (n, 2) with weights psi (n,) about ``center`` (2,), starting at p0.
+
+    ``max_update``: if given, each iteration moves every parameter by at most that many
+    reference steps (the interpolation holds only near the references)."""
     k = len(defs)
     eye = jnp.eye(k, dtype=jnp.float32)
     p = p0
@@ -381,7 +384,10 @@ def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations):
         w = psi * oks
         A = jnp.einsum("n,ni,nj->ij", w, D, D)
         b = 2 * jnp.einsum("n,n,ni->i", w, fvals - ref, D)
-        p = p + steps * ridge_solve(A, b)
+        dp = ridge_solve(A, b)
+        if max_update is not None:
+            dp = jnp.clip(dp, -max_update, max_update)
+        p = p + steps * dp
         mass = jnp.sum(w)
         energy = safe_div(jnp.trace(A) / k, mass)
     return p, energy
@@ -564,14 +570,21 @@ def i2a_translation(f0, f, *, window=None, iterations: int = 2, max_shift: float
     return Estimate(p, energy)
 
 
+# a patch's I2A moves at most this many reference steps an iteration: patches that straddle
+# an occlusion edge or see little texture can otherwise jump by thousands of pixels
+_PATCH_MAX_UPDATE = 2.0
+
+
 def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
                steps=None, iterations: int = 2, levels: int = 1) -> Estimate:
     """Local motion in square patches of a 2-D image by I2A.
 
     Patches are ``patch`` px wide, ``stride`` px apart (default ``patch``); each uses a
     smooth (raised-cosine) window and warps the whole image, so motions larger than a
-    patch are recovered with ``levels``. Returns values (Py, Px, k) and confidence
-    (Py, Px); patch centres are at ``patch_centers``.
+    patch are recovered with ``levels``. Each iteration moves a patch's parameters by at most
+    two reference steps (a trust region: the interpolation holds only near the references),
+    so a patch moves at most ``2 * iterations`` steps a level. Returns values (Py, Px, k) and
+    confidence (Py, Px); patch centres are at ``patch_centers``.
     """
     f0 = check_image("f0", f0, ndim=(2,))
     f = check_image("f", f, ndim=(2,))
@@ -605,7 +618,7 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
             X = local + o[None, :]
             fv, _ = bilinear(b, X[:, 0], X[:, 1])
             center = o + (sz - 1) / 2
-            return _i2a_points(a, fv, X, psi, center, defs, st, p0, iterations)
+            return _i2a_points(a, fv, X, psi, center, defs, st, p0, iterations, max_update=_PATCH_MAX_UPDATE)
 
         p, energy = jax.vmap(one)(origins, p)
         if lvl:

@@ -211,6 +211,39 @@ def test_flow_field_follows_an_affine_field():
 
 
 @pytest.mark.parametrize("levels", [1, 2])
+def test_flow_field_patches_stay_in_their_trust_region(levels):
+    """Ill-posed patches (an occlusion edge: two textures moving apart; a textureless strip)
+    move at most 2 reference steps an iteration and level; well-posed ones are unaffected."""
+    iterations = 3
+    a, b = periodic_image(5), periodic_image(6)
+    f0 = np.concatenate([a[:, :32], b[:, 32:]], 1)
+    f = np.concatenate([np.roll(a, 1, 1)[:, :32], np.roll(b, -1, 1)[:, 32:]], 1)  # +1 / -1 px
+    f0[:, 24:28] = f[:, 24:28] = 0.5
+    est = dn.flow_field(f0, f, patch=8, iterations=iterations, levels=levels)
+    v = np.asarray(est.value)
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(np.asarray(est.confidence)))
+    assert np.abs(v).max() <= 2 * iterations * (2**levels - 1) + 1e-4
+    left, right = v[1:-1, :2, 0], v[1:-1, -2:, 0]  # interior patches away from the edge
+    np.testing.assert_allclose(left, 1.0, atol=0.1)
+    np.testing.assert_allclose(right, -1.0, atol=0.1)
+
+
+def test_flow_field_is_bounded_on_a_rendered_obstacle_field():
+    """A rendered peering pair (true motion <= 1.2 px) where, without the trust region, a
+    patch on an occlusion edge ran off to 32 px (at 320x240: 5528 px)."""
+    import rendering as R
+
+    cam = R.Pinhole(width=96, height=72, fov=math.radians(70))
+    scene = R.worlds.obstacle_field(12, seed=4, extent=(0.4, 3.0, -1.2, 1.2), clear=((0.0, 0.0, 0.35),),
+                                    floor=R.textures.noise(0.03, seed=99))
+    f0 = R.render(scene, cam, jnp.array([0.0, 0.0, 0.0])).intensity
+    f1 = R.render(scene, cam, jnp.array([0.0, 0.004, 0.0])).intensity
+    v = np.asarray(dn.flow_field(f0, f1, patch=8, iterations=3, levels=2).value)
+    assert np.all(np.isfinite(v)) and np.abs(v).max() <= 2 * 3 * (2**2 - 1) + 1e-4
+    assert np.median(np.abs(v[..., 1])) < 0.2
+
+
+@pytest.mark.parametrize("levels", [1, 2])
 def test_flow_translation_follows_a_smooth_field(levels):
     """Per-patch translations of an expansion field (0 at the centre, ~1.6 px at the edges)."""
     A = ((0.05, 0.0), (0.0, 0.05))
