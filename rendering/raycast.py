@@ -470,22 +470,20 @@ def _depth(hit: _Hit, ry: _Rays):
 def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
     """The nearest hit of every ray of the grid, and the rays' shared quantities."""
     cap = scene.capacity
-    # ray directions: the camera's own azimuths (constants when they are static) turned by
-    # the heading with one small matrix product. Elementwise, XLA would fuse the cos and sin
-    # into each of the dozen per-ray loops that use the directions (measured: 4 scalar
+    # ray directions: the camera's azimuths turned by the heading. Static azimuths have
+    # constant cos/sin, and the rotation is a few operations a column. Traced ones go
+    # through one small matrix product: elementwise, XLA would fuse their cos and sin into
+    # each of the dozen per-ray loops that use the directions (measured: 4 scalar
     # trigonometric calls per ray in each); a dot's result is computed once and stored.
     az = grid.azimuth
+    ch, sh = cos_sin(heading)
     if is_concrete(az):
         a64 = np.asarray(az, np.float64)
-        cs = jnp.asarray(np.stack([np.cos(a64), np.sin(a64)]), jnp.float32)
+        ca, sa = (jnp.asarray(x, jnp.float32) for x in (np.cos(a64), np.sin(a64)))
+        cosp, sinp = ch * ca - sh * sa, sh * ca + ch * sa
     else:
-        cs = jnp.stack(cos_sin(az))
-    ch, sh = cos_sin(heading)
-    rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
-    if is_concrete(az):
-        cosp, sinp = ch * cs[0] - sh * cs[1], sh * cs[0] + ch * cs[1]
-    else:
-        cosp, sinp = jnp.dot(rot, cs, precision=jax.lax.Precision.HIGHEST)
+        rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
+        cosp, sinp = jnp.dot(rot, jnp.stack(cos_sin(az)), precision=jax.lax.Precision.HIGHEST)
     # rays are laid out (R, C), rows major: an image's row order, so a pinhole's image needs
     # no transposing copy, and the columns (the widest axis) are the vectorised one
     tau = grid.tan_el.T

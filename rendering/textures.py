@@ -190,7 +190,7 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
     n_img = sum(s.kind == "image" for s in specs)
     if n_img > images:
         raise ValueError(f"capacity.images is {images} but the scene uses {n_img} image textures")
-    T, K = capacity, components
+    T = capacity  # (the sinusoids per texture, components, are constants of each kind)
     f = lambda: np.zeros(T, np.float32)  # noqa: E731
     kind, mean, contrast, period = np.zeros(T, np.int32), f(), f(), np.ones(T, np.float32)
     orient, phase, vel = f(), f(), f()
@@ -308,7 +308,8 @@ def shade(tex: Textures, tex_id, u, v, cov, t, *, components: int, has_images: b
     ``(s_uu, s_uv, s_vv)`` in m^2; ``t``: time in s. Returns intensity (...).
     """
     K = components
-    sine, square, checker, noise = (_kind_constants(K)[k] for k in (1, 2, 3, 4))
+    consts = _kind_constants(K)
+    sine, square, checker, noise = consts[1], consts[2], consts[3], consts[4]
     scale, cr, sr, c0, c1, c2, vel, mean, contrast = (take(a, tex_id, select_max=64) for a in _texture_rows(tex))
     kind = take(tex.kind, tex_id, select_max=64)
     is_sq, is_ch, is_nz = kind == KIND_ID["square"], kind == KIND_ID["checker"], kind == KIND_ID["noise"]

@@ -26,17 +26,19 @@ REFERENCE = {"bee_width_ratio_tolerance": 0.05, "stripes_max_fraction": 0.05}
 
 
 def _stop_distance(odo, travelled, value):
-    """Distance travelled when the odometer first reaches ``value`` (linear in between);
-    ``inf`` if it never does."""
+    """Distance travelled when each run's odometer (rows of ``odo``) first reaches ``value``
+    (one for all runs, or one per run; linear in between); ``inf`` if it never does."""
     out = []
-    for o, d in zip(np.asarray(odo), np.asarray(travelled)):
-        i = np.argmax(o >= value)
-        if o[i] < value:
+    odo = np.asarray(odo)
+    values = np.broadcast_to(np.asarray(value, np.float64), (len(odo),))
+    for o, d, v in zip(odo, np.asarray(travelled), values):
+        i = np.argmax(o >= v)
+        if o[i] < v:
             out.append(np.inf)
         elif i == 0:
             out.append(float(d[0]))
         else:
-            f = (value - o[i - 1]) / (o[i] - o[i - 1])
+            f = (v - o[i - 1]) / (o[i] - o[i - 1])
             out.append(float(d[i - 1] + f * (d[i] - d[i - 1])))
     return np.array(out)
 
@@ -128,7 +130,7 @@ def bee_tunnel(*, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, ta
     for w in widths:
         sig = cal if w == calibration_width else run(tunnels(w))
         d2, tr = np.asarray(sig.distance2), np.asarray(sig.travelled)
-        stops[w] = np.array([_stop_distance(d2[i:i + 1], tr[i:i + 1], setv[i])[0] for i in range(n)])
+        stops[w] = _stop_distance(d2, tr, setv)
     stripe = R.textures.axial_stripes(0.02)
     stripes = R.worlds.corridor(4.0, calibration_width, left=stripe, right=stripe, capacity=cap)
     _, st = _common.run(env, params, stripes, np.array([[0.3, 0.0, 0.0]]), seed=seed)

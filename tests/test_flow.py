@@ -212,8 +212,10 @@ def test_flow_field_follows_an_affine_field():
 
 @pytest.mark.parametrize("levels", [1, 2])
 def test_flow_field_patches_stay_in_their_trust_region(levels):
-    """Ill-posed patches (an occlusion edge: two textures moving apart; a textureless strip)
-    move at most 2 reference steps an iteration and level; well-posed ones are unaffected."""
+    """Next to an occlusion edge (two textures moving apart) and a textureless strip, every
+    patch stays within the trust region's bound and well-posed patches keep their motion.
+    (These patches stay inside the bound even without the trust region; the rendered field
+    below is the case that needs it.)"""
     iterations = 3
     a, b = periodic_image(5), periodic_image(6)
     f0 = np.concatenate([a[:, :32], b[:, 32:]], 1)
