@@ -439,12 +439,15 @@ def _winner_value_jvp(primals, tangents):
     return _winner_value(*primals), jnp.where(hit, _take_cols(tangents[1], k, 1.0), 0.0)
 
 
-def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
+def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays, caps_view) -> _Hit:
     """``_prism_kind_hit`` for grids of several rows (pinholes): what depends on the column
     only is computed once a column and prism (C, K): the interval and the ranges of
     elevation slopes whose rays hit the prism's side (and its cap). A ray then only compares
     its slope with those ranges (``_search_min``: the winner and its exact distance); the
-    surface coordinates and footprint follow from the winner's parameters."""
+    surface coordinates and footprint follow from the winner's parameters.
+
+    ``caps_view``: search the caps (True), not (False: no prism is seen from above or
+    below), or decide by a branch around the cap search ("branch")."""
     interval, surface = _PRISMS[kind]
     q, z, caps, tex, mask = _prism_table(scene, kind)
     h = o[2]
@@ -464,6 +467,7 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
     t3 = tau[:, :, None]
     k_side, rho = _search_min(t3, tlo, thi, _stored(_pack_key(rin), one), rin)
     k = k_side
+    caps = caps and bool(caps_view)
     if caps:
         # a camera above a prism sees its top (rays with tau < 0), one below it its bottom:
         # the cap is hit at rho = dz / tau in [rin, rout], i.e. for tau between dz / rin and
@@ -485,9 +489,13 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
             # must vary over the same mesh axes
             return k_side * 0, rho * 0.0 + _BIG
 
-        # caps are seen only from above or below a prism: skipped (a real branch when the
-        # camera's height and the scene are not batched) when no prism has one in view
-        k_cap, rho_cap = jax.lax.cond(jnp.any(mask & (top | bot)), cap_hits, no_caps, rin, rout, ok, k_side, rho)
+        args = (rin, rout, ok, k_side, rho)
+        if caps_view == "branch":
+            # caps are seen only from above or below a prism: skipped (a real branch when
+            # the camera's height and the scene are not batched) when no prism has one in view
+            k_cap, rho_cap = jax.lax.cond(jnp.any(mask & (top | bot)), cap_hits, no_caps, *args)
+        else:
+            k_cap, rho_cap = cap_hits(*args)
         use_cap = rho_cap < rho
         rho = jnp.where(use_cap, rho_cap, rho)
         k = jnp.where(use_cap, k_cap, k_side)
@@ -598,14 +606,17 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 
     Returns intensity, depth (m) and object id, each (R, C): the grid's transpose.
     """
-    hit, ry = _nearest_hit(scene, grid, xy, height, heading)
+
+    hit, ry = _nearest_hit(scene, grid, xy, height, heading, "branch")
     cap = scene.capacity
     valid = hit.rho < _BIG
-    cov = hit.cov
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
     # materialise the shading inputs: without the barrier XLA may fuse the whole hit
-    # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work)
-    tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, cov))
+    # computation into each of the K sinusoids' loops (seen inside rollouts: 16x the work).
+    # (A branch around the whole hit computation, as ``cast_depth`` has, measured slower
+    # here: pinhole, 8 obstacles, 19.3 -> 22.0 ns a ray with the shading in the branch,
+    # 30.9 with it after the branch.)
+    tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, hit.cov))
     inten = tx.shade(scene.textures, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
     inten = jnp.where(valid, inten, scene.background)
@@ -617,8 +628,34 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 
 def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
     """``cast`` without shading: depth (m) and object id, each (R, C)."""
-    hit, ry = _nearest_hit(scene, grid, xy, height, heading)
-    return _depth(hit, ry), hit.oid
+
+    def body(caps_view):
+        hit, ry = _nearest_hit(scene, grid, xy, height, heading, caps_view)
+        return _depth(hit, ry), hit.oid
+
+    return _caps_branch(scene, grid, height, body)
+
+
+def _column_search(grid: RayGrid) -> bool:
+    return grid.tan_el.shape[1] > 1 and _SEARCH == "columns"
+
+
+def _caps_branch(scene: Scene, grid: RayGrid, height, body):
+    """``body(caps_view)``: the column search (``_prism_kind_hit_columns``) looks for prism
+    caps only when some prism is seen from above or below (its top lower than the camera,
+    or its base higher). A real branch when the camera's height and the scene are not
+    batched (a select of both under ``vmap``) around the whole hit computation, so that it
+    fuses whole: a branch around the cap search alone stored its inputs and outputs per ray
+    (pinhole depth, 8 obstacles: 7.6 -> 3.9 ns a ray)."""
+    cap = scene.capacity
+    kinds = [k for k in ("boxes", "cylinders") if getattr(cap, k)]
+    if not (kinds and _column_search(grid)):
+        return body(False)
+    seen = []
+    for kind in kinds:
+        _, z, _, _, mask = _prism_table(scene, kind)
+        seen.append(jnp.any(mask & ((height > z[1]) | (height < z[0]))))
+    return jax.lax.cond(jnp.any(jnp.stack(seen)), lambda: body(True), lambda: body(False))
 
 
 def _depth(hit: _Hit, ry: _Rays):
@@ -627,7 +664,7 @@ def _depth(hit: _Hit, ry: _Rays):
     return jnp.where(valid, jnp.where(valid, hit.rho, 1.0) / ry.inv, MAX_RANGE)
 
 
-def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
+def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view):
     """The nearest hit of every ray of the grid, and the rays' shared quantities."""
     cap = scene.capacity
     # ray directions: the camera's azimuths turned by the heading. Static azimuths have
@@ -647,6 +684,11 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
     # rays are laid out (R, C), rows major: an image's row order, so a pinhole's image needs
     # no transposing copy, and the columns (the widest axis) are the vectorised one
     tau = grid.tan_el.T
+    # the origin and directions are stored (``_stored``): XLA would otherwise recompute the
+    # heading's cosine and sine polynomials for every ray and prism (ring, 8 obstacles: 40
+    # operations of each pair's search)
+    one = 1.0 + 0.0 * height
+    xy, cosp, sinp = _stored(xy, one), _stored(cosp, one), _stored(sinp, one)
     o = (xy[0], xy[1], height)
     shape = tau.shape
     b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
@@ -655,9 +697,10 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading):
     hits = []
     for kind in ("walls", "boxes", "cylinders"):
         if getattr(cap, kind):
-            columns = shape[0] > 1 and _SEARCH == "columns"
-            f = _prism_kind_hit_columns if columns else _prism_kind_hit
-            hits.append(f(scene, kind, o, cosp, sinp, tau, ry))
+            if _column_search(grid):
+                hits.append(_prism_kind_hit_columns(scene, kind, o, cosp, sinp, tau, ry, caps_view))
+            else:
+                hits.append(_prism_kind_hit(scene, kind, o, cosp, sinp, tau, ry))
     if cap.planes:
         hits.append(_plane_hit(scene, o, cosp, sinp, tau, ry))
     if cap.spheres or cap.quads:

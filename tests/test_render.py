@@ -220,8 +220,11 @@ def test_a_wide_acceptance_ring_turns_without_aliasing(samples):
 
 
 @pytest.mark.parametrize("camera", [R.Ring(n_units=60, samples=3), R.Pinhole(width=16, height=12),
-                                    R.lateral_pair(R.Pinhole(width=8, height=6))], ids=["ring", "pinhole", "rig"])
+                                    R.Pinhole(width=16, height=12, mount_height=0.8),
+                                    R.lateral_pair(R.Pinhole(width=8, height=6))],
+                         ids=["ring", "pinhole", "pinhole-above-the-tops", "rig"])
 def test_render_depth_is_render_without_intensity(camera):
+    """(Above the cylinders' tops, 0.5 m, the pinhole's search takes its caps' branch.)"""
     sc = R.worlds.obstacle_field(6, seed=2, extent=(0.4, 2.0, -1.0, 1.0), clear=((0.0, 0.0, 0.3),))
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, -0.05, 0.7], [-0.1, 0.1, -2.0]])
     full = jax.vmap(lambda p: R.render(sc, camera, p))(poses)
