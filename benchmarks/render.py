@@ -165,7 +165,7 @@ def run(quick: bool = False) -> dict:
         ma = lowered.compile().memory_analysis()
         if ma is not None:
             mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
-    return dict(rows=rows, ring_latency_s=latency, ring_latency_inline_s=latency_inline,
+    return dict(rows=rows, targets=_targets(rows, big), ring_latency_s=latency, ring_latency_inline_s=latency_inline,
                 ring_latency_in_loop_s=latency_loop, compile_s=compile_s, pinhole1024_obs32_bytes=mem)
 
 
@@ -238,8 +238,24 @@ def _inline_latency(n: int) -> float:
     return float(_fresh_process(_INLINE.format(n=n)))
 
 
+def _targets(rows, robots: int = 1024) -> dict:
+    """The smallest ratios to ``mj_multiRay`` over the cameras and obstacle counts at
+    ``robots`` robots: depth and object id (``render_depth``, ``mj_multiRay``'s own outputs:
+    like for like), shaded images (``render``), and ``render`` under ``sharded_map``."""
+    big = [r for r in rows if r["robots"] == robots]
+    out = dict(robots=robots, depth_only=min(r["depth_only_ratio"] for r in big),
+               shaded=min(r["ratio"] for r in big))
+    if all("sharded_ratio" in r for r in big):
+        out["shaded_sharded"] = min(r["sharded_ratio"] for r in big)
+    return out
+
+
 def _summary(res) -> str:
-    out = [f"single-robot ring render (median of single calls): {res['ring_latency_s'] * 1e3:.3f} ms a call, "
+    t = res["targets"]
+    out = [f"{t['robots']} robots, smallest ratio to mj_multiRay over cameras and obstacle counts: "
+           f"depth and object id (like for like) {t['depth_only']:.1f}x, shaded images {t['shaded']:.1f}x"
+           + (f" ({t['shaded_sharded']:.1f}x with sharded_map)" if "shaded_sharded" in t else ""),
+           f"single-robot ring render (median of single calls): {res['ring_latency_s'] * 1e3:.3f} ms a call, "
            f"{res['ring_latency_inline_s'] * 1e3:.3f} ms with inline dispatch "
            f"(jax_cpu_enable_async_dispatch=False), "
            f"{res['ring_latency_in_loop_s'] * 1e3:.3f} ms each in a compiled loop; "
