@@ -256,7 +256,7 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     start = jnp.mod(jnp.asarray([a for a, _ in supports], jnp.int32) - M - k0, n)
     f0x, fx = jnp.concatenate([f0, f0, f0[:L + 2 * M]]), jnp.concatenate([f, f[:L]])
     seg = jnp.stack([jax.lax.dynamic_slice_in_dim(f0x, start[w], L + 2 * M) for w in range(W)])
-    rows = [seg[:, M - m:M - m + L] for m in taps]  # rows[j][w, i] = f0(a_w + i - taps[j] - k0_w)
+    rows = jnp.stack([seg[:, M - m:M - m + L] for m in taps])  # rows[j, w, i] = f0(a_w + i - taps[j] - k0_w)
     fw = jnp.stack([fx[a:a + L] for a, _ in supports])
     ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
     mass = jnp.sum(ww, axis=-1)
@@ -266,10 +266,8 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
         k_ref = _lanczos_taps(taps, r)  # (W, T)
         k_d = _lanczos_taps(taps, r + step) - _lanczos_taps(taps, r - step)
-        # unrolled weighted sums of the tap rows: one elementwise fusion (tiny dots and their
-        # layout copies cost more on the CPU)
-        ref = sum(k_ref[:, j:j + 1] * row for j, row in enumerate(rows))
-        d = sum(k_d[:, j:j + 1] * row for j, row in enumerate(rows))
+        ref = _tap_sum(k_ref, rows)
+        d = _tap_sum(k_d, rows)
         num = _sum_unrolled(ww * (fw - ref) * d)
         den = _sum_unrolled(ww * d * d)
         s = s + 2 * step * safe_div(num, den)
@@ -277,13 +275,39 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
 
 
+@jax.custom_jvp
+def _tap_sum(k, rows):
+    """``sum_j k[:, j, None] * rows[j]`` for taps ``k`` (W, T) and rows (T, W, L), unrolled:
+    one elementwise fusion (tiny dots and their layout copies cost more on the CPU). Its
+    derivative is two small contractions (transposed: contractions), not the unrolled
+    chain's slices, whose transposes took XLA seconds to compile in a rollout's gradient."""
+    return sum(k[:, j:j + 1] * rows[j] for j in range(rows.shape[0]))
+
+
+@_tap_sum.defjvp
+def _tap_sum_jvp(primals, tangents):
+    k, rows = primals
+    dk, drows = tangents
+    hi = jax.lax.Precision.HIGHEST
+    return _tap_sum(k, rows), (jnp.einsum("wj,jwl->wl", dk, rows, precision=hi)
+                               + jnp.einsum("wj,jwl->wl", k, drows, precision=hi))
+
+
+@jax.custom_jvp
 def _sum_unrolled(x):
     """Sum over the (short, static) last axis as a chain of adds: fuses with its producer,
-    where a reduction of a few tens of elements per robot goes to a slow library call."""
+    where a reduction of a few tens of elements per robot goes to a slow library call.
+    Its derivative is a plain sum (transposed: a broadcast), not the chain's slices, whose
+    transposes (a pad each) took XLA seconds to compile in a rollout's gradient."""
     out = x[..., 0]
     for i in range(1, x.shape[-1]):
         out = out + x[..., i]
     return out
+
+
+@_sum_unrolled.defjvp
+def _sum_unrolled_jvp(primals, tangents):
+    return _sum_unrolled(primals[0]), jnp.sum(tangents[0], axis=-1)
 
 
 # --------------------------------------------------------------------------- 2-D images
