@@ -256,7 +256,7 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     start = jnp.mod(jnp.asarray([a for a, _ in supports], jnp.int32) - M - k0, n)
     f0x, fx = jnp.concatenate([f0, f0, f0[:L + 2 * M]]), jnp.concatenate([f, f[:L]])
     seg = jnp.stack([jax.lax.dynamic_slice_in_dim(f0x, start[w], L + 2 * M) for w in range(W)])
-    rows = jnp.stack([seg[:, M - m:M - m + L] for m in taps])  # rows[j, w, i] = f0(a_w + i - taps[j] - k0_w)
+    # _tap_corr(k, seg)[w, i] = sum_j k[w, j] f0(a_w + i - taps[j] - k0_w)
     fw = jnp.stack([fx[a:a + L] for a, _ in supports])
     ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
     mass = jnp.sum(ww, axis=-1)
@@ -266,8 +266,8 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
         k_ref = _lanczos_taps(taps, r)  # (W, T)
         k_d = _lanczos_taps(taps, r + step) - _lanczos_taps(taps, r - step)
-        ref = _tap_sum(k_ref, rows)
-        d = _tap_sum(k_d, rows)
+        ref = _tap_corr(k_ref, seg)
+        d = _tap_corr(k_d, seg)
         num = _sum_unrolled(ww * (fw - ref) * d)
         den = _sum_unrolled(ww * d * d)
         s = s + 2 * step * safe_div(num, den)
@@ -275,22 +275,36 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
 
 
+def _tap_rows(seg, T: int):
+    """The rows (T, W, L) that ``_tap_corr`` weighs: ``rows[j, w, i] = seg[w, i + T - 1 - j]``."""
+    L = seg.shape[-1] - (T - 1)
+    return jnp.stack([seg[:, T - 1 - j:T - 1 - j + L] for j in range(T)])
+
+
 @jax.custom_jvp
-def _tap_sum(k, rows):
-    """``sum_j k[:, j, None] * rows[j]`` for taps ``k`` (W, T) and rows (T, W, L), unrolled:
-    one elementwise fusion (tiny dots and their layout copies cost more on the CPU). Its
-    derivative is two small contractions (transposed: contractions), not the unrolled
-    chain's slices, whose transposes took XLA seconds to compile in a rollout's gradient."""
+def _tap_corr(k, seg):
+    """``out[w, i] = sum_j k[w, j] seg[w, i + T - 1 - j]`` for taps ``k`` (W, T) and segments
+    ``seg`` (W, L + T - 1), unrolled: one elementwise fusion (tiny dots and their layout
+    copies cost more on the CPU). Its derivative is a contraction and a grouped 1-D
+    convolution (transposed: the same), not the unrolled chain's slices, whose transposes
+    (a pad each) took XLA seconds to compile in a rollout's gradient."""
+    rows = _tap_rows(seg, k.shape[-1])
     return sum(k[:, j:j + 1] * rows[j] for j in range(rows.shape[0]))
 
 
-@_tap_sum.defjvp
-def _tap_sum_jvp(primals, tangents):
-    k, rows = primals
-    dk, drows = tangents
+@_tap_corr.defjvp
+def _tap_corr_jvp(primals, tangents):
+    k, seg = primals
+    dk, dseg = tangents
     hi = jax.lax.Precision.HIGHEST
-    return _tap_sum(k, rows), (jnp.einsum("wj,jwl->wl", dk, rows, precision=hi)
-                               + jnp.einsum("wj,jwl->wl", k, drows, precision=hi))
+    d_k = jnp.einsum("wj,jwl->wl", dk, _tap_rows(seg, k.shape[-1]), precision=hi)
+    # sum_j k[w, j] dseg[w, i + T - 1 - j]: a convolution with the taps reversed, one group
+    # a window
+    W = k.shape[0]
+    d_seg = jax.lax.conv_general_dilated(dseg[None], k[:, None, ::-1], (1,), "VALID",
+                                         dimension_numbers=("NCH", "OIH", "NCH"),
+                                         feature_group_count=W, precision=hi)[0]
+    return _tap_corr(k, seg), d_k + d_seg
 
 
 @jax.custom_jvp

@@ -93,6 +93,11 @@ def test_local_sector_i2a_gradients_batching_and_bad_input():
     g, fd = _rel_fd(jax.jit(lambda st_: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
                                                                iterations=1).value), 0.8, 1e-2)
     assert np.isfinite(g) and abs(g - fd) < 0.05 * max(abs(fd), 0.05)
+    # through the reference ring (its taps' custom derivative) and a traced initial shift
+    f1 = dn.shift_ring(f0, 1.1)
+    g, fd = _rel_fd(jax.jit(lambda s: dn.flow.i2a_ring_local(dn.shift_ring(f0, s), f1, window=LATERAL[0],
+                                                             initial=0.5 * s).value), 0.3, 1e-2)
+    assert abs(g - fd) < 0.02 * abs(fd) and abs(g + 1) < 0.05
     f0s = jnp.stack([smooth_ring(s, sigma=1.5) for s in range(3)])
     sh = jnp.array([0.3, -0.9, 1.4])
     fs = jax.vmap(dn.shift_ring)(f0s, sh)
