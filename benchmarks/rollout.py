@@ -4,7 +4,9 @@ Run: ``diffnav bench rollout`` (``--json``, ``--quick``). Each step renders the 
 ring, filters it, measures the lateral image speeds by I2A, runs the controllers and the
 dynamics. ``diffnav.sim.rollout`` (jit + vmap + scan) is timed with 1, 64 and 1024
 robots, with its compile time; the baseline is a plain NumPy loop of the same step
-(vectorised over the ring's rays, looping over robots and steps) in the same run.
+(vectorised over the ring's rays, looping over robots and steps) in the same run. Also
+the gradient of a tuning loss with respect to the centring gain through 64 rollouts: its
+compile time and its cost in units of the forward rollouts' time.
 """
 
 from __future__ import annotations
@@ -131,7 +133,32 @@ def run(quick: bool = False) -> dict:
                          ratio_vs_numpy=rate / np_rate))
         print(f"robots={n:5d}  {rate:10.0f} robot-steps/s  compile {compile_s:5.2f} s  numpy {np_rate:8.0f} "
               f"robot-steps/s  ratio {rate / np_rate:7.1f}", file=sys.stderr, flush=True)
-    return dict(rows=rows, horizon=horizon)
+    # the gradient of a tuning loss (mean squared lateral offset) with respect to the
+    # centring gain through 64 rollouts, against the forward rollouts of the same run
+    n = 64
+    poses = jnp.stack([jnp.full(n, 0.5), jnp.linspace(-0.1, 0.1, n), jnp.zeros(n)], 1)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+
+    def loss(gain, s):
+        p = sim.Params(centring_gain=gain)
+        pose = jax.vmap(lambda k, x: sim.rollout(env, p, s, k, x)[0].pose)(keys, poses)
+        return jnp.mean(pose[:, 1] ** 2)
+
+    t0 = time.perf_counter()
+    grad = jax.jit(jax.grad(loss)).lower(2.0, scene).compile()
+    grad_compile_s = time.perf_counter() - t0
+    jax.block_until_ready(grad(2.0, scene))
+    t0 = time.perf_counter()
+    for _ in range(2):
+        jax.block_until_ready(grad(2.0, scene))
+    grad_dt = (time.perf_counter() - t0) / 2
+    fwd_rate = next(r["robot_steps_per_s"] for r in rows if r["robots"] == n)
+    gradient = dict(robots=n, robot_steps_per_s=n * horizon / grad_dt, compile_s=grad_compile_s,
+                    cost_vs_forward=fwd_rate * grad_dt / (n * horizon))
+    print(f"gradient wrt the centring gain, robots={n}  {gradient['robot_steps_per_s']:10.0f} robot-steps/s  "
+          f"compile {grad_compile_s:5.2f} s  {gradient['cost_vs_forward']:5.1f}x the forward rollout's time",
+          file=sys.stderr, flush=True)
+    return dict(rows=rows, horizon=horizon, gradient=gradient)
 
 
 def main(argv=None) -> int:
