@@ -87,7 +87,7 @@ def test_batched_rollouts_match_looped_and_trace_once(corridor):
 
 def test_rollout_gradient_wrt_centring_gain():
     # a lean capacity (two walls): the gradient of a rollout over the default capacity's six
-    # primitive kinds takes XLA about 40 s to compile
+    # primitive kinds takes XLA about 33 s to compile (8 s with two walls)
     corridor = R.worlds.corridor(8.0, 0.6, floor=None, capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0,
                                                                         spheres=0, quads=0, textures=2))
     env = sim.Env(sim.Config(horizon=30))
