@@ -439,6 +439,12 @@ def _winner_value_jvp(primals, tangents):
     return _winner_value(*primals), jnp.where(hit, _take_cols(tangents[1], k, 1.0), 0.0)
 
 
+def _caps_in_view(z, h):
+    """Per prism (K,): its top below the camera's height ``h`` (seen from above) and its
+    base above it (seen from below); ``z`` (2, K) the prisms' (base, top) heights."""
+    return h > z[1], h < z[0]
+
+
 def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays, caps_view) -> _Hit:
     """``_prism_kind_hit`` for grids of several rows (pinholes): what depends on the column
     only is computed once a column and prism (C, K): the interval and the ranges of
@@ -472,7 +478,7 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
         # a camera above a prism sees its top (rays with tau < 0), one below it its bottom:
         # the cap is hit at rho = dz / tau in [rin, rout], i.e. for tau between dz / rin and
         # dz / rout, and a ray's nearest cap is the one with the smallest |dz|
-        top, bot = h > z[1], h < z[0]
+        top, bot = _caps_in_view(z, h)
         dz = jnp.where(top, z[1] - h, jnp.where(bot, z[0] - h, 0.0))  # (K,)
 
         def cap_hits(rin, rout, ok, k_side, rho):
@@ -606,7 +612,6 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
 
     Returns intensity, depth (m) and object id, each (R, C): the grid's transpose.
     """
-
     hit, ry = _nearest_hit(scene, grid, xy, height, heading, "branch")
     cap = scene.capacity
     valid = hit.rho < _BIG
@@ -654,7 +659,8 @@ def _caps_branch(scene: Scene, grid: RayGrid, height, body):
     seen = []
     for kind in kinds:
         _, z, _, _, mask = _prism_table(scene, kind)
-        seen.append(jnp.any(mask & ((height > z[1]) | (height < z[0]))))
+        top, bot = _caps_in_view(z, height)
+        seen.append(jnp.any(mask & (top | bot)))
     return jax.lax.cond(jnp.any(jnp.stack(seen)), lambda: body(True), lambda: body(False))
 
 

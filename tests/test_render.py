@@ -415,7 +415,8 @@ def test_column_search_pose_gradient(what, cam):
 
 def test_render_under_shard_map():
     """Robots sharded over devices (here a one-device mesh: shard_map checks that both
-    branches of the caps' lax.cond vary over the same mesh axes, as on several devices)."""
+    branches of the caps' lax.cond vary over the same mesh axes, as on several devices),
+    for render and render_depth."""
     from jax.sharding import Mesh, PartitionSpec as P
 
     sc = _prism_field()
@@ -427,3 +428,9 @@ def test_render_under_shard_map():
         np.testing.assert_allclose(np.asarray(jax.jit(f)(poses)),
                                    np.asarray(jax.vmap(lambda q, c=cam: R.render(sc, c, q).intensity)(poses)),
                                    atol=1e-5)
+        # render_depth's branch around the whole hit computation, too
+        fd = jax.shard_map(lambda p, c=cam: jax.vmap(lambda q: R.render_depth(sc, c, q).depth)(p), mesh=mesh,
+                           in_specs=P("robots"), out_specs=P("robots"))
+        np.testing.assert_allclose(np.asarray(jax.jit(fd)(poses)),
+                                   np.asarray(jax.vmap(lambda q, c=cam: R.render_depth(sc, c, q).depth)(poses)),
+                                   rtol=1e-5)  # separate programs: float32 rounding
