@@ -1,25 +1,28 @@
-"""diffnav: vision algorithms, controllers, dynamics, rollouts and tuning.
+"""diffnav: vision algorithms, robot parts, closed-loop rollouts and tuning.
 
-Image motion (``diffnav.flow``), filters (``diffnav.filters``), range by peering
-(``diffnav.peering``) and egomotion (``diffnav.egomotion``) are pure functions on image
-arrays that work under ``jit``, ``vmap`` and ``grad``; ``sharded_map`` spreads a large batch
-of robots over the CPU's devices (``diffnav.batching``).
+- ``diffnav.vision``: image motion (I2A, the gradient scheme), range, egomotion, filters:
+  pure functions on image arrays under ``jit``, ``vmap`` and ``grad``.
+- ``diffnav.robot``: sensors, estimators, controllers and dynamics as parts with their own
+  parameters, composed into a ``Robot``; ``rollout`` runs its closed loop.
+- ``sharded_map`` spreads a large batch of robots over the CPU's devices.
 """
 
-from . import batching, egomotion, filters, flow, peering
+from . import batching, robot, vision
 from .batching import sharded_map
-from .egomotion import Egomotion, coarse_rotation, rotate_ring, warp_ring
-from .filters import blur_image, blur_ring, gaussian_kernel
-from .flow import (COMPRESSION, EXPANSION, ROTATION, SHEAR, TX, TY, Deformation, Estimate, flow_field, flow_translation,
-                   gradient_flow, gradient_ring, i2a, i2a_ring, i2a_ring_local, i2a_translation, median3x3,
-                   ring_windows, shift_ring)
-from .peering import RangeMap, Surface, peering_range, range_from_motion, surface_orientation, virtual_peering
+from .robot import Bundle, Robot, corridor_robot, rollout
+from .vision import (COMPRESSION, EXPANSION, ROTATION, SHEAR, TX, TY, Deformation, Egomotion, Estimate, RangeMap,
+                     Surface, blur_image, blur_ring, coarse_rotation, egomotion, filters, flow_field, flow_translation,
+                     gaussian_kernel, gradient_flow, gradient_ring, i2a, i2a_ring, i2a_ring_local, i2a_translation,
+                     median3x3, peering_range, range_from_motion, ring_windows, rotate_ring, shift_ring,
+                     surface_orientation, virtual_peering, warp_ring)
+
+__version__ = "0.2.0"
 
 __all__ = [
-    "COMPRESSION", "Deformation", "EXPANSION", "Egomotion", "Estimate", "ROTATION", "RangeMap", "SHEAR",
-    "Surface", "TX", "TY", "batching", "blur_image", "blur_ring", "coarse_rotation", "egomotion", "filters", "flow",
-    "flow_field", "flow_translation", "gaussian_kernel", "gradient_flow", "gradient_ring", "i2a", "i2a_ring", "i2a_ring_local",
-    "i2a_translation", "median3x3", "peering",
-    "peering_range", "range_from_motion", "ring_windows", "rotate_ring", "sharded_map", "shift_ring", "surface_orientation",
-    "virtual_peering", "warp_ring",
+    "COMPRESSION", "Bundle", "Deformation", "EXPANSION", "Egomotion", "Estimate", "ROTATION", "RangeMap", "Robot",
+    "SHEAR", "Surface", "TX", "TY", "__version__", "batching", "blur_image", "blur_ring", "coarse_rotation",
+    "corridor_robot", "egomotion", "filters", "flow_field", "flow_translation", "gaussian_kernel", "gradient_flow",
+    "gradient_ring", "i2a", "i2a_ring", "i2a_ring_local", "i2a_translation", "median3x3", "peering_range",
+    "range_from_motion", "ring_windows", "robot", "rollout", "rotate_ring", "sharded_map", "shift_ring",
+    "surface_orientation", "vision", "virtual_peering", "warp_ring",
 ]

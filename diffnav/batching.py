@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from ._checks import check_positive_int
+from rendering.checks import check_int
 
 
 def sharded_map(f, *, chunk: int = 16):
@@ -31,7 +31,7 @@ def sharded_map(f, *, chunk: int = 16):
     16): 1.6x ``jax.vmap``'s throughput; 250-unit rings, whose batch fits the cache, ran
     slower (keep ``jax.vmap`` for them); see ``diffnav bench render``.
     """
-    chunk = check_positive_int("chunk", chunk)
+    chunk = check_int("chunk", chunk, minimum=1)
 
     def g(xs, *shared):
         leaves = jax.tree.leaves(xs)

@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     if a.cmd == "bench":
         import importlib
 
-        return importlib.import_module(f"benchmarks.{a.what}").main(a.rest)
+        return importlib.import_module(f"diffnav.bench.{a.what}").main(a.rest)
     return 1
 
 

@@ -24,8 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from ._util import atan2, cos_sin, is_concrete, safe_div, safe_sqrt, take
+from ._cpu import _BIG, _argmin_last, _pack_key, _search_min, _stored, atan2, cos_sin, take
+from ._prisms import (_NEAR, _PRISMS, _Hit, _Rays, _dot3, _foot_general, _foot_horizontal, _foot_vertical,
+                      _pick3, _prism_table)
 from .cameras import Pinhole, RayGrid, Rig, Ring
+from .checks import is_concrete, safe_div, safe_sqrt
 from .scene import Scene
 
 # Prism search of grids of several rows (pinholes): "columns" (``_prism_kind_hit_columns``)
@@ -34,17 +37,8 @@ from .scene import Scene
 # 25.7 / 17.7, 8: 26.4 / 21.1, 16: 33.8 / 25.4, 32: 42.7 / 27.1; depth only 4: 4.0 / 1.6,
 # 8: 6.6 / 7.2, 16: 10.6 / 10.7, 32: 23.1 / 12.2.
 _SEARCH = "columns"
-# up to this many prisms the winner's distance is looked up (``_take_cols``), beyond it
-# comes from a second min-reduction (measured faster for 16 and 32, slower for 4 and 8)
-_TREE_MAX = 8
-# the column search's reduction over more than 8 prisms is padded to a multiple of this
-# (XLA's CPU reduction measured 2x slower over 16 prisms than over 32; 4 and 8 are fast)
-_SEARCH_PAD = 32
-MAX_RANGE = 1000.0  # m: depth reported for rays that hit nothing
-_BIG = 1e7
-_NEAR = 1e-4  # m: hits closer than this are ignored
-_FOOT_MIN_COS = 0.05  # grazing incidence limit of the footprint computation
 
+MAX_RANGE = 1000.0  # m: depth reported for rays that hit nothing
 
 class Render(NamedTuple):
     """What a camera sees.
@@ -58,7 +52,6 @@ class Render(NamedTuple):
     depth: jax.Array
     object_id: jax.Array
 
-
 def check_pose(pose) -> None:
     """Raise ``ValueError`` if a concrete ``pose`` is not a finite ``(x, y, yaw)``."""
     if not is_concrete(pose):
@@ -68,7 +61,6 @@ def check_pose(pose) -> None:
         raise ValueError(f"pose must have shape (3,) = (x, y, yaw), got {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"pose must be finite, got {p.tolist()}")
-
 
 def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
     """Render what ``camera`` sees from robot ``pose = (x, y, yaw)`` at time ``t`` (s).
@@ -83,14 +75,12 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
         raise ValueError(f"t must be finite, got {t!r}")
     return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
 
-
 def _check_inputs(scene, camera, pose) -> None:
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
     if not isinstance(camera, (Ring, Pinhole, Rig)):
         raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
     check_pose(pose)
-
 
 class Range(NamedTuple):
     """What a range sensor sees: ``depth`` (m, ``MAX_RANGE`` on a miss) and the int32
@@ -99,7 +89,6 @@ class Range(NamedTuple):
 
     depth: jax.Array
     object_id: jax.Array
-
 
 def render_depth(scene: Scene, camera: Ring | Pinhole | Rig, pose) -> Range:
     """Depth and object id only (no shading): what ``render`` returns besides intensity,
@@ -111,7 +100,6 @@ def render_depth(scene: Scene, camera: Ring | Pinhole | Rig, pose) -> Range:
     _check_inputs(scene, camera, pose)
     return _render(scene, camera, jnp.asarray(pose, jnp.float32), None)
 
-
 @jax.jit
 def _render(scene, camera, pose, t):
     """A ``Render``, or a ``Range`` for ``t=None`` (a pytree without leaves: its own trace)."""
@@ -119,7 +107,6 @@ def _render(scene, camera, pose, t):
         cam = camera.camera
         return jax.vmap(lambda m: _render_view(scene, cam, pose, m, t))(camera.mounts)
     return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), t)
-
 
 def _render_view(scene, cam, pose, mount, t):
     """One view; ``t=None``: depth and ids only (a ``Range``)."""
@@ -135,196 +122,6 @@ def _render_view(scene, cam, pose, mount, t):
     inten, depth, oid = cast(scene, grid, xy, h, heading, t)
     return Render(cam.combine(inten.T), cam.combine(depth.T), cam.combine_ids(oid.T))
 
-
-class _Hit(NamedTuple):
-    rho: jax.Array  # (R, C) horizontal distance, _BIG on a miss
-    oid: jax.Array  # (R, C) int32
-    tex: jax.Array  # (R, C) int32
-    u: jax.Array
-    v: jax.Array
-    cov: tuple  # 3 arrays (R, C): footprint covariance (uu, uv, vv) in texture m^2
-
-
-class _Rays(NamedTuple):
-    """Per-ray quantities shared by every kind's footprint (all broadcast to (R, C))."""
-
-    c: jax.Array  # cos of the column azimuth (world frame)
-    s: jax.Array
-    tau: jax.Array  # tan of elevation
-    inv: jax.Array  # 1 / sqrt(1 + tau^2)
-    sh2: jax.Array  # footprint angular variances (rad^2)
-    sv2: jax.Array
-
-
-def _clamp_cos(nd):
-    """Keep |cos incidence| >= _FOOT_MIN_COS (grazing rays get a bounded footprint)."""
-    return jnp.where(jnp.abs(nd) < _FOOT_MIN_COS, jnp.where(nd < 0, -_FOOT_MIN_COS, _FOOT_MIN_COS), nd)
-
-
-def _cov(rho, ry: _Rays, hu, hv, vu, vv):
-    """Footprint covariance from the texture-coordinate Jacobian (per unit distance)."""
-    t2 = (jnp.where(rho < _BIG, rho, 1.0) / ry.inv) ** 2
-    return (t2 * (ry.sh2 * hu * hu + ry.sv2 * vu * vu),
-            t2 * (ry.sh2 * hu * hv + ry.sv2 * vu * vv),
-            t2 * (ry.sh2 * hv * hv + ry.sv2 * vv * vv))
-
-
-# A ray offset by angles (a_h, a_v) moves the hit by dist * A (a_h e_h + a_v e_v), with
-# A = I - d n^T / (n . d); texture coordinate i moves by dist * (A^T e_i) . (a_h e_h + a_v e_v).
-# e_h = (-s, c, 0) and e_v = (-tau c, -tau s, 1) * inv span the ray's footprint. The two
-# closed forms below are that formula for vertical and horizontal surfaces; spheres and
-# quads use the general one.
-
-def _foot_vertical(rho, ry: _Rays, nx, ny, ex, ey):
-    """Vertical surface: normal (nx, ny, 0), u along (ex, ey, 0), v up."""
-    D = nx * ry.c + ny * ry.s  # (n . d) / inv
-    Dc = _clamp_cos(D * ry.inv) / ry.inv
-    r = 1.0 / Dc
-    P = -ry.s * nx + ry.c * ny  # e_h . n
-    E = ex * ry.c + ey * ry.s
-    G = -ry.s * ex + ry.c * ey  # e_h . e_u
-    hu = G - P * E * r
-    hv = -P * ry.tau * r
-    vu = -ry.tau * ry.inv * E * (1.0 - D * r)
-    vv = ry.inv * (1.0 + ry.tau * ry.tau * D * r)
-    return _cov(rho, ry, hu, hv, vu, vv)
-
-
-def _foot_horizontal(rho, ry: _Rays, nz):
-    """Horizontal surface: normal (0, 0, nz), u along x, v along y."""
-    ndc = _clamp_cos(nz * ry.tau * ry.inv)
-    fu, fv = ry.c * ry.inv / ndc, ry.s * ry.inv / ndc
-    vu = -ry.tau * ry.c * ry.inv - ry.inv * nz * fu
-    vv = -ry.tau * ry.s * ry.inv - ry.inv * nz * fv
-    return _cov(rho, ry, -ry.s, ry.c, vu, vv)
-
-
-def _foot_general(rho, ry: _Rays, normal, eu, ev):
-    zeros = jnp.zeros_like(rho)
-    d = (ry.c * ry.inv, ry.s * ry.inv, ry.tau * ry.inv)
-    e_h = (-ry.s, ry.c, zeros)
-    e_v = (-ry.tau * d[0], -ry.tau * d[1], ry.inv + zeros)
-    nd = _clamp_cos(_dot3(normal, d))
-    fu, fv = _dot3(d, eu) / nd, _dot3(d, ev) / nd
-    a_u = tuple(e - n * fu for e, n in zip(eu, normal))
-    a_v = tuple(e - n * fv for e, n in zip(ev, normal))
-    return _cov(rho, ry, _dot3(e_h, a_u), _dot3(e_h, a_v), _dot3(e_v, a_u), _dot3(e_v, a_v))
-
-
-def _cross2(ax, ay, bx, by):
-    return ax * by - ay * bx
-
-
-# Vertical prisms (walls, boxes, cylinders). Each kind has an ``_interval`` function giving
-# the horizontal entry and exit distances of a column's vertical plane through the prism.
-# They broadcast: called once with parameters shaped (1, 1, K) against rays (R, C, 1) to
-# find the nearest prism of each ray (a fused min-reduction, nothing (C, R, K) is kept),
-# then again with the winner's parameters gathered per ray (R, C) to rebuild its hit.
-
-def _wall_interval(q, cx, cy, dx, dy):
-    p0x, p0y, ex, ey = q[0], q[1], q[2], q[3]
-    wx, wy = p0x - cx, p0y - cy
-    den = _cross2(dx, dy, ex, ey)
-    inv = safe_div(1.0, den)
-    rho = _cross2(wx, wy, ex, ey) * inv
-    sfrac = _cross2(wx, wy, dx, dy) * inv
-    ok = (jnp.abs(den) > 1e-9) & (rho > _NEAR) & (sfrac >= 0) & (sfrac <= 1)
-    return rho, rho, ok
-
-
-def _box_interval(q, cx, cy, dx, dy):
-    bx, by, cs, sn, hx, hy = q[0], q[1], q[2], q[3], q[4], q[5]
-    fx, fy = cx - bx, cy - by
-    o_x, o_y = cs * fx + sn * fy, -sn * fx + cs * fy
-    lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
-    ix, iy = safe_div(1.0, lx, eps=1e-9), safe_div(1.0, ly, eps=1e-9)
-    t1x, t2x = (-hx - o_x) * ix, (hx - o_x) * ix
-    t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
-    rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
-    rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
-    return rin, rout, (rin < rout) & (rin > _NEAR)
-
-
-def _cylinder_interval(q, cx, cy, dx, dy):
-    mx, my, r = q[0], q[1], q[2]
-    fx, fy = cx - mx, cy - my
-    bb = dx * fx + dy * fy
-    qq = fx * fx + fy * fy - r * r
-    disc = bb * bb - qq
-    ok = (qq > 0) & (disc > 0)
-    sq = safe_sqrt(jnp.where(ok, disc, 0.0))
-    rin = -bb - sq
-    return rin, -bb + sq, ok & (rin > _NEAR)
-
-
-def _wall_surface(q, px, py):
-    ex, ey = q[2], q[3]
-    L = jnp.sqrt(ex * ex + ey * ey)
-    tx_, ty_ = ex / L, ey / L
-    return (px - q[0]) * tx_ + (py - q[1]) * ty_, ty_, -tx_, tx_, ty_
-
-
-def _box_surface(q, px, py):
-    bx, by, cs, sn, hx, hy = q[0], q[1], q[2], q[3], q[4], q[5]
-    rx, ry = px - bx, py - by
-    lx, ly = cs * rx + sn * ry, -sn * rx + cs * ry
-    xface = jnp.abs(lx) * hy > jnp.abs(ly) * hx
-    u = jnp.where(xface, ly + hy, lx + hx)
-    nlx = jnp.where(xface, jnp.where(lx < 0, -1.0, 1.0), 0.0)
-    nly = jnp.where(xface, 0.0, jnp.where(ly < 0, -1.0, 1.0))
-    tlx, tly = jnp.where(xface, 0.0, 1.0), jnp.where(xface, 1.0, 0.0)
-    return u, cs * nlx - sn * nly, sn * nlx + cs * nly, cs * tlx - sn * tly, sn * tlx + cs * tly
-
-
-def _cylinder_surface(q, px, py):
-    r = q[2]
-    nx, ny = (px - q[0]) / r, (py - q[1]) / r
-    ok = nx * nx + ny * ny > 1e-12
-    u = r * atan2(jnp.where(ok, ny, 0.0), jnp.where(ok, nx, 1.0))
-    return u, nx, ny, -ny, nx
-
-
-def _prism_table(scene: Scene, kind: str):
-    """Parameter columns (n, K), z range (2, K), caps flag, textures, mask of one kind."""
-    if kind == "walls":
-        w = scene.walls
-        e = w.p1 - w.p0
-        return jnp.stack([w.p0[:, 0], w.p0[:, 1], e[:, 0], e[:, 1]]), w.z.T, False, w.tex, w.mask
-    if kind == "boxes":
-        b = scene.boxes
-        q = jnp.stack([b.center[:, 0], b.center[:, 1], *cos_sin(b.yaw), b.half[:, 0], b.half[:, 1]])
-        return q, b.z.T, True, b.tex, b.mask
-    c = scene.cylinders
-    return jnp.stack([c.center[:, 0], c.center[:, 1], c.radius]), c.z.T, True, c.tex, c.mask
-
-
-_PRISMS = {"walls": (_wall_interval, _wall_surface), "boxes": (_box_interval, _box_surface),
-           "cylinders": (_cylinder_interval, _cylinder_surface)}
-
-
-def _index_bits(K: int) -> int:
-    """Low mantissa bits that hold an index among ``K``."""
-    return max(1, (K - 1).bit_length())
-
-
-def _packed(x):
-    """Int32 keys of non-negative floats (..., K): each float's bit pattern (monotonic for
-    x >= 0) with its index along the last axis in the low ``_index_bits(K)`` bits, so that the
-    minimum key is the (near-)smallest value and carries its index. Values within a relative
-    2**-(23 - bits) of each other may tie (the lower index wins)."""
-    bits = _index_bits(x.shape[-1])
-    key = jax.lax.bitcast_convert_type(jax.lax.stop_gradient(x), jnp.int32)
-    return (key & ~((1 << bits) - 1)) | jax.lax.broadcasted_iota(jnp.int32, key.shape, key.ndim - 1)
-
-
-def _argmin_last(x):
-    """Index of the smallest of non-negative floats along the last axis, as one integer min
-    of ``_packed`` keys, which XLA reduces much faster than a variadic argmin; callers
-    recompute the winner's exact distance.
-    """
-    return jnp.min(_packed(jnp.maximum(x, 0.0)), axis=-1) & ((1 << _index_bits(x.shape[-1])) - 1)
-
-
 def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
     """Distance along a column to a prism's side or cap (``_BIG`` on a miss), and ``side``."""
     z_in = h + rin * tau
@@ -332,10 +129,9 @@ def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
     if not caps:
         return jnp.where(side, rin, _BIG), side
     zc = jnp.where(tau < 0, zhi, zlo)
-    rc = safe_div(zc - h, tau, eps=1e-9)
+    rc = safe_div(zc - h, tau, eps=1e-9, saturate=True)
     cap = ok & ~side & (jnp.abs(tau) > 1e-9) & (rc >= rin) & (rc <= rout) & (rc > _NEAR)
     return jnp.where(side, rin, jnp.where(cap, rc, _BIG)), side
-
 
 def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
     interval, surface = _PRISMS[kind]
@@ -365,85 +161,10 @@ def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _
     oid = jnp.where(valid, scene.capacity.offsets()[kind] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(tex, k), u, v, cov)
 
-
-def _pack_key(x):
-    """``_packed(x)`` as float32 (for ``_stored``); ``x`` must be normal floats (> 1e-30)."""
-    return jax.lax.bitcast_convert_type(_packed(x), jnp.float32)
-
-
-_NONE = np.int32(0x7F800000)  # the bits of +inf: no hit
-
-
-def _stored(x, one):
-    """``x`` (float), computed once and stored: ``x / one`` with a traced ``one == 1``.
-
-    XLA's CPU fusion copies cheap producers into every consumer, even one that reads them
-    broadcast (a column's values read by each of its rows), but stores an expensive one
-    (a division). Exact: dividing a float by one changes none of its bits.
-    """
-    return x / one
-
-
-def _take_cols(table, k, one):
-    """``table[c, k[r, c]]`` for a column-level ``table`` (C, K) and indices ``k`` (R, C): a
-    tree of selects on the bits of ``k`` (K - 1 selects a ray; fuses, unlike a gather), read
-    from a stored (K, C) copy (a ray's neighbours in its row read neighbouring addresses)."""
-    tt = _stored(jnp.swapaxes(table, -1, -2), one)
-    vals = [tt[i][None, :] for i in range(tt.shape[0])]
-    level = 0
-    while len(vals) > 1:
-        bit = ((k >> level) & 1) == 1
-        vals = [jnp.where(bit, vals[i + 1], vals[i]) if i + 1 < len(vals) else vals[i]
-                for i in range(0, len(vals), 2)]
-        level += 1
-    return jnp.broadcast_to(vals[0], k.shape)
-
-
-def _search_min(t3, lo, hi, key, val):
-    """For each ray (R, C): among the prisms (C, K) whose bounds ``lo <= t3 <= hi`` contain
-    the ray's slope ``t3`` (R, C, 1), the index ``k`` of the smallest positive ``val`` and that
-    value, exact and differentiable (``_BIG`` and index 0 if none). ``key`` is
-    ``_pack_key(val)``, stored; an integer min-reduction of the keys (positive floats order
-    as their bits; XLA's float min goes to a library call that does not fuse) gives ``k``.
-    """
-    bits = _index_bits(key.shape[-1])
-    pad = (-key.shape[-1]) % _SEARCH_PAD if key.shape[-1] > 8 else 0
-    if pad:
-        pw = [(0, 0)] * (key.ndim - 1) + [(0, pad)]
-        lo, hi = jnp.pad(lo, pw, constant_values=_BIG), jnp.pad(hi, pw, constant_values=-_BIG)
-        key = jnp.pad(key, pw, constant_values=1.0)
-        val = jnp.pad(val, pw, constant_values=1.0)
-    inside = (t3 >= lo[None]) & (t3 <= hi[None])
-    ik = jax.lax.bitcast_convert_type(key, jnp.int32)
-    ks = jnp.min(jnp.where(inside, ik[None], _NONE), axis=-1)
-    hit = ks != _NONE
-    k = jnp.where(hit, ks & ((1 << bits) - 1), 0)
-    return k, _winner_value(inside, val, k, hit)
-
-
-@jax.custom_jvp
-def _winner_value(inside, val, k, hit):
-    """``val[c, k]`` per ray (``_BIG`` where not ``hit``): up to ``_TREE_MAX`` prisms a select
-    tree, beyond a second integer min-reduction (the smallest ``val`` inside is the winner's,
-    exact). Derivative: the winner's."""
-    if val.shape[-1] <= _TREE_MAX:
-        return jnp.where(hit, _take_cols(val, k, 1.0), _BIG)
-    iv = jax.lax.bitcast_convert_type(val, jnp.int32)
-    vs = jnp.min(jnp.where(inside, iv[None], _NONE), axis=-1)
-    return jnp.where(hit, jax.lax.bitcast_convert_type(vs, jnp.float32), _BIG)
-
-
-@_winner_value.defjvp
-def _winner_value_jvp(primals, tangents):
-    _, _, k, hit = primals
-    return _winner_value(*primals), jnp.where(hit, _take_cols(tangents[1], k, 1.0), 0.0)
-
-
 def _caps_in_view(z, h):
     """Per prism (K,): its top below the camera's height ``h`` (seen from above) and its
     base above it (seen from below); ``z`` (2, K) the prisms' (base, top) heights."""
     return h > z[1], h < z[0]
-
 
 def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays, caps_view) -> _Hit:
     """``_prism_kind_hit`` for grids of several rows (pinholes): what depends on the column
@@ -517,36 +238,25 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
     oid = jnp.where(valid, scene.capacity.offsets()[kind] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(tex, k), u, v, cov)
 
-
 def _miss_hit(shape) -> _Hit:
     z = jnp.zeros(shape)
     return _Hit(jnp.full(shape, _BIG), jnp.full(shape, -1, jnp.int32), jnp.zeros(shape, jnp.int32),
                 z, z, (z, z, z))
 
-
-def _pick3(cond, a, b):
-    return tuple(jnp.where(cond, x, y) for x, y in zip(a, b))
-
-
 def _plane_hit(scene, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
     pl = scene.planes
     h = o[2]
     tt = tau[:, :, None]
-    r = safe_div(pl.z[None, None] - h, tt, eps=1e-9)
+    r = safe_div(pl.z[None, None] - h, tt, eps=1e-9, saturate=True)
     ok = pl.mask[None, None] & (jnp.abs(tt) > 1e-9) & (r > _NEAR)
     rr = jnp.where(ok, r, _BIG)
     k = _argmin_last(rr)
     valid = jnp.min(rr, -1) < _BIG
-    rho = jnp.where(valid, safe_div(take(pl.z, k) - h, tau, eps=1e-9), _BIG)
+    rho = jnp.where(valid, safe_div(take(pl.z, k) - h, tau, eps=1e-9, saturate=True), _BIG)
     px, py = o[0] + rho * cosp[None, :], o[1] + rho * sinp[None, :]
     cov = _foot_horizontal(rho, ry, jnp.where(tau < 0, 1.0, -1.0))
     oid = jnp.where(valid, scene.capacity.offsets()["planes"] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(pl.tex, k), px, py, cov)
-
-
-def _dot3(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
 
 def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     """D: ray direction per unit horizontal distance, 3 arrays (R, C)."""
@@ -575,7 +285,6 @@ def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     oid = jnp.where(valid, scene.capacity.offsets()["spheres"] + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(sp.tex, k), rad * lon, o[2] + rho * D[2], _foot_general(rho, ry, n, eu, ev))
 
-
 def _quad_hit(scene, o, D, ry: _Rays) -> _Hit:
     qd = scene.quads
     n = jnp.cross(qd.axis_u, qd.axis_v)  # (Q, 3)
@@ -584,7 +293,7 @@ def _quad_hit(scene, o, D, ry: _Rays) -> _Hit:
     nq, uq, vq = col(n), col(qd.axis_u), col(qd.axis_v)
     den = _dot3(Dq, nq)  # (C, R, Q)
     rel = tuple(o[i] - qd.center[None, None, :, i] for i in range(3))
-    r = safe_div(-_dot3(nq, rel), den, eps=1e-9)
+    r = safe_div(-_dot3(nq, rel), den, eps=1e-9, saturate=True)
     lu = _dot3(rel, uq) + r * _dot3(Dq, uq)
     lv = _dot3(rel, vq) + r * _dot3(Dq, vq)
     ok = (qd.mask[None, None] & (jnp.abs(den) > 1e-9) & (r > _NEAR)
@@ -598,14 +307,12 @@ def _quad_hit(scene, o, D, ry: _Rays) -> _Hit:
     g3 = lambda v3: tuple(take(c[0, 0], k) for c in v3)  # noqa: E731
     return _Hit(rho, oid, take(qd.tex, k), pick(lu), pick(lv), _foot_general(rho, ry, g3(nq), g3(uq), g3(vq)))
 
-
 def _nearest(hits: list[_Hit]) -> _Hit:
     best = hits[0]
     for hh in hits[1:]:
         closer = hh.rho < best.rho
         best = jax.tree_util.tree_map(lambda a, b: jnp.where(closer, a, b), hh, best)
     return best
-
 
 def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     """Cast a camera's ray grid from ``(xy, height)`` facing ``heading`` (rad) at time ``t``.
@@ -630,7 +337,6 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     # otherwise have the whole shading fused, and recomputed, into them
     return jax.lax.optimization_barrier((inten, depth, hit.oid))
 
-
 def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
     """``cast`` without shading: depth (m) and object id, each (R, C)."""
 
@@ -640,10 +346,8 @@ def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
 
     return _caps_branch(scene, grid, height, body)
 
-
 def _column_search(grid: RayGrid) -> bool:
     return grid.tan_el.shape[1] > 1 and _SEARCH == "columns"
-
 
 def _caps_branch(scene: Scene, grid: RayGrid, height, body):
     """``body(caps_view)``: the column search (``_prism_kind_hit_columns``) looks for prism
@@ -663,12 +367,10 @@ def _caps_branch(scene: Scene, grid: RayGrid, height, body):
         seen.append(jnp.any(mask & (top | bot)))
     return jax.lax.cond(jnp.any(jnp.stack(seen)), lambda: body(True), lambda: body(False))
 
-
 def _depth(hit: _Hit, ry: _Rays):
     """Euclidean distance of each hit (``MAX_RANGE`` on a miss; no gradient through misses)."""
     valid = hit.rho < _BIG
     return jnp.where(valid, jnp.where(valid, hit.rho, 1.0) / ry.inv, MAX_RANGE)
-
 
 def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view):
     """The nearest hit of every ray of the grid, and the rays' shared quantities."""

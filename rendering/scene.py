@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from ._util import check_finite, check_int, check_positive, pytree_dataclass
+from .checks import check_finite, check_int, check_positive, pytree_dataclass
 
 KIND_NAMES = ("walls", "boxes", "cylinders", "planes", "spheres", "quads")
 

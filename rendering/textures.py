@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._util import check_finite, check_int, check_positive, cos_cycles, pytree_dataclass, safe_sqrt, take
+from ._cpu import cos_cycles, take
+from .checks import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt
 
 KINDS = ("constant", "sine", "square", "checker", "noise", "image")
 KIND_ID = {name: i for i, name in enumerate(KINDS)}

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from . import textures as tx
-from ._util import check_int, check_positive, check_finite
+from .checks import check_int, check_positive, check_finite
 from .scene import Capacity, Scene, SceneBuilder
 
 DEFAULT_LEFT = tx.square_grating(0.05)

@@ -1,22 +1,38 @@
-"""tasks: the experiments of Srinivasan et al. 1999, their metrics and reference values.
+"""tasks: the experiments of Srinivasan et al. 1999 as ``Task`` objects (``tasks.base``).
 
-Each task module has ``NAME``, ``REFERENCE`` (the values it is compared with), world
-generators and a ``run(...)`` returning metrics. ``list_tasks()`` names them and
-``get(name)`` returns the module.
+``list_tasks()`` names them; ``get(name)`` returns the task (an instance with the
+experiment's defaults); ``get(name).run(quick=True)`` runs it and checks its metrics
+against the paper's reference values.
 """
 
 from __future__ import annotations
 
-import importlib
+from .base import Check, Ref, Result, Task, Worlds
+from .bee_tunnel import BeeTunnel
+from .centring import Centring
+from .egomotion import EgomotionSteps
+from .frontal import Frontal
+from .moving_grating import MovingGrating
+from .obstacle import Obstacle
+from .odometry import Odometry
+from .peering import Peering
+from .speed import Speed
+from .surface import Surface
 
-_MODULES = ("centring", "moving_grating", "obstacle", "speed", "odometry", "frontal")
+_TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Frontal, Odometry, BeeTunnel, Peering, Surface,
+                              EgomotionSteps)}
 
 
 def list_tasks() -> list[str]:
-    return list(_MODULES)
+    """The tasks' names, in the paper's order."""
+    return list(_TASKS)
 
 
-def get(name: str):
-    if name not in _MODULES:
-        raise ValueError(f"task name must be one of {list(_MODULES)}, got {name!r}")
-    return importlib.import_module(f"tasks.{name}")
+def get(name: str, **options) -> Task:
+    """The task ``name`` (options: its constructor's keywords, e.g. ``widths=(0.4, 0.8)``)."""
+    if name not in _TASKS:
+        raise ValueError(f"task name must be one of {list(_TASKS)}, got {name!r}")
+    return _TASKS[name](**options)
+
+
+__all__ = ["Check", "Ref", "Result", "Task", "Worlds", "get", "list_tasks"]

@@ -6,15 +6,16 @@ converge to the midline; reference: within 2 % of the width, touching no wall.
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
-from diffnav import sim
+from diffnav import robot as rb
+from diffnav.robot import Bundle
 
-from . import _common
+from . import _corridor
+from .base import Ref, Task, Worlds
 
-NAME = "centring"
-REFERENCE = {"max_final_offset_over_width": 0.02, "collisions": 0}
 TEXTURE_PAIRS = {
     "gratings_5cm_vs_10cm": (R.textures.square_grating(0.05), R.textures.square_grating(0.1)),
     "grating_vs_noise": (R.textures.square_grating(0.05), R.textures.noise(0.03, seed=1)),
@@ -30,22 +31,46 @@ def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float =
     return R.worlds.corridor(length, width, left=left, right=right, capacity=CAPACITY)
 
 
-def default_params() -> sim.Params:
-    return sim.Params()
+class Centring(Task):
+    name = "centring"
+    description = "Corridor centring (Fig. 4): robots started off the midline settle on it"
+    reference = {"max_final_offset_over_width": Ref.at_most(0.02, "Section 3: within 2 % of the width"),
+                 "collisions": Ref.at_most(0, "no wall touched")}
+    n_default, n_quick = 6, 2
+    horizon = 250
+    settle = 50  # steps averaged for the final position
+
+    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), widths=(0.6,), offset: float = 0.25):
+        self.pairs, self.widths, self.offset = tuple(pairs), tuple(widths), offset
+
+    def worlds(self, key, n):
+        """World i: texture pair ``pairs[(i // 2) % len(pairs)]``, width ``widths[i % len]``
+        (two robots, one each side of the midline, per pair)."""
+        pair = [self.pairs[(i // 2) % len(self.pairs)] for i in range(n)]
+        width = [self.widths[i % len(self.widths)] for i in range(n)]
+        return Worlds(R.stack([world(p, width=w) for p, w in zip(pair, width)]),
+                      Bundle(width=jnp.asarray(width, jnp.float32)))
+
+    def robot(self):
+        robot = rb.corridor_robot()
+        return robot, robot.default_params()
+
+    def starts(self, key, n, worlds):
+        side = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)
+        y = side * self.offset * np.asarray(worlds.info.width)
+        return np.stack([np.full(n, 0.3), y, np.zeros(n)], 1)
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def loss(self, signals):
+        """Mean squared lateral offset over the run, in units of the width squared."""
+        y = signals.pose[..., 1] / signals.world.width[:, None]
+        return jnp.mean(y**2)
+
+    def metrics(self, signals):
+        y = _corridor.settled_mean(signals.pose[..., 1], self.settle)
+        off = jnp.abs(y) / signals.world.width
+        return {"max_final_offset_over_width": jnp.max(off), "mean_final_offset_over_width": jnp.mean(off),
+                "collisions": jnp.sum(signals.collided[:, -1])}
 
 
-def run(*, pairs=tuple(TEXTURE_PAIRS), offsets=(-0.15, 0.15), width: float = 0.6, horizon: int = 250,
-        settle: int = 50, params: sim.Params | None = None, seed: int = 0) -> dict:
-    """Metrics per texture pair: final offset / width (mean of the last ``settle`` steps)."""
-    env = sim.Env(sim.Config(horizon=horizon))
-    params = params or default_params()
-    out = {}
-    for pair in pairs:
-        poses = np.array([[0.3, y, 0.0] for y in offsets])
-        _, sig = _common.run(env, params, world(pair, width=width), poses, seed=seed)
-        y = np.asarray(sig.pose[:, -settle:, 1])
-        out[pair] = dict(final_offset_over_width=np.abs(y.mean(1)) / width,
-                         collisions=int(np.asarray(sig.collided[:, -1]).sum()))
-    worst = max(float(v["final_offset_over_width"].max()) for v in out.values())
-    return dict(per_pair=out, max_final_offset_over_width=worst,
-                collisions=sum(v["collisions"] for v in out.values()), reference=REFERENCE)

@@ -3,15 +3,15 @@ the robot stops at a set distance. Reference: within 10 % of the set distance.""
 
 from __future__ import annotations
 
-import numpy as np
+import jax
+import jax.numpy as jnp
 
 import rendering as R
-from diffnav import sim
+from diffnav import robot as rb
+from diffnav.robot import Bundle
 
-from . import _common
-
-NAME = "frontal"
-REFERENCE = {"max_relative_error": 0.10}
+from . import _corridor
+from .base import Ref, Task, Worlds
 
 
 def world(length=3.0, width=0.6) -> R.Scene:
@@ -19,14 +19,42 @@ def world(length=3.0, width=0.6) -> R.Scene:
                              right=R.textures.noise(0.04, seed=3))
 
 
-def run(*, stop_distances=(0.3, 0.5), length=3.0, horizon=260, params: sim.Params | None = None, seed=0) -> dict:
-    env = sim.Env(sim.Config(horizon=horizon, frontal_control=True))
-    rows = []
-    for sd in stop_distances:
-        p = params or sim.Params(stop_distance=sd)
-        p = sim.Params(**{**p.__dict__, "stop_distance": sd})
-        _, sig = _common.run(env, p, world(length), np.array([[0.3, 0.0, 0.0]]), seed=seed)
-        final = length - float(np.asarray(sig.pose[0, -1, 0]))
-        rows.append(dict(stop_distance=sd, final_distance=final, relative_error=abs(final - sd) / sd,
-                         final_speed=float(np.asarray(sig.speed[0, -1])), collided=bool(np.asarray(sig.collided[0, -1]))))
-    return dict(rows=rows, max_relative_error=max(r["relative_error"] for r in rows), reference=REFERENCE)
+class Frontal(Task):
+    name = "frontal"
+    description = "A wall ahead (Section 3): range by virtual peering, the robot stops at a set distance"
+    reference = {"max_relative_error": Ref.at_most(0.10, "stop within 10 % of the set distance"),
+                 "collisions": Ref.at_most(0, "the wall is not touched")}
+    n_default, n_quick = 2, 2
+    horizon = 260
+
+    def __init__(self, *, stop_distances=(0.3, 0.5), length: float = 3.0):
+        self.stop_distances, self.length = tuple(stop_distances), length
+
+    def worlds(self, key, n):
+        sd = [self.stop_distances[i % len(self.stop_distances)] for i in range(n)]
+        return Worlds(R.stack([world(self.length)] * n),
+                      Bundle(stop_distance=jnp.asarray(sd, jnp.float32), wall_x=jnp.full((n,), self.length)))
+
+    def robot(self):
+        robot = rb.corridor_robot(frontal_stop=True)
+        return robot, robot.default_params()
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def per_robot_params(self, params, worlds):
+        """Each robot's stop distance is its world's."""
+        n = worlds.info.stop_distance.shape[0]
+        per = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
+        return per.replace(stop=per.stop.replace(stop_distance=worlds.info.stop_distance))
+
+    def _errors(self, signals):
+        final = signals.world.wall_x - signals.pose[:, -1, 0]
+        return (final - signals.world.stop_distance) / signals.world.stop_distance
+
+    def loss(self, signals):
+        return jnp.mean(self._errors(signals) ** 2)
+
+    def metrics(self, signals):
+        return {"max_relative_error": jnp.max(jnp.abs(self._errors(signals))),
+                "max_final_speed": jnp.max(signals.speed[:, -1]),
+                "collisions": jnp.sum(signals.collided[:, -1])}

@@ -7,16 +7,16 @@ moving against it; the grating period does not matter. Reference: within 5 %.
 
 from __future__ import annotations
 
-import numpy as np
+import jax.numpy as jnp
 
 import rendering as R
-from diffnav import sim
+from diffnav import robot as rb
+from diffnav.robot import Bundle
 
-from . import _common
+from . import _corridor
+from .base import Ref, Task, Worlds
 
-NAME = "moving_grating"
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
-REFERENCE = {"max_relative_error": 0.05}
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
 
 
@@ -26,20 +26,48 @@ def world(g: float, *, period: float = 0.05, width: float = 0.6, length: float =
                              right=R.textures.square_grating(period), capacity=CAPACITY)
 
 
-def run(*, ratios=RATIOS, periods=(0.05, 0.1), width: float = 0.6, horizon: int = 300, settle: int = 100,
-        params: sim.Params | None = None, seed: int = 0) -> dict:
-    params = params or sim.Params()
-    v = float(params.cruise_speed)
-    env = sim.Env(sim.Config(horizon=horizon))
-    rows = []
-    for period in periods:
-        scenes = R.stack([world(r * v, period=period, width=width) for r in ratios])
-        poses = np.array([[0.3, 0.0, 0.0]] * len(ratios))
-        _, sig = _common.run(env, params, scenes, poses, seed=seed, scene_batched=True)
-        y = np.asarray(sig.pose[:, -settle:, 1]).mean(1)
-        for r, yy, col in zip(ratios, y, np.asarray(sig.collided[:, -1])):
-            measured = (width / 2 - yy) / (width / 2 + yy)
-            predicted = 1 - r
-            rows.append(dict(g_over_v=r, period=period, d_ratio=float(measured), predicted=predicted,
-                             relative_error=float(abs(measured - predicted) / predicted), collided=bool(col)))
-    return dict(rows=rows, max_relative_error=max(r["relative_error"] for r in rows), reference=REFERENCE)
+class MovingGrating(Task):
+    name = "moving_grating"
+    description = "Moving gratings (Fig. 4): the robot settles where d_moving / d_still = (v - g) / v"
+    reference = {"max_relative_error": Ref.at_most(0.05, "Fig. 4: within 5 % of (v - g) / v"),
+                 "collisions": Ref.at_most(0, "no wall touched")}
+    n_default, n_quick = 8, 4
+    horizon = 300
+    settle = 100
+
+    def __init__(self, *, ratios=RATIOS, periods=(0.1, 0.05), width: float = 0.6, speed: float = 0.12):
+        self.ratios, self.periods, self.width, self.speed = tuple(ratios), tuple(periods), width, speed
+
+    def worlds(self, key, n):
+        """World i: grating speed ``ratios[i % 4] * speed``, period ``periods[i // 4]``."""
+        r = [self.ratios[i % len(self.ratios)] for i in range(n)]
+        per = [self.periods[(i // len(self.ratios)) % len(self.periods)] for i in range(n)]
+        scenes = R.stack([world(ri * self.speed, period=p, width=self.width) for ri, p in zip(r, per)])
+        return Worlds(scenes, Bundle(g=jnp.asarray(r, jnp.float32) * self.speed,
+                                     period=jnp.asarray(per, jnp.float32),
+                                     width=jnp.full((n,), self.width, jnp.float32)))
+
+    def robot(self):
+        robot = rb.corridor_robot()
+        p = robot.default_params()
+        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed))
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def _errors(self, signals):
+        y = _corridor.settled_mean(signals.pose[..., 1], self.settle)
+        v = _corridor.settled_mean(signals.speed, self.settle)
+        half = signals.world.width / 2
+        measured = (half - y) / (half + y)
+        predicted = 1 - signals.world.g / v
+        return (measured - predicted) / predicted
+
+    def loss(self, signals):
+        return jnp.mean(self._errors(signals) ** 2)
+
+    def metrics(self, signals):
+        err = jnp.abs(self._errors(signals))
+        return {"max_relative_error": jnp.max(err), "mean_relative_error": jnp.mean(err),
+                "collisions": jnp.sum(signals.collided[:, -1])}
+
+

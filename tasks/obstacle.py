@@ -6,15 +6,14 @@ width from the gap's middle, with no collision.
 
 from __future__ import annotations
 
-import numpy as np
+import jax.numpy as jnp
 
 import rendering as R
-from diffnav import sim
+from diffnav import robot as rb
+from diffnav.robot import Bundle
 
-from . import _common
-
-NAME = "obstacle"
-REFERENCE = {"max_offset_over_gap": 0.10, "collisions": 0}
+from . import _corridor
+from .base import Ref, Task, Worlds
 
 
 def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Scene:
@@ -23,21 +22,41 @@ def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Sc
                                            right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9))
 
 
-def run(*, sides=("left", "right"), width=0.6, depth=0.2, length_obstacle=1.0, x=2.5, horizon=330,
-        params: sim.Params | None = None, seed: int = 0) -> dict:
-    params = params or sim.Params()
-    env = sim.Env(sim.Config(horizon=horizon))
-    rows = []
-    for side in sides:
-        _, sig = _common.run(env, params, world(width, depth, length_obstacle, side, x), np.array([[0.3, 0.0, 0.0]]),
-                             seed=seed)
-        px, py = np.asarray(sig.pose[0, :, 0]), np.asarray(sig.pose[0, :, 1])
-        beside = np.abs(px - x) < length_obstacle / 4  # the middle half of the obstacle
-        sgn = 1.0 if side == "left" else -1.0
-        gap = width - depth
-        middle = -sgn * depth / 2
-        y = float(py[beside].mean()) if beside.any() else float("nan")
-        rows.append(dict(side=side, y_beside=y, gap_middle=middle, offset_over_gap=abs(y - middle) / gap,
-                         collided=bool(np.asarray(sig.collided[0, -1]))))
-    return dict(rows=rows, max_offset_over_gap=max(r["offset_over_gap"] for r in rows),
-                collisions=sum(r["collided"] for r in rows), reference=REFERENCE)
+class Obstacle(Task):
+    name = "obstacle"
+    description = "An obstacle beside one wall (Section 3): the robot passes through the middle of the gap"
+    reference = {"max_offset_over_gap": Ref.at_most(0.10, "Section 3: through the gap's middle"),
+                 "collisions": Ref.at_most(0, "no wall or obstacle touched")}
+    n_default, n_quick = 2, 2
+    horizon = 330
+
+    def __init__(self, *, width=0.6, depth=0.2, length_obstacle=1.0, x=2.5):
+        self.width, self.depth, self.length_obstacle, self.x = width, depth, length_obstacle, x
+
+    def worlds(self, key, n):
+        """World i: the obstacle on the left wall for even i, on the right for odd i."""
+        sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
+        scenes = R.stack([world(self.width, self.depth, self.length_obstacle, s, self.x) for s in sides])
+        sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
+        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * self.depth / 2,
+                                     gap=jnp.full((n,), self.width - self.depth, jnp.float32)))
+
+    def robot(self):
+        robot = rb.corridor_robot()
+        return robot, robot.default_params()
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def _offsets(self, signals):
+        px, py = signals.pose[..., 0], signals.pose[..., 1]
+        beside = (jnp.abs(px - self.x) < self.length_obstacle / 4).astype(jnp.float32)  # the obstacle's middle half
+        y = jnp.sum(beside * py, 1) / jnp.maximum(jnp.sum(beside, 1), 1.0)
+        seen = jnp.sum(beside, 1) > 0
+        return jnp.where(seen, jnp.abs(y - signals.world.gap_middle) / signals.world.gap, jnp.inf)
+
+    def loss(self, signals):
+        return jnp.mean(jnp.minimum(self._offsets(signals), 10.0) ** 2)
+
+    def metrics(self, signals):
+        return {"max_offset_over_gap": jnp.max(self._offsets(signals)),
+                "collisions": jnp.sum(signals.collided[:, -1])}

@@ -7,15 +7,14 @@ proportional fit with R^2 >= 0.95 and slope within 5 % of ``S / 4``.
 
 from __future__ import annotations
 
-import numpy as np
+import jax.numpy as jnp
 
 import rendering as R
-from diffnav import sim
+from diffnav import robot as rb
+from diffnav.robot import Bundle
 
-from . import _common
-
-NAME = "speed"
-REFERENCE = {"min_r2": 0.95, "max_slope_error": 0.05}
+from . import _corridor
+from .base import Ref, Task, Worlds
 
 
 def world(width_start=0.8, width_end=0.3, length=6.0) -> R.Scene:
@@ -23,18 +22,54 @@ def world(width_start=0.8, width_end=0.3, length=6.0) -> R.Scene:
                                      right=R.textures.noise(0.04, seed=5))
 
 
-def run(*, setpoint: float = 1.0, width_start=0.8, width_end=0.3, length=6.0, horizon: int = 400,
-        skip: int = 60, params: sim.Params | None = None, seed: int = 0) -> dict:
-    params = params or sim.Params(speed_setpoint=setpoint, cruise_speed=0.1)
-    env = sim.Env(sim.Config(horizon=horizon, speed_control=True))
-    _, sig = _common.run(env, params, world(width_start, width_end, length), np.array([[0.2, 0.0, 0.0]]), seed=seed)
-    x = np.asarray(sig.pose[0, :, 0])
-    v = np.asarray(sig.speed[0])
-    keep = (np.arange(len(x)) >= skip) & (x < length - 0.3)
-    W = width_start + (width_end - width_start) * x[keep] / length
-    vk = v[keep]
-    slope = float((W @ vk) / (W @ W))
-    r2 = float(1 - np.sum((vk - slope * W) ** 2) / np.sum((vk - vk.mean()) ** 2))
-    target = float(params.speed_setpoint) / 4
-    return dict(slope=slope, target_slope=target, slope_error=abs(slope - target) / target, r2=r2,
-                n_samples=int(keep.sum()), collided=bool(np.asarray(sig.collided[0, -1])), reference=REFERENCE)
+class Speed(Task):
+    name = "speed"
+    description = "Speed control in a tapered corridor: speed in proportion to the width, v = S W / 4"
+    reference = {"r2": Ref.at_least(0.95, "proportional fit of speed to width"),
+                 "slope_error": Ref.at_most(0.05, "slope within 5 % of S / 4"),
+                 "collisions": Ref.at_most(0, "no wall touched")}
+    n_default, n_quick = 1, 1
+    horizon = 400
+    skip = 60  # steps before the speed has settled
+
+    def __init__(self, *, tapers=((0.8, 0.3),), length: float = 6.0):
+        self.tapers, self.length = tuple(tapers), length
+
+    def worlds(self, key, n):
+        t = [self.tapers[i % len(self.tapers)] for i in range(n)]
+        return Worlds(R.stack([world(a, b, self.length) for a, b in t]),
+                      Bundle(width_start=jnp.asarray([a for a, _ in t], jnp.float32),
+                             width_end=jnp.asarray([b for _, b in t], jnp.float32)))
+
+    def robot(self):
+        robot = rb.corridor_robot(speed_control=True)
+        p = robot.default_params()
+        return robot, p.replace(speed=p.speed.replace(initial=0.1))
+
+    def starts(self, key, n, worlds):
+        return jnp.tile(jnp.array([[0.2, 0.0, 0.0]]), (n, 1))
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def _fit(self, signals):
+        x, v = signals.pose[..., 0], signals.speed
+        w = signals.world
+        T = x.shape[1]
+        keep = ((jnp.arange(T) >= self.skip)[None, :] & (x < self.length - 0.3)).astype(jnp.float32)
+        W = w.width_start[:, None] + (w.width_end - w.width_start)[:, None] * x / self.length
+        slope = jnp.sum(keep * W * v) / jnp.sum(keep * W * W)
+        vm = jnp.sum(keep * v) / jnp.sum(keep)
+        r2 = 1 - jnp.sum(keep * (v - slope * W) ** 2) / jnp.sum(keep * (v - vm) ** 2)
+        return slope, r2, keep, W
+
+    def loss(self, signals):
+        """Mean squared relative speed error against ``S W / 4`` over the settled steps."""
+        S = signals.params.speed.setpoint
+        _, _, keep, W = self._fit(signals)
+        return jnp.sum(keep * ((signals.speed - S * W / 4) / (S * W / 4)) ** 2) / jnp.sum(keep)
+
+    def metrics(self, signals):
+        slope, r2, _, _ = self._fit(signals)
+        target = jnp.asarray(signals.params.speed.setpoint, jnp.float32) / 4
+        return {"slope": slope, "target_slope": target, "slope_error": jnp.abs(slope - target) / target, "r2": r2,
+                "collisions": jnp.sum(signals.collided[:, -1])}

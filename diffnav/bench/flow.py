@@ -124,7 +124,7 @@ def run(quick: bool = False) -> dict:
                 # frames processed a few at a time (each frame's passes then stay in cache)
                 stride = max(1, round(math.sqrt(H * W / 4800)))
                 bs = B if H * W < 10_000 else 4  # (a batch size dividing B: a remainder costs a second body)
-                one = lambda ab, st=stride: dn.flow.i2a_translation(ab[0], ab[1], iterations=2, stride=st).value  # noqa: E731
+                one = lambda ab, st=stride: dn.vision.i2a_translation(ab[0], ab[1], iterations=2, stride=st).value  # noqa: E731
                 fn = jax.jit(lambda a, b, one=one, bs=bs: jax.lax.map(one, (a, b), batch_size=bs))
                 est = np.asarray(fn(a0, a1))
                 err = float(np.mean(np.hypot(est[:, 0] - true_dx, est[:, 1])))
@@ -180,7 +180,7 @@ def _dense(quick):
     f0, f1 = np.asarray(r0.intensity), np.asarray(r1.intensity)
     true_u = float(cam.focal) * b / np.asarray(r0.depth)
     patch, stride = 8, 8
-    cx, cy = dn.flow.patch_centers(H, W, patch, stride)
+    cx, cy = dn.vision.patch_centers(H, W, patch, stride)
     xi, yi = np.round(cx).astype(int), np.round(cy).astype(int)
     tu = true_u[np.ix_(yi, xi)]
     mask = np.isfinite(tu) & (np.asarray(r0.depth)[np.ix_(yi, xi)] < 50)

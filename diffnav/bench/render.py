@@ -1,6 +1,6 @@
 """Rendering throughput against ``mujoco.mj_multiRay`` on the same scenes and rays.
 
-Run: ``diffnav bench render`` (or ``python -m benchmarks.render``), ``--json`` for JSON,
+Run: ``diffnav bench render`` (or ``python -m diffnav.bench.render``), ``--json`` for JSON,
 ``--quick`` for a short run. Prints rays/s and frames/s of ``rendering.render`` (jit +
 vmap over robots) for the 250-unit ring and a 64x48 pinhole with 1, 64 and 1024 robots
 in fields of 0, 8 and 32 cylinders (capacity sized to each scene), the same for ``mj_multiRay`` (one call per robot,
@@ -185,7 +185,7 @@ import jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 import jax.numpy as jnp
 import rendering as R
-from benchmarks.render import _call_latency, _poses, _scene
+from diffnav.bench.render import _call_latency, _poses, _scene
 f = jax.jit(R.render)
 args = (_scene(8), jax.device_put(R.Ring()), jnp.asarray(_poses(1)[0]), jnp.float32(0.0))
 print(_call_latency(f, args, {n}))
@@ -198,7 +198,7 @@ jax.config.update("jax_num_cpu_devices", {devices})
 import jax.numpy as jnp, numpy as np
 import rendering as R
 from diffnav import sharded_map
-from benchmarks.render import _poses, _scene, _time
+from diffnav.bench.render import _poses, _scene, _time
 cams = {{"ring250": jax.device_put(R.Ring()), "pinhole64x48": jax.device_put(R.Pinhole(width=64, height=48))}}
 f = jax.jit(sharded_map(lambda p, s, c: R.render(s, c, p), chunk={chunk}))
 out = {{}}

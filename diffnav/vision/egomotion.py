@@ -19,9 +19,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from . import flow
-from ._checks import check_image, check_positive, check_positive_int, check_same_shape, ridge_solve, safe_div
+from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
+
+from ._kernels import ridge_solve
+from .ring import i2a_ring, ring_windows, shift_ring
 
 
 class Egomotion(NamedTuple):
@@ -35,7 +38,7 @@ class Egomotion(NamedTuple):
 def rotate_ring(f, angle) -> jax.Array:
     """The ring ``f`` (N,) as seen after the robot turns by ``angle`` rad counter-clockwise."""
     n = f.shape[-1]
-    return flow.shift_ring(f, -jnp.asarray(angle, jnp.float32) * n / (2 * math.pi))
+    return shift_ring(f, -jnp.asarray(angle, jnp.float32) * n / (2 * math.pi))
 
 
 def warp_ring(f, shift) -> jax.Array:
@@ -55,8 +58,8 @@ def ring_flow(f0, f1, *, width: float = 16.0, iterations: int = 3, levels: int =
     """Per-unit shift field (N,) from ring ``f0`` to ``f1`` by I2A in Gaussian windows
     (standard deviation ``width / 2`` units) centred on every unit."""
     n = f0.shape[-1]
-    win = flow.ring_windows(n, 2 * math.pi * jnp.arange(n) / n, width * 2 * math.pi / n)
-    return flow.i2a_ring(f0, f1, window=win, iterations=iterations, levels=levels).value
+    win = ring_windows(n, 2 * math.pi * np.arange(n) / n, width * 2 * math.pi / n)
+    return i2a_ring(f0, f1, window=win, iterations=iterations, levels=levels).value
 
 
 def coarse_rotation(f0, f) -> jax.Array:
@@ -99,7 +102,7 @@ def egomotion(f0, f1, f, *, separation, rotation_step=math.radians(2.0), window=
     check_same_shape(("f0", "f1", "f"), f0, f1, f)
     check_positive("separation", separation)
     check_positive("rotation_step", rotation_step)
-    iterations = check_positive_int("iterations", iterations)
+    iterations = check_int("iterations", iterations, minimum=1)
     w = jnp.ones_like(f0) if window is None else jnp.asarray(window, f0.dtype)
     if w.shape != f0.shape:
         raise ValueError(f"window must have shape {f0.shape}, got {w.shape}")

@@ -12,7 +12,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ._checks import check_image
+from rendering.checks import check_image
 
 
 def gaussian_kernel(sigma, radius: int) -> jax.Array:

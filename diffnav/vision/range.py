@@ -17,10 +17,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import flow
-from ._checks import check_image, check_positive, safe_div
+from rendering.checks import check_image, check_positive, safe_div
 
-Estimate = flow.Estimate
+from ._kernels import Estimate
+from .affine import COMPRESSION, SHEAR, TX, i2a
+from .dense import flow_field
 
 
 class RangeMap(NamedTuple):
@@ -52,7 +53,7 @@ def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> E
     m = jnp.asarray(motion, jnp.float32)
     ok = m > fb / max_range
     depth = jnp.where(ok, safe_div(fb, jnp.where(ok, m, 1.0)), max_range)
-    return flow.Estimate(depth, ok.astype(jnp.float32))
+    return Estimate(depth, ok.astype(jnp.float32))
 
 
 
@@ -66,7 +67,7 @@ def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None 
     """
     f0 = check_image("f0", f0, ndim=(2,))
     f = check_image("f", f, ndim=(2,))
-    est = flow.flow_field(f0, f, patch=patch, stride=stride, deformations=(flow.TX,),
+    est = flow_field(f0, f, patch=patch, stride=stride, deformations=(TX,),
                           iterations=iterations, levels=levels)
     u = est.value[..., 0]
     rng = range_from_motion(u, baseline=baseline, focal=focal, max_range=max_range)
@@ -91,7 +92,7 @@ def surface_orientation(f0, f, *, baseline, focal, iterations: int = 4, levels: 
     """
     check_positive("baseline", baseline)
     check_positive("focal", focal)
-    est = flow.i2a(f0, f, deformations=(flow.TX, flow.COMPRESSION, flow.SHEAR), iterations=iterations,
+    est = i2a(f0, f, deformations=(TX, COMPRESSION, SHEAR), iterations=iterations,
                    levels=levels, window=window)
     u0, C, S = est.value[0], est.value[1], est.value[2]
     F = jnp.asarray(focal, jnp.float32)

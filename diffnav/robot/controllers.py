@@ -1,0 +1,153 @@
+"""Controllers (Section 3): image speeds and ranges to speed and turn commands.
+
+Each is a part; the control laws are small pure functions beside them. Image speeds are
+angular speeds of the lateral fields in rad/s, positive for the front-to-back motion a
+forward-moving robot sees (rotation already removed). Commands: ``speed_command`` (m/s,
+forward), ``turn_command`` (rad/s, counter-clockwise positive).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from rendering.checks import safe_div
+
+from .params import param, params_dataclass
+from .part import Part, part
+
+__all__ = ["Centring", "CruiseSpeed", "FrontalStop", "SpeedControl", "centring", "frontal_stop", "imbalance",
+           "speed_control"]
+
+
+def imbalance(omega_left, omega_right):
+    """Normalised difference of the lateral image speeds, ``(wL - wR) / (wL + wR)``
+    (0 when both are zero). Independent of speed and of the corridor's scale."""
+    return safe_div(omega_left - omega_right, omega_left + omega_right, eps=1e-6)
+
+
+def centring(imb, previous_imbalance, *, gain, damping, dt):
+    """Turn-rate command (rad/s, CCW positive) that balances the lateral image speeds.
+
+    Turns away from the faster side: ``-gain * (imb + damping * d imb / dt)``; the rate
+    term (``damping`` in s) damps the weaving a purely proportional law produces.
+    """
+    return -gain * (imb + damping * (imb - previous_imbalance) / dt)
+
+
+def speed_control(speed, omega_left, omega_right, *, setpoint, gain):
+    """Forward-speed command (m/s) holding ``omega_left + omega_right`` at ``setpoint``.
+
+    Multiplicative update ``v * (1 + gain * (S - sum) / S)``: on the midline of a corridor
+    of width ``W`` the fixed point is ``v = S W / 4``.
+    """
+    err = (setpoint - (omega_left + omega_right)) / setpoint
+    return speed * (1.0 + gain * err)
+
+
+def frontal_stop(speed_command, frontal_range, *, stop_distance, softness=0.02):
+    """Scale the speed command to zero as the frontal range falls to ``stop_distance`` (m).
+
+    A ramp of width ``softness`` m keeps the rollout differentiable.
+    """
+    ramp = jnp.clip((frontal_range - stop_distance) / softness, 0.0, 1.0)
+    return speed_command * ramp
+
+
+@params_dataclass
+class CentringParams:
+    gain: float = param(2.0, low=0.0, high=20.0, unit="rad/s", doc="turn rate per unit normalised imbalance")
+    damping: float = param(3.0, low=0.0, high=20.0, unit="s", doc="rate term of the centring law")
+
+
+@part
+class Centring(Part):
+    """Corridor centring: ``turn_command = centring(imbalance, ...)``. The first step sees no
+    motion yet (no imbalance), the second has no previous imbalance to differentiate.
+    Writes ``turn_command`` and ``imbalance``."""
+
+    name = "centring"
+    Params = CentringParams
+    reads = ("omega_left", "omega_right", "t", "dt")
+    writes = ("turn_command", "imbalance")
+    signals = ("turn_command",)
+
+    def init(self, params, bus):
+        return jnp.zeros((), jnp.float32), {}
+
+    def step(self, params, prev_imb, bus):
+        t, dt = bus["t"], bus["dt"]
+        imb = imbalance(bus["omega_left"], bus["omega_right"])
+        imb = jnp.where(t > dt / 2, imb, 0.0)
+        prev = jnp.where(t > 1.5 * dt, prev_imb, imb)
+        cmd = centring(imb, prev, gain=params.gain, damping=params.damping, dt=dt)
+        return imb, {"turn_command": cmd, "imbalance": imb}
+
+
+@params_dataclass
+class CruiseParams:
+    speed: float = param(0.12, low=0.0, high=1.0, unit="m/s", doc="commanded forward speed (and initial speed)")
+
+
+@part
+class CruiseSpeed(Part):
+    """A constant speed command ``params.speed`` (the body starts at it)."""
+
+    name = "cruise"
+    Params = CruiseParams
+    writes = ("speed_command",)
+
+    def init(self, params, bus):
+        return (), {"speed_command": jnp.asarray(params.speed, jnp.float32)}
+
+    def step(self, params, state, bus):
+        return (), {"speed_command": jnp.asarray(params.speed, jnp.float32)}
+
+
+@params_dataclass
+class SpeedParams:
+    setpoint: float = param(1.0, low=0.0, high=20.0, low_open=True, unit="rad/s",
+                            doc="target omega_left + omega_right")
+    gain: float = param(0.3, low=0.0, high=2.0, doc="relative speed change per unit relative error")
+    initial: float = param(0.12, low=0.0, high=1.0, low_open=True, unit="m/s", doc="initial speed")
+
+
+@part
+class SpeedControl(Part):
+    """Speed control (Srinivasan et al. 1996): ``speed_command = speed_control(...)``."""
+
+    name = "speed"
+    Params = SpeedParams
+    reads = ("speed", "omega_left", "omega_right")
+    writes = ("speed_command",)
+
+    def init(self, params, bus):
+        return (), {"speed_command": jnp.asarray(params.initial, jnp.float32)}
+
+    def step(self, params, state, bus):
+        v = speed_control(bus["speed"], bus["omega_left"], bus["omega_right"], setpoint=params.setpoint,
+                          gain=params.gain)
+        return (), {"speed_command": v}
+
+
+@params_dataclass
+class StopParams:
+    stop_distance: float = param(0.2, low=0.0, high=5.0, low_open=True, unit="m", doc="frontal stop distance")
+    softness: float = param(0.15, low=0.0, high=2.0, low_open=True, unit="m",
+                            doc="the speed ramps down over this range above the stop distance")
+
+
+@part
+class FrontalStop(Part):
+    """Slows the ``speed_command`` of the parts before it to zero as the ``frontal_range``
+    falls to ``params.stop_distance`` (``frontal_stop``)."""
+
+    name = "stop"
+    Params = StopParams
+    reads = ("speed_command", "frontal_range")
+    writes = ("speed_command",)
+    signals = ()
+
+    def step(self, params, state, bus):
+        v = frontal_stop(bus["speed_command"], bus["frontal_range"], stop_distance=params.stop_distance,
+                         softness=params.softness)
+        return (), {"speed_command": v}

@@ -1,0 +1,192 @@
+"""Estimators: image motion to the quantities controllers and odometers use.
+
+- ``LateralSpeeds``: angular image speeds of the left and right lateral fields of a ring
+  (rad/s, positive front-to-back; the robot's own rotation removed).
+- ``Odometer``: Distance1 and Distance2, integrals of the lateral image speeds (Section 5).
+- ``FrontalRange``: range ahead by virtual peering of a paraxial pair (Section 2).
+- ``Egomotion``: distance and rotation of each step from two rings by interpolation,
+  integrated into a path (Section 5, Fig. 9).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from rendering.checks import safe_div
+
+from ..vision import egomotion as ego
+from ..vision.range import virtual_peering
+from ..vision.ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring
+from .params import param, params_dataclass
+from .part import Part, part
+
+__all__ = ["Egomotion", "FrontalRange", "LateralSpeeds", "Odometer"]
+
+
+@functools.lru_cache(maxsize=16)
+def _lateral_windows(n: int, window_deg: float):
+    """Box windows about +-90 deg (concrete: the local I2A reads their support), and the
+    window's mean of sin^2: a wall parallel to the path moves at ``v sin^2(theta) / d``, so
+    dividing by it converts the measured speed to the perpendicular value ``v / d``."""
+    w = np.asarray(ring_windows(n, (math.pi / 2, -math.pi / 2), math.radians(window_deg), shape="box"))
+    az = 2 * math.pi * np.arange(n) / n
+    return w, float((w[0] * np.sin(az) ** 2).sum() / w[0].sum())
+
+
+@params_dataclass
+class LateralParams:
+    ref_step: float = param(1.0, low=0.0, high=2.0, low_open=True, unit="ring units", doc="I2A reference step")
+    min_texture: float = param(1e-5, low=0.0, high=1.0, low_open=True,
+                               doc="texture energy below which a side's image speed is gated out")
+
+
+@part
+class LateralSpeeds(Part):
+    """Image speeds of the lateral fields (boxes of ``window_deg`` about +-90 deg) of the
+    ``ring``, by I2A against the previous ring turned in software by the robot's known
+    rotation. ``levels == 1``: local Lanczos I2A (fast); ``> 1``: FFT references, coarse to
+    fine. Writes ``omega_left``, ``omega_right`` (rad/s, scaled to the perpendicular
+    direction: ``v / d`` for a wall parallel to the path at ``d`` m) and ``texture`` (2,)."""
+
+    window_deg: float = 30.0
+    iterations: int = 4
+    levels: int = 1
+    max_shift: float = 6.0
+
+    name = "lateral"
+    Params = LateralParams
+    reads = ("ring", "turn", "t", "dt")
+    writes = ("omega_left", "omega_right", "texture")
+    signals = ("omega_left", "omega_right")
+
+    def __post_init__(self):
+        from rendering.checks import check_int, check_positive
+        check_positive("LateralSpeeds.window_deg", self.window_deg)
+        check_int("LateralSpeeds.iterations", self.iterations, minimum=1)
+        check_int("LateralSpeeds.levels", self.levels, minimum=1)
+        check_positive("LateralSpeeds.max_shift", self.max_shift)
+
+    def init(self, params, bus):
+        return bus["ring"], {}
+
+    def step(self, params, prev, bus):
+        ring, dt = bus["ring"], bus["dt"]
+        n = ring.shape[-1]
+        if n % (2 ** (self.levels - 1)):
+            raise ValueError(f"LateralSpeeds.levels={self.levels} needs a ring size divisible by {2 ** (self.levels - 1)}")
+        windows, sin2 = _lateral_windows(n, self.window_deg)
+        unit = 2 * math.pi / n
+        # the previous ring, turned in software as the robot turned, is the reference (the
+        # known rotation is the estimate's starting point)
+        rot = -bus["turn"] * dt / unit
+        if self.levels == 1:
+            est = i2a_ring_local(prev, ring, step=params.ref_step, window=windows, iterations=self.iterations,
+                                 initial=rot, max_shift=self.max_shift)
+            value = est.value - rot
+        else:
+            est = i2a_ring(shift_ring(prev, rot), ring, step=params.ref_step, window=windows,
+                           iterations=self.iterations, levels=self.levels)
+            value = est.value
+        # a side without texture (or motion) gives no information: gated out smoothly
+        gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
+        s = value * gate  # (2,) units this step
+        out = {"omega_left": s[0] * unit / dt / sin2, "omega_right": -s[1] * unit / dt / sin2,
+               "texture": est.confidence}
+        return ring, out
+
+
+def distance1_rate(omega_left, omega_right):
+    """Integrand of Distance1: ``omega_L + omega_R``."""
+    return omega_left + omega_right
+
+
+def distance2_rate(omega_left, omega_right):
+    """Integrand of Distance2: ``4 / (1/omega_L + 1/omega_R) = 4 wL wR / (wL + wR)``
+    (independent of the lateral position); zero when either side has no image motion."""
+    wl, wr = jnp.maximum(omega_left, 0.0), jnp.maximum(omega_right, 0.0)
+    return safe_div(4.0 * wl * wr, wl + wr, eps=1e-9)
+
+
+@part
+class Odometer(Part):
+    """Visual odometers: ``distance1`` and ``distance2`` (rad), the integrals of
+    ``distance1_rate`` and ``distance2_rate`` of the lateral image speeds."""
+
+    name = "odometer"
+    reads = ("omega_left", "omega_right", "dt")
+    writes = ("distance1", "distance2")
+
+    def init(self, params, bus):
+        z = jnp.zeros((), jnp.float32)
+        return (z, z), {}
+
+    def step(self, params, state, bus):
+        wl, wr, dt = bus["omega_left"], bus["omega_right"], bus["dt"]
+        d1 = state[0] + distance1_rate(wl, wr) * dt
+        d2 = state[1] + distance2_rate(wl, wr) * dt
+        return (d1, d2), {"distance1": d1, "distance2": d2}
+
+
+@part
+class FrontalRange(Part):
+    """Range ahead (m) by virtual peering of the ``paraxial`` views: the median depth of
+    the central 2 x 2 patches (``patch`` px, ``iterations`` of I2A). Writes ``frontal_range``."""
+
+    patch: int = 8
+    iterations: int = 3
+
+    name = "frontal"
+    reads = ("paraxial", "paraxial_baseline", "paraxial_focal")
+    writes = ("frontal_range",)
+
+    def init(self, params, bus):
+        return (), {"frontal_range": jnp.asarray(R.MAX_RANGE, jnp.float32)}
+
+    def step(self, params, state, bus):
+        rm = virtual_peering(bus["paraxial"], baseline=bus["paraxial_baseline"], focal=bus["paraxial_focal"],
+                             patch=self.patch, iterations=self.iterations, levels=1)
+        h, w = rm.depth.shape[0] // 2, rm.depth.shape[1] // 2
+        return (), {"frontal_range": jnp.median(rm.depth[h - 1:h + 1, w - 1:w + 1])}
+
+
+@params_dataclass
+class EgomotionParams:
+    rotation_step: float = param(math.radians(2.0), low=0.0, high=0.2, low_open=True, unit="rad",
+                                 doc="software rotation of the reference rings")
+
+
+@part
+class Egomotion(Part):
+    """Each step's distance (m) and rotation (rad, CCW) from the ``rings`` (rear, front)
+    of the previous step and the rear ring now, by interpolation alone (``separation``
+    must be the ``RingPairSensor``'s), integrated into a path estimate. Writes
+    ``ego_distance``, ``ego_rotation``, ``ego_confidence`` and ``ego_pose`` (3,): the
+    integrated (x, y, yaw) from the start pose."""
+
+    separation: float = 0.04
+    iterations: int = 2
+    refine: int = 0
+
+    name = "egomotion"
+    Params = EgomotionParams
+    reads = ("rings", "pose")
+    writes = ("ego_distance", "ego_rotation", "ego_confidence", "ego_pose")
+
+    def init(self, params, bus):
+        return (bus["rings"], jnp.asarray(bus["pose"], jnp.float32)), {}
+
+    def step(self, params, state, bus):
+        refs, p = state
+        e = ego.egomotion(refs[0], refs[1], bus["rings"][0], separation=self.separation,
+                          rotation_step=params.rotation_step, iterations=self.iterations, refine=self.refine)
+        # the step's translation along the heading halfway through its rotation
+        mid = p[2] + 0.5 * e.rotation
+        new = jnp.stack([p[0] + e.distance * jnp.cos(mid), p[1] + e.distance * jnp.sin(mid), p[2] + e.rotation])
+        out = {"ego_distance": e.distance, "ego_rotation": e.rotation, "ego_confidence": e.confidence,
+               "ego_pose": new}
+        return (bus["rings"], new), out

@@ -1,0 +1,270 @@
+"""Dense image motion: per-patch I2A (``flow_field``, k-parameter deformations;
+``flow_translation``, fast integer-reference translation) and a 3x3 median for outliers.
+
+2-D images are (H, W); ``x`` is the column (to the right), ``y`` the row (downwards), in
+pixels. A motion field ``u(x, y)`` moves the pattern: ``f(x + u) = f0(x)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from typing import Callable, Sequence
+
+from rendering.checks import check_image, check_int, check_same_shape, safe_div
+
+from ._kernels import Estimate, _box_sums, _ridge_solve2, _tree_add, bilinear
+from .affine import TX, TY, _defs, _i2a_points, _pyramid, _steps
+
+
+# a patch's I2A moves at most this many reference steps an iteration: patches that straddle
+# an occlusion edge or see little texture can otherwise jump by thousands of pixels
+_PATCH_MAX_UPDATE = 2.0
+
+def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
+               steps=None, iterations: int = 2, levels: int = 1) -> Estimate:
+    """Local motion in square patches of a 2-D image by I2A.
+
+    Patches are ``patch`` px wide, ``stride`` px apart (default ``patch``); each uses a
+    smooth (raised-cosine) window and warps the whole image, so motions larger than a
+    patch are recovered with ``levels``. Each iteration moves a patch's parameters by at most
+    two reference steps (a trust region: the interpolation holds only near the references),
+    so a patch moves at most ``2 * iterations`` steps a level. Returns values (Py, Px, k) and
+    confidence (Py, Px); patch centres are at ``patch_centers``.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    patch = check_int("patch", patch, minimum=2)
+    stride = patch if stride is None else check_int("stride", stride, minimum=1)
+    H, W = f0.shape
+    if patch > min(H, W):
+        raise ValueError(f"patch ({patch}) must not exceed the image size {(H, W)}")
+    defs = _defs(deformations)
+    iterations = check_int("iterations", iterations, minimum=1)
+    levels = check_int("levels", levels, minimum=1)
+    st = _steps(defs, steps, (patch, patch))
+    oy, ox = patch_origins(H, W, patch, stride)
+    k = len(defs)
+    scale = jnp.asarray([2.0 if d.translation else 1.0 for d in defs], jnp.float32)
+    pyr = _pyramid(f0, f, levels)
+    origins = jnp.asarray(np.stack(np.meshgrid(oy, ox, indexing="ij"), -1).reshape(-1, 2), jnp.float32)
+    p = jnp.zeros((origins.shape[0], k), jnp.float32)
+    energy = jnp.zeros(origins.shape[0], jnp.float32)
+    for lvl in range(levels - 1, -1, -1):
+        a, b = pyr[lvl]
+        sz = max(2, patch >> lvl)
+        g = jnp.arange(sz, dtype=jnp.float32)
+        win1 = 0.5 - 0.5 * jnp.cos(2 * math.pi * (g + 0.5) / sz)
+        psi = (win1[:, None] * win1[None, :]).reshape(-1)
+        local = jnp.stack(jnp.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)  # (x, y)
+
+        def one(origin, p0, a=a, b=b, local=local, psi=psi, sz=sz, lvl=lvl):
+            o = origin[::-1] / (2 ** lvl)  # (x, y) of the patch's top-left at this level
+            X = local + o[None, :]
+            fv, _ = bilinear(b, X[:, 0], X[:, 1])
+            center = o + (sz - 1) / 2
+            return _i2a_points(a, fv, X, psi, center, defs, st, p0, iterations, max_update=_PATCH_MAX_UPDATE)
+
+        p, energy = jax.vmap(one)(origins, p)
+        if lvl:
+            p = p * scale[None, :]
+    return Estimate(p.reshape(len(oy), len(ox), k), energy.reshape(len(oy), len(ox)))
+
+def median3x3(field):
+    """3x3 median of a field (Py, Px, ...) over its first two axes, edges replicated.
+
+    Removes isolated outliers of a patch flow field (a patch straddling an occlusion edge
+    or seeing almost no texture) while keeping motion boundaries; differentiable almost
+    everywhere (the gradient flows to the element that is the median).
+    """
+    field = jnp.asarray(field)
+    if field.ndim < 2:
+        raise ValueError(f"field must have at least 2 axes (Py, Px, ...), got shape {field.shape}")
+    Py, Px = field.shape[:2]
+    # the trailing axes folded into the columns (a free reshape): a neighbour in x is C
+    # columns away, and the exchange network runs vectorised along the rows, no transpose
+    C = int(np.prod(field.shape[2:], dtype=int))
+    g = field.reshape(Py, Px * C)
+    pad = jnp.concatenate([g[:1], g, g[-1:]], 0)
+    pad = jnp.concatenate([pad[:, :C], pad, pad[:, -C:]], 1)
+    # sort each vertical triple once; the median of the 3x3 is then the median of the
+    # largest low, the median of the middles and the smallest high of three columns
+    lo, mid, hi = _sort3(pad[:-2], pad[1:-1], pad[2:])  # (Py, (Px + 2) C)
+    col = lambda a, j: a[:, j * C:j * C + Px * C]  # noqa: E731
+    big_lo = _max(_max(col(lo, 0), col(lo, 1)), col(lo, 2))
+    small_hi = _min(_min(col(hi, 0), col(hi, 1)), col(hi, 2))
+    med = _median3(big_lo, _median3(col(mid, 0), col(mid, 1), col(mid, 2)), small_hi)
+    return med.reshape(field.shape)
+
+# compare-and-select exchanges: XLA's NaN-aware min/max cost several times more here
+def _min(a, b):
+    return jnp.where(a < b, a, b)
+
+def _max(a, b):
+    return jnp.where(a < b, b, a)
+
+def _sort3(a, b, c):
+    a, b = _min(a, b), _max(a, b)
+    b, c = _min(b, c), _max(b, c)
+    a, b = _min(a, b), _max(a, b)
+    return a, b, c
+
+def _median3(a, b, c):
+    return _max(_min(a, b), _min(_max(a, b), c))
+
+def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels: int = 1,
+                     iterations: int = 2, post: Callable | None = median3x3) -> Estimate:
+    """Local translation in square patches of a 2-D image by integer-reference I2A.
+
+    A fast alternative to ``flow_field`` for translation fields: on each pyramid level
+    (coarsest first) and iteration, each patch's reference is ``f0`` moved by the current
+    estimate rounded to whole pixels, and plain I2A with a 1 px reference step (references
+    one more pixel either way) solves for the remainder, which is then under a pixel, where
+    plain I2A is accurate. No interpolation. The first iteration (zero estimate) works on
+    whole-image products summed over patches by strided slices, on every other row and
+    column when more iterations follow and the patch grid is even (it only chooses the
+    integer references then: measured, the final error is unchanged); later iterations
+    gather each patch's neighbourhood as runs of the flattened image (a window row whose
+    run would start before the image's first pixel or end after its last, at two corners,
+    is left out). ``post`` is applied to the field: ``median3x3`` (default: isolated outliers at
+    occlusion edges and textureless patches replaced by their neighbours' median; on the
+    rendered benchmark scene it lowers the mean error from 0.20 to 0.17 px), another
+    function of a (Py, Px, 2) field, or None. Patches and centres are those of
+    ``flow_field`` (``patch_centers``); ``patch`` and ``stride`` must be divisible by
+    ``2**(levels-1)``. Motions up to about 1.5 px per iteration (more with ``levels=2``).
+    Returns values (Py, Px, 2) = (u, v) in pixels (the pattern moved right / down) and the
+    texture energy (Py, Px) of each patch itself; a textureless patch gives a finite
+    estimate (0, or its neighbours' median) with zero confidence.
+    """
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    check_same_shape(("f0", "f"), f0, f)
+    patch = check_int("patch", patch, minimum=2)
+    stride = patch if stride is None else check_int("stride", stride, minimum=1)
+    levels = check_int("levels", levels, minimum=1)
+    iterations = check_int("iterations", iterations, minimum=1)
+    if post is not None and not callable(post):
+        raise TypeError(f"post must be a function of the (Py, Px, 2) field (e.g. median3x3) or None, got {post!r}")
+    H, W = f0.shape
+    if patch > min(H, W):
+        raise ValueError(f"patch ({patch}) must not exceed the image size {(H, W)}")
+    q = 2 ** (levels - 1)
+    if patch % q or stride % q or patch // q < 2:
+        raise ValueError(f"patch ({patch}) and stride ({stride}) must be divisible by 2**(levels-1) = {q}, "
+                         f"with patches of at least 2 px on the coarsest level")
+    oy, ox = patch_origins(H, W, patch, stride)
+    Py, Px = len(oy), len(ox)
+    pyr = [(f0, f)]
+    for _ in range(levels - 1):
+        a, b = pyr[-1]
+        h2, w2 = a.shape[0] // 2 * 2, a.shape[1] // 2 * 2  # 2x2 block means
+        pyr.append(tuple(x[:h2, :w2].reshape(h2 // 2, 2, w2 // 2, 2).mean(axis=(1, 3)) for x in (a, b)))
+    # patches flattened on the trailing axis (P = Py * Px): every per-patch operation is
+    # then vectorised over P
+    oyf, oxf = np.repeat(oy, Px), np.tile(ox, Py)
+    p = None  # (2, P) = (u, v) at the current level
+    for lvl in range(levels - 1, -1, -1):
+        a, b = pyr[lvl]
+        h, w = a.shape
+        sz = patch >> lvl
+        oyl, oxl = oyf >> lvl, oxf >> lvl
+        fb = None
+        ext = np.arange(-1, sz + 1)
+        for it in range(iterations):
+            if p is None:
+                # with more iterations to come, this one only picks the integer references:
+                # every other pixel does (when the patch grid allows)
+                sub = 2 if (iterations > 1 and sz % 2 == 0 and ((oy >> lvl) % 2 == 0).all()
+                            and ((ox >> lvl) % 2 == 0).all()) else 1
+                p, energy = _translation_whole(a, b, oy >> lvl, ox >> lvl, sz, sub)
+                continue
+            if fb is None:  # (sz, P, sz) patches of f, once per level
+                if stride == patch:  # patches tile the image: a reshape and a row permutation
+                    fb = b[:Py * sz, :Px * sz].reshape(Py, sz, Px * sz).transpose(1, 0, 2).reshape(sz, Py * Px, sz)
+                else:
+                    fb = _gather_runs(b, jnp.asarray(oyl + np.arange(sz)[:, None]), jnp.asarray(oxl))[0]
+            k = jnp.round(jax.lax.stop_gradient(p)).astype(jnp.int32)
+            ry = ext[:, None] + oyl[None, :] - k[1][None, :]  # (sz+2, P) rows of f0
+            rx = ext[:, None] + oxl[None, :] - k[0][None, :]
+            # windows as (row, patch, column): columns minor, no transpose anywhere
+            N, intact = _gather_runs(a, ry, rx[0])  # (sz+2, P, sz+2)
+            oky = ((ry >= 0) & (ry < h) & intact).astype(jnp.float32)
+            okx = ((rx >= 0) & (rx < w)).astype(jnp.float32)
+            # a pixel counts where it and its four neighbours are inside f0: separable weights
+            wy = oky[:-2] * oky[1:-1] * oky[2:]  # (sz, P) per window row
+            wx = (okx[:-2] * okx[1:-1] * okx[2:]).T  # (P, sz) per window column
+            dx = N[1:-1, :, :-2] - N[1:-1, :, 2:]  # W(k + e_x) f0 - W(k - e_x) f0
+            dy = N[:-2, :, 1:-1] - N[2:, :, 1:-1]
+            e = fb - N[1:-1, :, 1:-1]
+            # sums over a window's rows first (row weights inside, vectorised along its
+            # columns), then over its columns by a small dot each (a dot is not fused with
+            # its producer, which keeps the row sums vectorised; measured: as fast as one
+            # stacked sum on one frame and 5 % faster batched, 2x faster than reducing
+            # inside the products' loop)
+            q = (dx * dx, dx * dy, dy * dy, dx * e, dy * e)
+            ones = jnp.ones((sz,), jnp.float32)
+            a11, a12, a22, b1, b2 = (jnp.dot(_tree_add([wy[i][:, None] * x[i] for i in range(sz)]) * wx, ones) for x in q)
+            m = jnp.sum(wy, 0) * jnp.sum(wx, 1)
+            delta, diag = _ridge_solve2(a11, a12, a22, 2 * b1, 2 * b2)
+            p = k.astype(jnp.float32) + jnp.clip(delta, -1.5, 1.5).T
+            energy = safe_div(diag, m)
+        if lvl:
+            p = 2 * p
+    value = p.T.reshape(Py, Px, 2)
+    if post is not None:
+        value = post(value)
+    return Estimate(value, energy.reshape(Py, Px))
+
+def _gather_runs(a, ry, x0):
+    """``out[i, p, j] = a[ry[i, p], x0[p] + j]``, (n, P, n) for ``ry`` (n, P), and where
+    that run is intact: one gather of contiguous runs of the flattened image (several
+    times faster here than an index per element, and no padded copy of the image).
+
+    A run with columns outside the image reads the neighbouring row's pixels there (the
+    caller masks those columns); rows outside the image are clamped (masked too). A run
+    that would start before the image's first pixel or end after its last (the corners)
+    is shifted, and reported as not intact (False) in the second result (n, P).
+    """
+    h, w = a.shape
+    n = ry.shape[0]
+    start = jnp.clip(ry, 0, h - 1) * w + x0[None, :]
+    lo = jnp.clip(start, 0, h * w - n)
+    dnums = jax.lax.GatherDimensionNumbers(offset_dims=(2,), collapsed_slice_dims=(), start_index_map=(0,))
+    g = jax.lax.gather(a.reshape(-1), lo[..., None], dnums, slice_sizes=(n,), mode="clip")
+    return g, lo == start
+
+def _translation_whole(a, b, oy, ox, sz, step=1):
+    """First integer-reference I2A iteration (zero estimate) of ``flow_translation``:
+    products over the image's interior (where all four neighbours exist), summed over each
+    patch by strided slices (no gather, no padded copy). ``step=2`` uses every other row
+    and column only (a quarter of the work: enough when the estimate only chooses the next
+    iteration's integer reference; needs even origins and patch size). Returns the
+    estimate (2, P) and the texture energy (P,) per sample."""
+    s_ = slice(None, None, step)
+    dx = (a[1:-1, :-2] - a[1:-1, 2:])[s_, s_]  # sample (r, c) is pixel (1 + step r, 1 + step c)
+    dy = (a[:-2, 1:-1] - a[2:, 1:-1])[s_, s_]
+    e = (b[1:-1, 1:-1] - a[1:-1, 1:-1])[s_, s_]
+    # first sample of each patch (pixels o .. o + sz - 1), and samples per patch
+    fy, fx = -((1 - oy) // step), -((1 - ox) // step)
+    n = -(-sz // step)
+    # rows of each patch by strided slices (contiguous, vectorised), then its columns
+    rows = jnp.stack([_box_sums(x, fy, n, 0) for x in (dx * dx, dx * dy, dy * dy, dx * e, dy * e)])
+    a11, a12, a22, b1, b2 = _box_sums(rows, fx, n, 2).reshape(5, -1)
+    delta, diag = _ridge_solve2(a11, a12, a22, 2 * b1, 2 * b2)
+    cnt = lambda f, L: np.clip(f + n, 0, L) - np.clip(f, 0, L)  # noqa: E731
+    mass = (cnt(fy, dx.shape[0])[:, None] * cnt(fx, dx.shape[1])[None, :]).reshape(-1).astype(np.float32)
+    return jnp.clip(delta, -1.5, 1.5).T, safe_div(diag, jnp.asarray(mass))
+
+def patch_origins(H: int, W: int, patch: int, stride: int):
+    """Top-left (row, column) of each patch of ``flow_field``: two int arrays."""
+    return np.arange(0, H - patch + 1, stride), np.arange(0, W - patch + 1, stride)
+
+def patch_centers(H: int, W: int, patch: int, stride: int | None = None):
+    """Centres (x, y) in pixels of ``flow_field``'s patches: arrays (Px,), (Py,)."""
+    oy, ox = patch_origins(H, W, patch, patch if stride is None else stride)
+    return ox + (patch - 1) / 2, oy + (patch - 1) / 2

@@ -1,0 +1,207 @@
+"""Image motion on panoramic rings: I2A by FFT references (``i2a_ring``, coarse to fine)
+and by local Lanczos references (``i2a_ring_local``), sector windows and ring shifts.
+
+Rings are (N,) arrays over azimuth, unit ``i`` at ``2 pi i / N``; a ring *shift* ``s``
+(units) means the pattern moved towards higher indices: ``f(i) = f0(i - s)``. Every
+estimate comes with a confidence, the texture energy behind it (zero for a textureless
+view, where the estimate is a finite 0, also in gradients).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
+
+from . import filters
+from ._kernels import LANCZOS_RADIUS, Estimate, _lanczos_taps, _sum_unrolled, _tap_corr
+
+
+def shift_ring(f, s) -> jax.Array:
+    """Circularly shift ring ``f`` (..., N) by ``s`` units (fractional; band-limited, by FFT).
+
+    ``out[i] = f(i - s)``: the pattern moves towards higher indices. ``s`` broadcasts
+    against ``f.shape[:-1]``.
+    """
+    n = f.shape[-1]
+    s = jnp.asarray(s, jnp.float32)[..., None]
+    k = jnp.fft.rfftfreq(n).astype(jnp.float32).reshape((1,) * (s.ndim - 1) + (-1,))
+    F = jnp.fft.rfft(f, axis=-1)
+    ph = jnp.exp(-2j * math.pi * k * s)
+    if n % 2 == 0:  # keep the Nyquist term real so that the result is real and smooth in s
+        ph = ph.at[..., -1].set(jnp.cos(math.pi * s[..., 0]))
+    shape = jnp.broadcast_shapes(F.shape, ph.shape)
+    out = jnp.broadcast_to(F, shape) * jnp.broadcast_to(ph, shape)
+    return jnp.fft.irfft(out, n=n, axis=-1).astype(f.dtype)
+
+def ring_windows(n_units: int, centers, width: float, *, shape: str = "gaussian") -> np.ndarray:
+    """Weights (len(centers), n_units) selecting sectors of a ring, as a concrete NumPy array
+    (float32; usable inside ``jit``: ``i2a_ring_local`` reads a window's support statically).
+
+    ``centers`` and ``width`` in radians (azimuth counter-clockwise from ahead);
+    ``shape="gaussian"`` has standard deviation ``width / 2``; ``"box"`` is 1 within
+    ``width / 2`` of the centre. For the lateral fields: ``centers=(pi/2, -pi/2)``.
+    """
+    n = check_int("n_units", n_units, minimum=1)
+    check_positive("width", width)
+    if shape not in ("gaussian", "box"):
+        raise ValueError(f"shape must be 'gaussian' or 'box', got {shape!r}")
+    az = 2 * math.pi * np.arange(n) / n
+    c = np.atleast_1d(np.asarray(centers, np.float64))
+    d = np.angle(np.exp(1j * (az[None, :] - c[:, None])))
+    if shape == "box":
+        w = (np.abs(d) <= width / 2).astype(np.float32)
+    else:
+        w = np.exp(-0.5 * (d / (width / 2)) ** 2).astype(np.float32)
+    return w
+
+
+def _ring_inputs(f0, f, window):
+    f0 = check_image("f0", f0, ndim=(1,))
+    f = check_image("f", f, ndim=(1,))
+    check_same_shape(("f0", "f"), f0, f)
+    n = f0.shape[0]
+    if window is None:
+        window = jnp.ones((n,), f0.dtype)
+    window = jnp.asarray(window, f0.dtype)
+    if window.ndim not in (1, 2) or window.shape[-1] != n:
+        raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {window.shape}")
+    return f0, f, window
+
+def _i2a_ring_step(F0, f, window, step, s0, n):
+    """One I2A step about the reference f0 shifted by s0 (one window). Returns (ds, energy).
+
+    ``F0`` is ``rfft(f0)``: the reference and its two shifted copies are made in the Fourier
+    domain, ``d = W(+D) ref - W(-D) ref = irfft(F0 e^{-i k s0} (-2 i sin(2 pi k D)))``.
+    """
+    k = jnp.fft.rfftfreq(n).astype(jnp.float32)
+    e = jnp.exp(-2j * math.pi * k * s0)
+    sd = -2j * jnp.sin(2 * math.pi * k * step)
+    if n % 2 == 0:  # real Nyquist terms, as in shift_ring
+        e = e.at[-1].set(jnp.cos(math.pi * s0))
+        sd = sd.at[-1].set(0.0)
+    ref = jnp.fft.irfft(F0 * e, n=n)
+    d = jnp.fft.irfft(F0 * e * sd, n=n)
+    num = jnp.sum(window * (f - ref) * d, axis=-1)
+    den = jnp.sum(window * d * d, axis=-1)
+    ds = 2 * step * safe_div(num, den)
+    mass = jnp.sum(window, axis=-1)
+    return ds, safe_div(den, mass * (2 * step) ** 2)
+
+def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int = 1) -> Estimate:
+    """Shift of ring ``f`` relative to ``f0`` by image interpolation (units of ring units).
+
+    f0, f: (N,). ``step``: reference shift D (units, > 0). ``window``: (N,) weights or
+    (n_windows, N) for sector estimates (see ``ring_windows``). Returns an ``Estimate``
+    whose value has shape () or (n_windows,). With ``levels`` > 1 (N divisible by
+    2**(levels-1)) the shift is first found on blurred half-resolution rings.
+    """
+    f0, f, window = _ring_inputs(f0, f, window)
+    check_positive("step", step)
+    iterations = check_int("iterations", iterations, minimum=1)
+    levels = check_int("levels", levels, minimum=1)
+    n = f0.shape[0]
+    if n % (2 ** (levels - 1)):
+        raise ValueError(f"levels={levels} needs a ring size divisible by {2 ** (levels - 1)}, got {n}")
+    if window.ndim == 2:
+        return jax.vmap(lambda w: _i2a_ring(f0, f, w, step, iterations, levels))(window)
+    return _i2a_ring(f0, f, window, step, iterations, levels)
+
+def _i2a_ring(f0, f, window, step, iterations, levels) -> Estimate:
+    pyr = [(f0, f, window)]
+    for _ in range(levels - 1):
+        a, b, w = pyr[-1]
+        pyr.append((filters.downsample_ring(a), filters.downsample_ring(b), w[..., ::2] + w[..., 1::2]))
+    s = jnp.zeros((), f0.dtype)
+    energy = s
+    for lvl in range(levels - 1, -1, -1):
+        a, b, w = pyr[lvl]
+        A = jnp.fft.rfft(a)
+        for _ in range(iterations):
+            ds, energy = _i2a_ring_step(A, b, w, step, s, a.shape[-1])
+            s = s + ds
+        if lvl:
+            s = 2 * s
+    return Estimate(s, energy)
+
+def _support(window, n):
+    """Static (start, length) of the circularly contiguous support of a concrete window."""
+    w = np.asarray(window) != 0
+    if not w.any():
+        raise ValueError("window must have at least one non-zero weight")
+    if w.all():
+        return 0, n
+    start = int(np.flatnonzero(w & ~np.roll(w, 1))[0])
+    length = int(w.sum())
+    if not np.roll(w, -start)[:length].all():
+        raise ValueError("i2a_ring_local needs windows whose non-zero weights are contiguous on the ring")
+    return start, length
+
+def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0) -> Estimate:
+    """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
+
+    The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
+    units, ``f(i) = f0(i - s)``), but the shifted references are interpolated only over
+    each window's support with a Lanczos kernel (radius ``LANCZOS_RADIUS``) instead of by
+    FFTs of the whole ring: for sectors a few tens of units wide this is several times
+    cheaper, which matters inside closed-loop rollouts.
+
+    ``window``: concrete (N,) or (n_windows, N) weights whose non-zero entries are
+    contiguous on the ring (``ring_windows(..., shape="box")``). ``initial``: () or
+    (n_windows,) starting shift (e.g. a known rotation, any size); the returned value is
+    the total shift. The estimate may move at most ``max_shift`` units (static) away from
+    ``initial``; a traced ``step`` is assumed to be at most 2 units. Accurate on rings
+    low-pass filtered over a few units (``blur_ring`` sigma >= 1).
+    """
+    f0 = check_image("f0", f0, ndim=(1,))
+    f = check_image("f", f, ndim=(1,))
+    check_same_shape(("f0", "f"), f0, f)
+    check_positive("step", step)
+    iterations = check_int("iterations", iterations, minimum=1)
+    check_positive("max_shift", max_shift)
+    n = f0.shape[0]
+    try:
+        wins = np.asarray(window, np.float32)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        raise ValueError("i2a_ring_local needs a concrete window (its support is static)") from None
+    single = wins.ndim == 1
+    wins = np.atleast_2d(wins)
+    if wins.ndim != 2 or wins.shape[-1] != n:
+        raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {wins.shape}")
+    W = wins.shape[0]
+    init = jnp.broadcast_to(jnp.asarray(initial, jnp.float32), (W,))
+    # taps must reach |s - k0| + step + the kernel's radius (k0: initial rounded)
+    step_bound = 2.0 if isinstance(step, jax.core.Tracer) else float(step)
+    M = int(math.ceil(max_shift + 0.5 + step_bound)) + LANCZOS_RADIUS
+    taps = np.arange(-M, M + 1)
+    supports = [_support(w, n) for w in wins]
+    L = max(length for _, length in supports)
+    if L + 2 * M > 2 * n:
+        raise ValueError(f"max_shift {max_shift} is too large for windows of {L} units on a ring of {n}")
+    # the integer part of the initial shift realigns the reference (one contiguous slice per
+    # window); the rest is interpolated: seg[w, j] = f0[(a_w - M - k0_w + j) mod n]
+    k0 = jnp.round(jax.lax.stop_gradient(init)).astype(jnp.int32)
+    start = jnp.mod(jnp.asarray([a for a, _ in supports], jnp.int32) - M - k0, n)
+    f0x, fx = jnp.concatenate([f0, f0, f0[:L + 2 * M]]), jnp.concatenate([f, f[:L]])
+    seg = jnp.stack([jax.lax.dynamic_slice_in_dim(f0x, start[w], L + 2 * M) for w in range(W)])
+    # _tap_corr(k, seg)[w, i] = sum_j k[w, j] f0(a_w + i - taps[j] - k0_w)
+    fw = jnp.stack([fx[a:a + L] for a, _ in supports])
+    ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
+    mass = jnp.sum(ww, axis=-1)
+    s = init
+    energy = jnp.zeros_like(s)
+    for _ in range(iterations):
+        r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
+        k_ref = _lanczos_taps(taps, r)  # (W, T)
+        k_d = _lanczos_taps(taps, r + step) - _lanczos_taps(taps, r - step)
+        ref = _tap_corr(k_ref, seg)
+        d = _tap_corr(k_d, seg)
+        num = _sum_unrolled(ww * (fw - ref) * d)
+        den = _sum_unrolled(ww * d * d)
+        s = s + 2 * step * safe_div(num, den)
+        energy = safe_div(den, mass * (2 * step) ** 2)
+    return Estimate(s[0], energy[0]) if single else Estimate(s, energy)

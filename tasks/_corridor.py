@@ -1,0 +1,24 @@
+"""What the corridor experiments share: their start condition and summary helpers."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from diffnav import robot as rb
+
+
+def check_in_corridor(scene: R.Scene, pose, setup) -> None:
+    """A corridor start: the footprint clear of every object (``check_clearance``) and a
+    wall to the robot's left and right (a start outside the corridor sees none on one side)."""
+    rb.check_clearance(scene, pose, getattr(getattr(setup, "body", None), "radius", 0.0))
+    p = np.asarray(pose, np.float64)
+    dep = np.asarray(R.render_depth(scene, R.Ring(n_units=4), jnp.asarray(p, jnp.float32)).depth)
+    if dep[1] >= R.MAX_RANGE or dep[3] >= R.MAX_RANGE:
+        raise ValueError(f"start pose {p.tolist()} is outside the corridor (no wall to its left or right)")
+
+
+def settled_mean(x, settle: int):
+    """Mean over the last ``settle`` steps of per-robot series (n, T): (n,)."""
+    return jnp.mean(x[:, -settle:], axis=1)

@@ -1,0 +1,246 @@
+"""The task protocol: one object per experiment of the paper.
+
+A ``Task`` says what the experiment is, top to bottom:
+
+- ``name``, ``description`` (one line), ``reference``: the paper's values, each a ``Ref``
+  (the allowed range of one metric);
+- ``worlds(key, n)``: a ``Worlds`` batch of ``n`` seeded, randomisable scenes (stacked,
+  one capacity) and their per-world facts (``info``: widths, grating speeds, ...);
+- ``robot()``: the setup (a ``diffnav.robot.Robot``, or for open-loop experiments the
+  camera rig they image with) and its default parameters;
+- ``starts(key, n, worlds)``: (n, 3) start poses (x, y, yaw), checked by ``check_start``;
+- ``simulate(setup, params, worlds, starts, key)``: the signals, a ``Bundle`` of per-robot
+  arrays (n, T, ...) with the worlds' facts under ``signals.world`` and the parameters
+  under ``signals.params`` (so a loss can depend on set points); for closed-loop
+  tasks a batch of rollouts, for open-loop ones the vision algorithm on rendered images;
+- ``loss(signals)``: a differentiable scalar, the quantity a user would tune for;
+- ``metrics(signals)``: named scalars (``jnp``), compared with the reference by
+  ``verdict(metrics)``: one ``Check`` each (measured, allowed, pass).
+
+``task.run(...)`` does all of it for a seed and returns a ``Result``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from diffnav import robot as rb
+from diffnav.robot import Bundle
+
+__all__ = ["Check", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Ref:
+    """The allowed range ``[low, high]`` of a metric (None: unbounded) and where the
+    reference comes from (``source``: the paper's figure, table or text)."""
+
+    low: float | None = None
+    high: float | None = None
+    source: str = ""
+
+    @classmethod
+    def at_most(cls, x: float, source: str = "") -> "Ref":
+        return cls(None, x, source)
+
+    @classmethod
+    def at_least(cls, x: float, source: str = "") -> "Ref":
+        return cls(x, None, source)
+
+    @classmethod
+    def near(cls, value: float, tol: float, source: str = "") -> "Ref":
+        return cls(value - tol, value + tol, source)
+
+    def allowed(self) -> str:
+        if self.low is None and self.high is None:
+            return "any"
+        if self.low is None:
+            return f"<= {self.high:g}"
+        if self.high is None:
+            return f">= {self.low:g}"
+        if self.low == self.high:
+            return f"== {self.low:g}"
+        return f"[{self.low:g}, {self.high:g}]"
+
+    def passes(self, measured: float) -> bool:
+        if not math.isfinite(measured):
+            return False
+        return (self.low is None or measured >= self.low) and (self.high is None or measured <= self.high)
+
+
+class Check(NamedTuple):
+    """One reference value: the metric's ``name``, the ``measured`` value, what is
+    ``allowed`` and whether it ``passed``."""
+
+    name: str
+    measured: float
+    allowed: str
+    passed: bool
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "measured": self.measured, "allowed": self.allowed, "pass": self.passed}
+
+
+class Worlds(NamedTuple):
+    """A batch of worlds: ``scenes`` stacked along a leading axis (n, ...) and ``info``, a
+    ``Bundle`` of per-world arrays (n, ...) (the facts metrics need)."""
+
+    scenes: R.Scene
+    info: Bundle
+
+
+class Result(NamedTuple):
+    """What ``Task.run`` returns: the task's name, metrics (floats), checks, whether all
+    passed, the signals, the parameters and the seed."""
+
+    task: str
+    metrics: dict
+    checks: list
+    passed: bool
+    signals: Bundle
+    params: Any
+    seed: int
+
+    def summary(self) -> str:
+        lines = [f"{self.task}: {'PASS' if self.passed else 'FAIL'}"]
+        for c in self.checks:
+            lines.append(f"  [{'x' if c.passed else ' '}] {c.name:36s} {c.measured:12.6g}   allowed {c.allowed}")
+        return "\n".join(lines)
+
+
+def _rollout_one(robot, params, scene, key, pose):
+    return rb.rollout(robot, params, scene, key, pose)[1]
+
+
+@functools.partial(jax.jit, static_argnames=("per_robot_params",))
+def _batched(robot, params, scenes, keys, poses, per_robot_params=False):
+    axes = (None, 0 if per_robot_params else None, 0, 0, 0)
+    return jax.vmap(_rollout_one, axes)(robot, params, scenes, keys, poses)
+
+
+def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, per_robot_params: bool = False):
+    """Signals of one rollout per row of ``poses`` (n, 3) in the stacked ``scenes`` (n, ...),
+    with ``params`` shared (or, with ``per_robot_params``, one per robot along each leaf's
+    leading axis). Compiled once per robot, capacity and batch size."""
+    return _batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32), per_robot_params=per_robot_params)
+
+
+def first_crossing(values, along, level):
+    """Per row of ``values`` (n, T), ``along`` (n, T) interpolated linearly where ``values``
+    first reaches ``level`` (scalar or (n,)); ``inf`` where it never does. Differentiable
+    in ``values``, ``along`` and ``level`` through the interpolation."""
+    values, along = jnp.asarray(values), jnp.asarray(along)
+    level = jnp.broadcast_to(jnp.asarray(level, values.dtype), values.shape[:1])[:, None]
+    above = values >= level
+    i = jnp.argmax(above, axis=1)
+    reached = jnp.any(above, axis=1)
+    rows = jnp.arange(values.shape[0])
+    im = jnp.maximum(i - 1, 0)
+    o1, o0 = values[rows, i], values[rows, im]
+    d1, d0 = along[rows, i], along[rows, im]
+    den = o1 - o0
+    ok = (i > 0) & (jnp.abs(den) > 1e-12)
+    f = jnp.where(ok, (level[:, 0] - o0) / jnp.where(ok, den, 1.0), 1.0)
+    return jnp.where(reached, d0 + f * (d1 - d0), jnp.inf)
+
+
+class Task:
+    """Base class of the paper's experiments (see the module docstring)."""
+
+    name: str = ""
+    description: str = ""
+    reference: dict[str, Ref] = {}
+    closed_loop: bool = True
+    n_default: int = 8  # robots (worlds) of the full experiment
+    n_quick: int = 2  # and of ``run(quick=True)``
+    horizon: int = 200  # steps of the full experiment's rollouts
+    horizon_quick: int | None = None  # and of the quick one (None: the same)
+
+    # -- what the experiment is ------------------------------------------------------
+    def worlds(self, key, n: int) -> Worlds:
+        raise NotImplementedError
+
+    def robot(self, *, quick: bool = False):
+        """The setup and its default parameters (``(Robot, params)`` for closed loops)."""
+        raise NotImplementedError
+
+    def starts(self, key, n: int, worlds: Worlds) -> np.ndarray:
+        return np.tile(np.array([[0.3, 0.0, 0.0]], np.float32), (n, 1))
+
+    def check_start(self, scene: R.Scene, pose, setup) -> None:
+        """Raise ``ValueError`` for a start pose this task cannot start from: by default,
+        one whose footprint touches an object."""
+        rb.check_clearance(scene, pose, getattr(getattr(setup, "body", None), "radius", 0.0))
+
+    def per_robot_params(self, params, worlds: Worlds):
+        """Per-robot parameters (each leaf with a leading axis n), or None: shared."""
+        return None
+
+    def simulate(self, setup, params, worlds: Worlds, starts, key) -> Bundle:
+        n = np.asarray(starts).shape[0]
+        keys = jax.random.split(key, n)
+        per = self.per_robot_params(params, worlds)
+        sig = batched_rollout(setup, params if per is None else per, worlds.scenes, keys, starts,
+                              per_robot_params=per is not None)
+        return Bundle({**sig, "world": worlds.info, "params": params})
+
+    def loss(self, signals: Bundle):
+        raise NotImplementedError
+
+    def metrics(self, signals: Bundle) -> dict:
+        raise NotImplementedError
+
+    def verdict(self, metrics: dict) -> list[Check]:
+        """One ``Check`` per reference value."""
+        out = []
+        for name, ref in self.reference.items():
+            m = float(np.asarray(metrics[name]))
+            out.append(Check(name, m, ref.allowed(), ref.passes(m)))
+        return out
+
+    # -- running it ------------------------------------------------------------------
+    def setup(self, *, quick: bool = False, horizon: int | None = None):
+        """``robot()`` with the experiment's horizon (full, quick, or ``horizon``)."""
+        setup, params = self.robot()
+        if isinstance(setup, rb.Robot):
+            h = horizon or (self.horizon_quick if quick and self.horizon_quick else self.horizon)
+            setup = setup.replace(horizon=h)
+        return setup, params
+
+    def batch(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:
+        """Worlds and checked starts for ``n`` robots."""
+        kw, ks = jax.random.split(key)
+        worlds = self.worlds(kw, n)
+        starts = np.asarray(self.starts(ks, n, worlds), np.float32)
+        if starts.shape != (n, 3):
+            raise ValueError(f"{self.name}: starts must have shape ({n}, 3), got {starts.shape}")
+        for i in range(n):
+            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], worlds.scenes)
+            self.check_start(scene, starts[i], setup)
+        return worlds, starts
+
+    def run(self, *, n: int | None = None, seed: int = 0, params=None, quick: bool = False,
+            horizon: int | None = None) -> Result:
+        """Run the experiment: ``n`` robots (default: the full or quick size), seeded."""
+        n = n or (self.n_quick if quick else self.n_default)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n (robots) must be an integer >= 1, got {n!r}")
+        setup, default = self.setup(quick=quick, horizon=horizon)
+        params = default if params is None else params
+        if isinstance(setup, rb.Robot):
+            setup.check_params(params)
+        key = jax.random.PRNGKey(seed)
+        kb, ksim = jax.random.split(key)
+        worlds, starts = self.batch(kb, n, setup)
+        signals = self.simulate(setup, params, worlds, starts, ksim)
+        metrics = {k: float(np.asarray(v)) for k, v in self.metrics(signals).items()}
+        checks = self.verdict(metrics)
+        return Result(self.name, metrics, checks, all(c.passed for c in checks), signals, params, seed)

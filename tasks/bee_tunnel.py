@@ -1,0 +1,101 @@
+"""The bee tunnel test (Section 5; Srinivasan et al. 1996, 1997).
+
+The Distance2 odometer is calibrated in a 14 cm tunnel (each robot's set value is its own
+reading after ``target`` metres there); in tunnels of other widths the robots stop in
+proportion to the width, as bees do. One robot per wall texture, as bees are tested in
+groups (single textures scatter by several %). In a 14 cm tunnel lined with axial stripes
+the odometer gathers almost nothing and the robot does not stop.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+import rendering as R
+from diffnav import robot as rb
+from diffnav.robot import Bundle
+
+from . import _corridor
+from .base import Ref, Task, Worlds, first_crossing
+
+CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
+
+
+class BeeTunnel(Task):
+    """Robots ``i < len(widths) * len(texture_seeds)``: tunnel ``widths[i // seeds]``,
+    texture ``texture_seeds[i % seeds]``; the last robot: the striped tunnel."""
+
+    name = "bee_tunnel"
+    description = "Bee tunnel (Section 5): calibrated in 14 cm, robots stop in proportion to the width"
+    reference = {"ratio_error_7cm": Ref.at_most(0.05, "stop distance / calibration within 5 % of width ratio"),
+                 "ratio_error_22cm": Ref.at_most(0.05, "likewise in the 22 cm tunnel"),
+                 "stripes_fraction": Ref.at_most(0.05, "axial stripes: the odometer gathers < 5 %"),
+                 "stripes_stopped": Ref.at_most(0, "axial stripes: the robot does not stop")}
+    horizon = 900
+
+    def __init__(self, *, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, target: float = 0.6,
+                 speed: float = 0.02, texture_seeds=(6, 7, 8, 9)):
+        if calibration_width not in widths:
+            raise ValueError(f"calibration_width {calibration_width} must be one of widths {widths}")
+        self.widths, self.cal, self.target, self.speed = tuple(widths), calibration_width, target, speed
+        self.seeds = tuple(texture_seeds)
+
+    @property
+    def n_default(self):
+        return len(self.widths) * len(self.seeds) + 1
+
+    n_quick = property(lambda self: self.n_default)
+
+    def worlds(self, key, n):
+        if n != self.n_default:
+            raise ValueError(f"bee_tunnel runs exactly {self.n_default} robots (widths x texture seeds + stripes), got {n}")
+        scenes, width, seed = [], [], []
+        for w in self.widths:
+            for s in self.seeds:
+                t = R.textures.noise(0.02, seed=s)
+                scenes.append(R.worlds.corridor(4.0, w, left=t, right=t, capacity=CAPACITY))
+                width.append(w)
+                seed.append(s)
+        stripe = R.textures.axial_stripes(0.02)
+        scenes.append(R.worlds.corridor(4.0, self.cal, left=stripe, right=stripe, capacity=CAPACITY))
+        return Worlds(R.stack(scenes), Bundle(width=jnp.asarray(width + [self.cal], jnp.float32),
+                                              stripes=jnp.asarray([False] * (n - 1) + [True])))
+
+    def robot(self):
+        robot = rb.corridor_robot(radius=0.01)
+        p = robot.default_params()
+        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed), body=p.body.replace(max_speed=0.05))
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def _measures(self, signals):
+        k = len(self.seeds)
+        d2, tr = signals.distance2, signals.travelled
+        ic = self.widths.index(self.cal)
+        cal = slice(ic * k, (ic + 1) * k)
+        setv = jnp.stack([jnp.interp(self.target, tr[i], d2[i]) for i in range(cal.start, cal.stop)])
+        ratio = {}
+        stop_cal = first_crossing(d2[cal], tr[cal], setv)
+        for j, w in enumerate(self.widths):
+            rows = slice(j * k, (j + 1) * k)
+            ratio[w] = jnp.mean(first_crossing(d2[rows], tr[rows], setv) / stop_cal)
+        gathered, travelled = d2[-1, -1], tr[-1, -1]
+        normal = jnp.mean(jnp.stack([jnp.interp(travelled, tr[i], d2[i]) for i in range(cal.start, cal.stop)]))
+        return ratio, gathered / normal, gathered >= jnp.min(setv)
+
+    def loss(self, signals):
+        ratio, _, _ = self._measures(signals)
+        return sum(((ratio[w] - w / self.cal) / (w / self.cal)) ** 2 for w in self.widths) / len(self.widths)
+
+    def metrics(self, signals):
+        ratio, frac, stopped = self._measures(signals)
+        out = {f"ratio_{round(w * 100)}cm": ratio[w] for w in self.widths}
+        for w in self.widths:
+            out[f"ratio_error_{round(w * 100)}cm"] = jnp.abs(ratio[w] - w / self.cal) / (w / self.cal)
+        out["stripes_fraction"] = frac
+        out["stripes_stopped"] = stopped.astype(jnp.float32)
+        return out
+
+
+

@@ -1,0 +1,104 @@
+"""Range, slope and tilt of a surface from a peering camera (Section 2, Fig. 3). Open loop.
+
+A level pinhole camera peers ``baseline`` m to its left in front of a textured plane; I2A
+with translation, compression and shear gives the plane's range, slope and tilt. The
+paper's cases: a plane at 40 cm, slope -60 deg / tilt 0 and tilt -60 deg / slope 0.
+Reference (Fig. 3, "close to" the true values): within 2 deg and 2 % of the range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+import rendering as R
+from diffnav.robot import Bundle, param, params_dataclass
+from diffnav.vision import surface_orientation
+
+from .base import Ref, Task, Worlds
+
+CASES = ((-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0))  # (slope, tilt) deg
+
+
+@params_dataclass
+class PeeringParams:
+    baseline: float = param(0.01, low=0.0, high=0.1, low_open=True, unit="m", doc="the camera's peering translation")
+
+
+@dataclasses.dataclass(frozen=True)
+class PeeringCamera:
+    """The open-loop setup: a level pinhole (``width`` x ``height`` px, ``fov_deg``) and the
+    I2A ``iterations``."""
+
+    width: int = 64
+    height: int = 48
+    fov_deg: float = 60.0
+    iterations: int = 5
+
+    def camera(self) -> R.Pinhole:
+        return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
+
+
+jax.tree_util.register_static(PeeringCamera)
+
+
+def _estimate(setup: PeeringCamera, params, scene):
+    cam = setup.camera()
+    b = params.peering.baseline
+    f0 = R.render(scene, cam, jnp.zeros(3)).intensity
+    f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity  # the camera moved to its left (+y)
+    return surface_orientation(f0, f1, baseline=b, focal=cam.focal, iterations=setup.iterations)
+
+
+@jax.jit
+def _batch(setup, params, scenes):
+    return jax.vmap(_estimate, (None, None, 0))(setup, params, scenes)
+
+
+class Surface(Task):
+    name = "surface"
+    description = "Surface range, slope and tilt by peering (Fig. 3): within 2 deg and 2 %"
+    reference = {"max_slope_error_deg": Ref.at_most(2.0, "Fig. 3"), "max_tilt_error_deg": Ref.at_most(2.0, "Fig. 3"),
+                 "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
+    closed_loop = False
+    n_default, n_quick = 4, 2
+
+    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.05):
+        self.cases, self.distance, self.period = tuple(cases), distance, texture_period
+
+    def worlds(self, key, n):
+        c = [self.cases[i % len(self.cases)] for i in range(n)]
+        scenes = [R.worlds.textured_plane(self.distance, slope=math.radians(s), tilt=math.radians(t), half_size=(2, 2),
+                                          texture=R.textures.noise(self.period, seed=3)) for s, t in c]
+        return Worlds(R.stack(scenes), Bundle(slope=jnp.radians(jnp.asarray([s for s, _ in c], jnp.float32)),
+                                              tilt=jnp.radians(jnp.asarray([t for _, t in c], jnp.float32)),
+                                              depth=jnp.full((n,), self.distance, jnp.float32)))
+
+    def robot(self):
+        return PeeringCamera(), Bundle(peering=PeeringParams())
+
+    def starts(self, key, n, worlds):
+        return jnp.zeros((n, 3))
+
+    def check_start(self, scene, pose, setup):
+        return None  # the camera stands in front of the plane
+
+    def simulate(self, setup, params, worlds, starts, key):
+        s = _batch(setup, params, worlds.scenes)
+        return Bundle(depth=s.depth, slope=s.slope, tilt=s.tilt, confidence=s.confidence, world=worlds.info,
+                      params=params)
+
+    def loss(self, signals):
+        w = signals.world
+        return jnp.mean((signals.slope - w.slope) ** 2 + (signals.tilt - w.tilt) ** 2
+                        + ((signals.depth - w.depth) / w.depth) ** 2)
+
+    def metrics(self, signals):
+        w = signals.world
+        return {"max_slope_error_deg": jnp.degrees(jnp.max(jnp.abs(signals.slope - w.slope))),
+                "max_tilt_error_deg": jnp.degrees(jnp.max(jnp.abs(signals.tilt - w.tilt))),
+                "max_range_error": jnp.max(jnp.abs(signals.depth - w.depth) / w.depth),
+                "min_confidence": jnp.min(signals.confidence)}
