@@ -197,6 +197,24 @@ BUILDERS = {
 }
 
 
+# a pose (x, y, yaw) from which each built-in world, built with its defaults, is seen
+DEFAULT_POSES = {
+    "corridor": (1.0, 0.0, 0.0),
+    "tapered_corridor": (1.0, 0.0, 0.0),
+    "corridor_with_obstacle": (1.0, 0.0, 0.0),
+    "obstacle_field": (0.0, 0.0, 0.0),
+    "textured_room": (0.0, 0.0, 0.0),
+    "textured_plane": (0.0, 0.0, 0.0),  # the plane stands 0.4 m ahead of the origin
+}
+
+
+def default_pose(name: str) -> tuple[float, float, float]:
+    """A pose (x m, y m, yaw rad) that sees the world ``name`` built with its defaults."""
+    if name not in DEFAULT_POSES:
+        raise ValueError(f"world name must be one of {sorted(DEFAULT_POSES)}, got {name!r}")
+    return DEFAULT_POSES[name]
+
+
 def build(name: str, **kwargs) -> Scene:
     """Build a world by name (one of ``BUILDERS``)."""
     if name not in BUILDERS:

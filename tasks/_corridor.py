@@ -9,6 +9,13 @@ import rendering as R
 from diffnav import robot as rb
 
 
+def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
+    """A capacity sized to a corridor's content (two or three walls, a floor, a few boxes):
+    unused primitive kinds cost compile time, most of all in gradients (a rollout's gradient
+    compiled in 33 s with the default capacity, 8 s with two walls)."""
+    return R.Capacity(walls=walls, boxes=boxes, cylinders=0, planes=1, spheres=0, quads=0, textures=textures)
+
+
 def check_in_corridor(scene: R.Scene, pose, setup) -> None:
     """A corridor start: the footprint clear of every object (``check_clearance``) and a
     wall to the robot's left and right (a start outside the corridor sees none on one side)."""

@@ -135,8 +135,10 @@ def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, pe
 
 def first_crossing(values, along, level):
     """Per row of ``values`` (n, T), ``along`` (n, T) interpolated linearly where ``values``
-    first reaches ``level`` (scalar or (n,)); ``inf`` where it never does. Differentiable
-    in ``values``, ``along`` and ``level`` through the interpolation."""
+    first reaches ``level`` (scalar or (n,)): an odometer's stop distance. A row that never
+    reaches it is extrapolated in proportion, ``along[-1] * level / values[-1]`` (``inf``
+    if ``values[-1] <= 0``), so that losses stay finite. Differentiable in ``values``,
+    ``along`` and ``level``."""
     values, along = jnp.asarray(values), jnp.asarray(along)
     level = jnp.broadcast_to(jnp.asarray(level, values.dtype), values.shape[:1])[:, None]
     above = values >= level
@@ -149,7 +151,10 @@ def first_crossing(values, along, level):
     den = o1 - o0
     ok = (i > 0) & (jnp.abs(den) > 1e-12)
     f = jnp.where(ok, (level[:, 0] - o0) / jnp.where(ok, den, 1.0), 1.0)
-    return jnp.where(reached, d0 + f * (d1 - d0), jnp.inf)
+    last, end = values[:, -1], along[:, -1]
+    moved = last > 1e-12
+    beyond = jnp.where(moved, end * level[:, 0] / jnp.where(moved, last, 1.0), jnp.inf)
+    return jnp.where(reached, d0 + f * (d1 - d0), beyond)
 
 
 class Task:
@@ -194,6 +199,11 @@ class Task:
 
     def loss(self, signals: Bundle):
         raise NotImplementedError
+
+    def objective(self, setup, worlds: Worlds, starts, key):
+        """``params -> loss(simulate(...))`` on a fixed batch: the function tuning descends
+        (differentiable in every parameter leaf)."""
+        return lambda params: self.loss(self.simulate(setup, params, worlds, starts, key))
 
     def metrics(self, signals: Bundle) -> dict:
         raise NotImplementedError

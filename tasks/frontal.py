@@ -16,7 +16,7 @@ from .base import Ref, Task, Worlds
 
 def world(length=3.0, width=0.6) -> R.Scene:
     return R.worlds.corridor(length, width, closed=True, left=R.textures.noise(0.04, seed=2),
-                             right=R.textures.noise(0.04, seed=3))
+                             right=R.textures.noise(0.04, seed=3), capacity=_corridor.lean(walls=3, textures=4))
 
 
 class Frontal(Task):

@@ -19,7 +19,8 @@ from .base import Ref, Task, Worlds
 def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Scene:
     return R.worlds.corridor_with_obstacle(6.0, width, obstacle_x=x, obstacle_side=side, obstacle_depth=depth,
                                            obstacle_length=length_obstacle, left=R.textures.noise(0.04, seed=2),
-                                           right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9))
+                                           right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9),
+                                           capacity=_corridor.lean(boxes=1, textures=4))
 
 
 class Obstacle(Task):

@@ -30,7 +30,7 @@ CONDITIONS = {"started centred": (0.0, 0.12), "started off-centre": (1.0, 0.12),
 
 def world(width=0.6, length=6.0, texture=None):
     t = texture or R.textures.noise(0.04, seed=4)
-    return R.worlds.corridor(length, width, left=t, right=t)
+    return R.worlds.corridor(length, width, left=t, right=t, capacity=_corridor.lean())
 
 
 def _key(name):

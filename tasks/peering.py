@@ -99,7 +99,7 @@ class Peering(Task):
         F = float(setup.camera().focal)
         x, y = ix - (setup.width - 1) / 2, iy - (setup.height - 1) / 2
         cos = F / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + F * F)
-        true_p = true[:, iy][:, :, ix] * jnp.asarray(cos, jnp.float32)
+        true_p = true[:, iy][:, :, ix] * jnp.asarray(cos, jnp.float32)[None]
         return Bundle(depth=depth, confidence=conf, true_depth=true_p, world=worlds.info, params=params)
 
     def _errors(self, signals):

@@ -19,7 +19,7 @@ from .base import Ref, Task, Worlds
 
 def world(width_start=0.8, width_end=0.3, length=6.0) -> R.Scene:
     return R.worlds.tapered_corridor(length, width_start, width_end, left=R.textures.noise(0.04, seed=2),
-                                     right=R.textures.noise(0.04, seed=5))
+                                     right=R.textures.noise(0.04, seed=5), capacity=_corridor.lean())
 
 
 class Speed(Task):
@@ -55,18 +55,19 @@ class Speed(Task):
         x, v = signals.pose[..., 0], signals.speed
         w = signals.world
         T = x.shape[1]
-        keep = ((jnp.arange(T) >= self.skip)[None, :] & (x < self.length - 0.3)).astype(jnp.float32)
+        skip = min(self.skip, T // 4)  # a short rollout (a gradient check) keeps its last 3/4
+        keep = ((jnp.arange(T) >= skip)[None, :] & (x < self.length - 0.3)).astype(jnp.float32)
         W = w.width_start[:, None] + (w.width_end - w.width_start)[:, None] * x / self.length
-        slope = jnp.sum(keep * W * v) / jnp.sum(keep * W * W)
-        vm = jnp.sum(keep * v) / jnp.sum(keep)
-        r2 = 1 - jnp.sum(keep * (v - slope * W) ** 2) / jnp.sum(keep * (v - vm) ** 2)
+        slope = jnp.sum(keep * W * v) / jnp.maximum(jnp.sum(keep * W * W), 1e-12)
+        vm = jnp.sum(keep * v) / jnp.maximum(jnp.sum(keep), 1.0)
+        r2 = 1 - jnp.sum(keep * (v - slope * W) ** 2) / jnp.maximum(jnp.sum(keep * (v - vm) ** 2), 1e-12)
         return slope, r2, keep, W
 
     def loss(self, signals):
         """Mean squared relative speed error against ``S W / 4`` over the settled steps."""
         S = signals.params.speed.setpoint
         _, _, keep, W = self._fit(signals)
-        return jnp.sum(keep * ((signals.speed - S * W / 4) / (S * W / 4)) ** 2) / jnp.sum(keep)
+        return jnp.sum(keep * ((signals.speed - S * W / 4) / (S * W / 4)) ** 2) / jnp.maximum(jnp.sum(keep), 1.0)
 
     def metrics(self, signals):
         slope, r2, _, _ = self._fit(signals)

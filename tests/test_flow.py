@@ -77,7 +77,7 @@ def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
     """The Lanczos-interpolated sector I2A recovers shifts (plus a known rotation start)."""
     f0 = smooth_ring(seed, sigma=1.5)
     f = dn.shift_ring(f0, s + rot)
-    est = dn.flow.i2a_ring_local(f0, f, window=LATERAL, iterations=4, initial=rot)
+    est = dn.vision.i2a_ring_local(f0, f, window=LATERAL, iterations=4, initial=rot)
     assert est.value.shape == (2,)
     np.testing.assert_allclose(np.asarray(est.value), s + rot, atol=0.02)
     fft = dn.i2a_ring(f0, f, window=LATERAL, iterations=4)
@@ -88,43 +88,43 @@ def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
 
 def test_local_sector_i2a_gradients_batching_and_bad_input():
     f0 = smooth_ring(11, sigma=1.5)
-    g, fd = _rel_fd(jax.jit(lambda s: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value), 0.4, 1e-2)
+    g, fd = _rel_fd(jax.jit(lambda s: dn.vision.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value), 0.4, 1e-2)
     assert abs(g - fd) < 0.02 * abs(fd) and abs(g - 1) < 0.05
-    g, fd = _rel_fd(jax.jit(lambda st_: dn.flow.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
+    g, fd = _rel_fd(jax.jit(lambda st_: dn.vision.i2a_ring_local(f0, dn.shift_ring(f0, 0.7), window=LATERAL[0], step=st_,
                                                                iterations=1).value), 0.8, 1e-2)
     assert np.isfinite(g) and abs(g - fd) < 0.05 * max(abs(fd), 0.05)
     # through the reference ring (its taps' custom derivative) and a traced initial shift
     f1 = dn.shift_ring(f0, 1.1)
-    g, fd = _rel_fd(jax.jit(lambda s: dn.flow.i2a_ring_local(dn.shift_ring(f0, s), f1, window=LATERAL[0],
+    g, fd = _rel_fd(jax.jit(lambda s: dn.vision.i2a_ring_local(dn.shift_ring(f0, s), f1, window=LATERAL[0],
                                                              initial=0.5 * s).value), 0.3, 1e-2)
     assert abs(g - fd) < 0.02 * abs(fd) and abs(g + 1) < 0.05
     f0s = jnp.stack([smooth_ring(s, sigma=1.5) for s in range(3)])
     sh = jnp.array([0.3, -0.9, 1.4])
     fs = jax.vmap(dn.shift_ring)(f0s, sh)
-    run = lambda a, b, r: dn.flow.i2a_ring_local(a, b, window=LATERAL, initial=r).value  # noqa: E731
+    run = lambda a, b, r: dn.vision.i2a_ring_local(a, b, window=LATERAL, initial=r).value  # noqa: E731
     batched = jax.jit(jax.vmap(run))(f0s, fs, sh - 0.2)
     looped = np.stack([np.asarray(run(f0s[i], fs[i], sh[i] - 0.2)) for i in range(3)])
     np.testing.assert_allclose(batched, looped, atol=1e-5)
     flat = jnp.full((N,), 0.5)
-    est = dn.flow.i2a_ring_local(flat, flat, window=LATERAL)
+    est = dn.vision.i2a_ring_local(flat, flat, window=LATERAL)
     assert np.all(np.abs(np.asarray(est.value)) < 1e-6) and np.all(np.asarray(est.confidence) < 1e-10)
-    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.flow.i2a_ring_local(flat, flat + c, window=LATERAL).value))(0.0)))
+    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.vision.i2a_ring_local(flat, flat + c, window=LATERAL).value))(0.0)))
     with pytest.raises(ValueError, match="contiguous"):
-        dn.flow.i2a_ring_local(f0, f0, window=np.asarray(LATERAL[0] + LATERAL[1]))
+        dn.vision.i2a_ring_local(f0, f0, window=np.asarray(LATERAL[0] + LATERAL[1]))
     with pytest.raises(ValueError, match="concrete window"):
-        jax.jit(lambda w: dn.flow.i2a_ring_local(f0, f0, window=w).value)(jnp.asarray(LATERAL))
+        jax.jit(lambda w: dn.vision.i2a_ring_local(f0, f0, window=w).value)(jnp.asarray(LATERAL))
     with pytest.raises(ValueError, match="max_shift"):
-        dn.flow.i2a_ring_local(f0, f0, window=LATERAL, max_shift=-1.0)
+        dn.vision.i2a_ring_local(f0, f0, window=LATERAL, max_shift=-1.0)
 
 
 def test_lanczos_taps_match_the_kernel_and_have_finite_gradients():
     taps = np.arange(-9, 10)
     s = np.array([[0.0], [0.37], [-2.5], [1e-4]], np.float32)
     x = taps[None, :] - s.astype(np.float64)
-    a = dn.flow.LANCZOS_RADIUS
+    a = dn.vision.LANCZOS_RADIUS
     ref = np.where(np.abs(x) < a, np.sinc(x) * np.sinc(x / a), 0.0)
-    np.testing.assert_allclose(np.asarray(dn.flow._lanczos_taps(taps, jnp.asarray(s))), ref, atol=2e-6)
-    g = jax.grad(lambda v: jnp.sum(dn.flow._lanczos_taps(taps, v.reshape(1, 1)) * jnp.arange(19.0)[None, :]))
+    np.testing.assert_allclose(np.asarray(dn.vision._kernels._lanczos_taps(taps, jnp.asarray(s))), ref, atol=2e-6)
+    g = jax.grad(lambda v: jnp.sum(dn.vision._kernels._lanczos_taps(taps, v.reshape(1, 1)) * jnp.arange(19.0)[None, :]))
     assert all(np.isfinite(float(g(jnp.float32(v)))) for v in (0.0, 1.0, 0.5, -3.0))
 
 
@@ -210,7 +210,7 @@ def test_flow_field_follows_an_affine_field():
     A = np.array([[0.03, 0.0], [0.0, 0.0]])
     f0, f = periodic_image(3), periodic_image(3, field=(A, np.array([1.0, 0.0])))
     est = dn.flow_field(f0, f, patch=16, iterations=3, deformations=("tx", "compression"))
-    cx, _ = dn.flow.patch_centers(48, 64, 16)
+    cx, _ = dn.vision.patch_centers(48, 64, 16)
     want = 1.0 + 0.03 * (cx - 31.5)
     np.testing.assert_allclose(est.value[..., 0], np.broadcast_to(want, est.value.shape[:2]), atol=0.05)
 
@@ -257,7 +257,7 @@ def test_flow_translation_follows_a_smooth_field(levels):
     f0 = periodic_image(3, shape=(64, 64), kmax=0.1)
     f = periodic_image(3, shape=(64, 64), kmax=0.1, field=(np.array(A), np.zeros(2)))
     est = dn.flow_translation(f0, f, patch=8, levels=levels, iterations=2)
-    cx, cy = dn.flow.patch_centers(64, 64, 8)
+    cx, cy = dn.vision.patch_centers(64, 64, 8)
     tu = (cx[None, :] - 31.5) * 0.05 + 0 * cy[:, None]
     tv = (cy[:, None] - 31.5) * 0.05 + 0 * cx[None, :]
     v = np.asarray(est.value)
@@ -270,7 +270,7 @@ def _flow_translation_reference(f0, f, patch, stride, iterations):
     """flow_translation (levels=1, no median) written patch by patch in NumPy (float64)."""
     f0, f = np.asarray(f0, np.float64), np.asarray(f, np.float64)
     H, W = f0.shape
-    oy, ox = dn.flow.patch_origins(H, W, patch, stride)
+    oy, ox = dn.vision.patch_origins(H, W, patch, stride)
     out = np.zeros((len(oy), len(ox), 2))
     # with more iterations to come, the first one uses every other row and column (odd
     # pixels) when the patch grid is even

@@ -246,7 +246,7 @@ def test_render_depth_gradient_and_bad_input(corridor, small_ring):
 
 
 def test_cos_sin_polynomial_is_accurate_and_differentiable():
-    from rendering._util import cos_sin
+    from rendering._cpu import cos_sin
 
     x = np.concatenate([np.linspace(-7, 7, 10001), np.linspace(-1e4, 1e4, 10001)]).astype(np.float32)
     c, s = jax.jit(cos_sin)(jnp.asarray(x))
@@ -257,7 +257,7 @@ def test_cos_sin_polynomial_is_accurate_and_differentiable():
 
 
 def test_atan2_polynomial_is_accurate_and_differentiable():
-    from rendering._util import atan2
+    from rendering._cpu import atan2
 
     rng = np.random.default_rng(3)
     y, x = rng.normal(size=(2, 20000)) * np.exp(rng.uniform(-8, 8, (2, 20000)))

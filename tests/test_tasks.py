@@ -1,71 +1,104 @@
-"""The paper's corridor experiments. Fast checks by default; the full protocols are slow."""
+"""The paper's experiments through the task protocol. Quick runs and gradients by
+default; the full experiments behind -m slow."""
 
+import jax
+import numpy as np
 import pytest
 
 import tasks
-from tasks import centring, frontal, moving_grating, obstacle, odometry, speed
+from diffnav import robot as rb
+from diffnav.robot import params as P
+
+ALL = tasks.list_tasks()
+CLOSED = [n for n in ALL if tasks.get(n).closed_loop]
+# the gradients of these compile in 20-30 s each; frontal's (virtual peering in the loop)
+# in about two minutes: behind -m slow
+SLOW_GRADIENTS = {"frontal", "obstacle", "odometry"}
+SLOW_QUICK_RUNS = {"frontal"}  # 70 s, most of it compiling the paraxial views' I2A
 
 
 def test_registry():
-    assert tasks.list_tasks() == ["centring", "moving_grating", "obstacle", "speed", "odometry", "frontal"]
-    assert tasks.get("speed") is speed
+    assert ALL == ["centring", "moving_grating", "obstacle", "speed", "frontal", "odometry", "bee_tunnel", "peering",
+                   "surface", "egomotion"]
+    assert isinstance(tasks.get("speed"), tasks.Task)
+    assert tasks.get("centring", widths=(0.4, 0.8)).widths == (0.4, 0.8)
     with pytest.raises(ValueError, match="task name must be one of"):
         tasks.get("maze")
 
 
-def test_centring_converges_to_the_midline():
-    r = centring.run(pairs=("grating_vs_noise",), offsets=(-0.15, 0.15))
-    assert r["max_final_offset_over_width"] < centring.REFERENCE["max_final_offset_over_width"]
-    assert r["collisions"] == 0
+@pytest.mark.parametrize("name", ALL)
+def test_protocol_is_complete(name):
+    t = tasks.get(name)
+    assert t.name == name and t.description and "\n" not in t.description and len(t.description) < 110
+    assert t.reference and all(isinstance(r, tasks.Ref) for r in t.reference.values())
+    setup, params = t.robot()
+    if t.closed_loop:
+        assert isinstance(setup, rb.Robot)
+        setup.check_params(params)
+    P.check(params)
+    assert P.flatten(params)  # every task has tunable numbers
 
 
-def test_moving_grating_equilibrium():
-    r = moving_grating.run(periods=(0.1,))
-    assert r["max_relative_error"] < moving_grating.REFERENCE["max_relative_error"]
-    assert not any(row["collided"] for row in r["rows"])
+def _quick(name):
+    marks = [pytest.mark.slow] if name in SLOW_QUICK_RUNS else []
+    return pytest.param(name, marks=marks)
+
+
+@pytest.mark.parametrize("name", [_quick(n) for n in ALL])
+def test_quick_run_passes_its_reference(name):
+    r = tasks.get(name).run(quick=True)
+    assert [c.name for c in r.checks] == list(tasks.get(name).reference)
+    assert all(np.isfinite(c.measured) for c in r.checks)
+    assert r.passed, r.summary()
+
+
+def _grad(name):
+    marks = [pytest.mark.slow] if name in SLOW_GRADIENTS else []
+    return pytest.param(name, marks=marks)
+
+
+@pytest.mark.parametrize("name", [_grad(n) for n in CLOSED])
+def test_loss_gradient_through_a_short_rollout_is_finite(name):
+    t = tasks.get(name)
+    setup, params = t.setup(horizon=6)
+    key = jax.random.PRNGKey(0)
+    worlds, starts = t.batch(key, t.n_quick, setup)
+    val, g = jax.jit(jax.value_and_grad(t.objective(setup, worlds, starts, key)))(P.as_arrays(params))
+    assert np.isfinite(float(val))
+    flat = P.flatten(g)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in flat.values())
+    assert any(float(np.abs(np.asarray(v)).max()) > 0 for v in flat.values())
+
+
+def test_verdict_marks_failures():
+    t = tasks.get("centring")
+    checks = t.verdict({"max_final_offset_over_width": 0.05, "collisions": 0})
+    assert [c.passed for c in checks] == [False, True]
+    assert checks[0].as_dict() == {"name": "max_final_offset_over_width", "measured": 0.05, "allowed": "<= 0.02",
+                                   "pass": False}
+    assert not tasks.Ref.at_most(1.0).passes(float("nan"))
+
+
+def test_first_crossing_interpolates_and_extrapolates():
+    from tasks.base import first_crossing
+
+    o = np.array([[0.0, 1.0, 2.0, 3.0], [0.0, 0.5, 1.0, 1.5]], np.float32)
+    d = np.array([[0.0, 0.1, 0.2, 0.3], [0.0, 0.1, 0.2, 0.3]], np.float32)
+    out = np.asarray(first_crossing(o, d, 2.5))
+    np.testing.assert_allclose(out, [0.25, 0.5], rtol=1e-6)  # the second never reaches 2.5: in proportion
 
 
 @pytest.mark.slow
-def test_centring_all_texture_pairs():
-    r = centring.run()
-    assert r["max_final_offset_over_width"] < 0.02 and r["collisions"] == 0
-
-
-@pytest.mark.slow
-def test_moving_grating_periods_do_not_matter():
-    r = moving_grating.run(periods=(0.05, 0.1))
-    assert r["max_relative_error"] < 0.05
-
-
-@pytest.mark.slow
-def test_obstacle_gap_middle():
-    r = obstacle.run()
-    assert r["max_offset_over_gap"] < 0.10 and r["collisions"] == 0
-
-
-@pytest.mark.slow
-def test_speed_in_proportion_to_width():
-    r = speed.run()
-    assert r["r2"] >= 0.95 and r["slope_error"] < 0.05 and not r["collided"]
+@pytest.mark.parametrize("name", ALL)
+def test_full_experiment_passes_its_reference(name):
+    r = tasks.get(name).run()
+    assert r.passed, r.summary()
 
 
 @pytest.mark.slow
 def test_table1_distance2_more_consistent_off_centre():
-    r = odometry.table1()
+    t = tasks.get("odometry")
+    r = t.run()
+    rows = t.table(r.signals)
     for name in ("started off-centre", "off-centre, slower"):
-        row = r["rows"][name]
-        assert row["distance2"]["sd_pct"] < row["distance1"]["sd_pct"]
-
-
-@pytest.mark.slow
-def test_bee_tunnel_and_axial_stripes():
-    r = odometry.bee_tunnel()
-    for w in (0.07, 0.22):
-        assert abs(r["ratio"][w] - r["width_ratio"][w]) < 0.05 * r["width_ratio"][w]
-    assert r["stripes_fraction"] < 0.05 and not r["stripes_stopped"]
-
-
-@pytest.mark.slow
-def test_frontal_wall_stop():
-    r = frontal.run()
-    assert r["max_relative_error"] < 0.10
+        assert rows[name]["distance2"]["sd_pct"] < rows[name]["distance1"]["sd_pct"]

@@ -2,7 +2,7 @@
 
 Run: ``diffnav bench rollout`` (``--json``, ``--quick``). Each step renders the 250-unit
 ring, filters it, measures the lateral image speeds by I2A, runs the controllers and the
-dynamics. ``diffnav.sim.rollout`` (jit + vmap + scan) is timed with 1, 64 and 1024
+dynamics. ``diffnav.robot.rollout`` (jit + vmap + scan) is timed with 1, 64 and 1024
 robots, with its compile time; the baseline is a plain NumPy loop of the same step
 (vectorised over the ring's rays, looping over robots and steps) in the same run. Also
 the gradient of a tuning loss with respect to the centring gain through 64 rollouts: its
@@ -19,7 +19,8 @@ import numpy as np
 
 
 def _numpy_step_factory(scene, n_units=250, dt=0.1, blur=1.5, gain=2.0, damping=3.0, iterations=4):
-    """A NumPy version of one ``sim.Env.step`` for a corridor of two textured walls."""
+    """A NumPy version of one step of ``diffnav.robot.corridor_robot()`` for a corridor of two
+    textured walls."""
     from rendering import textures as tx
 
     kvec, amp, ph = (np.asarray(a, np.float64) for a in tx.fourier_table(scene.textures, scene.capacity.components))
@@ -94,17 +95,17 @@ def run(quick: bool = False) -> dict:
     import jax.numpy as jnp
 
     import rendering as R
-    from diffnav import sim
+    from diffnav import robot as rb
 
     scene = R.worlds.corridor(40.0, 0.6, left=R.textures.square_grating(0.05), right=R.textures.noise(0.03, seed=1),
                               floor=None, capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=0, spheres=0, quads=0,
                                                               textures=2))
     horizon = 50
-    env = sim.Env(sim.Config(horizon=horizon))
-    params = sim.Params()
+    robot = rb.corridor_robot(horizon=horizon)
+    params = robot.default_params()
     # the scene and parameters are arguments, not constants: captured constants make XLA
     # constant-fold the renderer and compile many times slower
-    fn = jax.jit(jax.vmap(lambda p, s, k, x: sim.rollout(env, p, s, k, x)[0].pose, (None, None, 0, 0)))
+    fn = jax.jit(jax.vmap(lambda p, s, k, x: rb.rollout(robot, p, s, k, x)[0].pose, (None, None, 0, 0)))
     rows = []
     # NumPy baseline: a few robots, a few steps
     reset, step = _numpy_step_factory(scene)
@@ -140,8 +141,8 @@ def run(quick: bool = False) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(0), n)
 
     def loss(gain, s):
-        p = sim.Params(centring_gain=gain)
-        pose = jax.vmap(lambda k, x: sim.rollout(env, p, s, k, x)[0].pose)(keys, poses)
+        p = params.replace(centring=params.centring.replace(gain=gain))
+        pose = jax.vmap(lambda k, x: rb.rollout(robot, p, s, k, x)[0].pose)(keys, poses)
         return jnp.mean(pose[:, 1] ** 2)
 
     t0 = time.perf_counter()

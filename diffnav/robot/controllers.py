@@ -15,7 +15,7 @@ from rendering.checks import safe_div
 from .params import param, params_dataclass
 from .part import Part, part
 
-__all__ = ["Centring", "CruiseSpeed", "FrontalStop", "SpeedControl", "centring", "frontal_stop", "imbalance",
+__all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedControl", "centring", "frontal_stop", "imbalance",
            "speed_control"]
 
 
@@ -151,3 +151,20 @@ class FrontalStop(Part):
         v = frontal_stop(bus["speed_command"], bus["frontal_range"], stop_distance=params.stop_distance,
                          softness=params.softness)
         return (), {"speed_command": v}
+
+
+@params_dataclass
+class TurnParams:
+    rate: float = param(0.0, low=-10.0, high=10.0, unit="rad/s", doc="commanded turn rate (CCW positive)")
+
+
+@part
+class ConstantTurn(Part):
+    """A constant turn-rate command ``params.rate``: straight paths (0) or circles."""
+
+    name = "turn"
+    Params = TurnParams
+    writes = ("turn_command",)
+
+    def step(self, params, state, bus):
+        return (), {"turn_command": jnp.asarray(params.rate, jnp.float32)}

@@ -166,7 +166,9 @@ class Egomotion(Part):
     of the previous step and the rear ring now, by interpolation alone (``separation``
     must be the ``RingPairSensor``'s), integrated into a path estimate. Writes
     ``ego_distance``, ``ego_rotation``, ``ego_confidence`` and ``ego_pose`` (3,): the
-    integrated (x, y, yaw) from the start pose."""
+    integrated (x, y, yaw) from the start pose. Sensors see the world at the start of a
+    step, before the body moves: step k's estimate is the motion of step k - 1, and its
+    ``ego_pose`` estimates the ``pose`` signal of step k - 1."""
 
     separation: float = 0.04
     iterations: int = 2

@@ -59,7 +59,9 @@ def param(default: float, *, low: float | None = None, high: float | None = None
 
 
 def params_dataclass(cls):
-    """Make ``cls`` (fields declared with ``param``) a frozen pytree dataclass of traced leaves."""
+    """Make ``cls`` (fields declared with ``param``) a frozen pytree dataclass of traced
+    leaves, with ``replace(**fields)``."""
+    cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
     return pytree_dataclass(cls)
 
 

@@ -36,12 +36,14 @@ def _noisy(img, params, bus, noise: bool):
 
 @part
 class RingSensor(Part):
-    """A level panoramic ring of ``n_units`` photoreceptors (acceptance one unit) at
-    ``height`` m. Writes ``ring`` (n_units,) low-pass filtered by ``params.blur`` and
+    """A level panoramic ring of ``n_units`` photoreceptors at ``height`` m, each with an
+    acceptance of ``acceptance`` units (FWHM) sampled by ``samples`` rays. Writes ``ring`` (n_units,) low-pass filtered by ``params.blur`` and
     ``min_depth`` (m, the nearest object the ring sees; a signal)."""
 
     n_units: int = 250
     height: float = 0.15
+    acceptance: float = 1.0
+    samples: int = 1
     noise: bool = False
 
     name = "ring"
@@ -55,7 +57,8 @@ class RingSensor(Part):
         return self.noise
 
     def camera(self) -> R.Ring:
-        return R.Ring(n_units=self.n_units, acceptance=2 * math.pi / self.n_units, height=self.height)
+        return R.Ring(n_units=self.n_units, acceptance=self.acceptance * 2 * math.pi / self.n_units, height=self.height,
+                      samples=self.samples)
 
     def _look(self, params, bus):
         out = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"])

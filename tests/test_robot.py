@@ -1,0 +1,239 @@
+"""The composable robot: parts, parameters and their ranges, the closed loop, gradients."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rendering as R
+from diffnav import robot as rb
+from diffnav.robot import controllers as C
+from diffnav.robot import estimators as E
+from diffnav.robot import params as P
+
+CAP = R.Capacity(walls=2, boxes=1, cylinders=1, planes=1, spheres=0, quads=0, textures=4)
+LEAN = R.Capacity(walls=2, boxes=0, cylinders=0, planes=0, spheres=0, quads=0, textures=2)
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    return R.worlds.corridor(8.0, 0.6, left=R.textures.noise(0.04, seed=2), right=R.textures.noise(0.04, seed=3),
+                             capacity=CAP)
+
+
+@pytest.fixture(scope="module")
+def lean():
+    # a lean capacity (two walls): the gradient of a rollout over the default capacity's six
+    # primitive kinds takes XLA about 33 s to compile (8 s with two walls)
+    return R.worlds.corridor(8.0, 0.6, floor=None, capacity=LEAN)
+
+
+def test_controllers_signs_and_fixed_points():
+    assert float(C.imbalance(2.0, 1.0)) > 0
+    assert float(C.centring(0.5, 0.5, gain=2.0, damping=1.0, dt=0.1)) < 0  # faster on the left: turn right
+    assert float(C.imbalance(0.0, 0.0)) == 0.0
+    W, S = 0.6, 1.0
+    v = S * W / 4  # on the midline wL = wR = v / (W/2)
+    assert float(C.speed_control(v, v / (W / 2), v / (W / 2), setpoint=S, gain=0.5)) == pytest.approx(v)
+    assert float(E.distance2_rate(0.0, 1.0)) == 0.0
+    assert float(E.distance2_rate(2.0, 2.0)) == pytest.approx(4.0)
+    assert float(C.frontal_stop(0.1, 0.1, stop_distance=0.2)) == 0.0
+
+
+def _with(params, path, value):
+    return P.replace(params, {path: value})
+
+
+@pytest.mark.parametrize("path, value, match", [
+    ("speed.setpoint", 0.0, r"params.speed.setpoint must be in \(0, 20\] rad/s"),
+    ("centring.gain", float("nan"), "params.centring.gain must be finite"),
+    ("speed.initial", -0.1, r"params.speed.initial must be in \(0, 1\]"),
+    ("body.lag", 0.0, r"params.body.lag must be in \(0, 5\]"),
+    ("lateral.ref_step", 2.5, r"params.lateral.ref_step must be in \(0, 2\]"),  # the Lanczos taps reach 2 units
+])
+def test_bad_params_name_the_parameter_and_its_range(path, value, match, corridor):
+    robot = rb.corridor_robot(speed_control=True, horizon=2)
+    with pytest.raises(ValueError, match=match):
+        rb.rollout(robot, _with(robot.default_params(), path, value), corridor, jax.random.PRNGKey(0),
+                   jnp.array([0.3, 0.0, 0.0]))
+
+
+def test_params_paths_ranges_and_wrong_structure(corridor):
+    robot = rb.corridor_robot()
+    p = robot.default_params()
+    flat = P.flatten(p)
+    assert flat["centring.gain"] == 2.0 and flat["lateral.ref_step"] == 1.0
+    assert P.ranges(p)["centring.gain"].describe() == "[0, 20] rad/s"
+    with pytest.raises(ValueError, match="unknown parameter 'centring.gian'"):
+        P.replace(p, {"centring.gian": 1.0})
+    with pytest.raises(ValueError, match="params must hold the parameters of the parts"):
+        rb.rollout(robot, P.Bundle(centring=p.centring), corridor, jax.random.PRNGKey(0), jnp.zeros(3))
+    with pytest.raises(ValueError, match="params must be a diffnav.robot.Bundle"):
+        rb.rollout(robot, {"centring": 1.0}, corridor, jax.random.PRNGKey(0), jnp.zeros(3))
+
+
+def test_bad_composition_and_start(corridor):
+    with pytest.raises(ValueError, match="robot horizon must be an integer >= 1"):
+        rb.corridor_robot(horizon=0)
+    with pytest.raises(ValueError, match="robot dt must be"):
+        rb.corridor_robot(dt=-0.1)
+    with pytest.raises(ValueError, match=r"part 'centring' \(Centring\) reads \['omega_left', 'omega_right'\]"):
+        rb.Robot((rb.RingSensor(), rb.Centring(), rb.CruiseSpeed()))
+    with pytest.raises(ValueError, match="names are unique|must be unique"):
+        rb.Robot((rb.RingSensor(), rb.RingSensor(), rb.LateralSpeeds(), rb.Centring(), rb.CruiseSpeed()))
+    obst = R.worlds.corridor_with_obstacle(capacity=CAP)
+    robot = rb.corridor_robot(horizon=2)
+    with pytest.raises(ValueError, match="within 0.05 m of a box"):
+        robot.reset(jax.random.PRNGKey(0), robot.default_params(), obst, [2.0, 0.2, 0.0])
+    with pytest.raises(ValueError, match="within 0.05 m of a wall"):
+        robot.reset(jax.random.PRNGKey(0), robot.default_params(), corridor, [1.0, 0.27, 0.0])
+    with pytest.raises(ValueError, match="pose must be finite"):
+        rb.check_clearance(corridor, [np.inf, 0.0, 0.0], 0.05)
+
+
+def test_start_outside_the_corridor_is_refused_by_corridor_tasks(corridor):
+    """y = 0.5 in a 0.6 m corridor: clear of every object, but outside the walls."""
+    import tasks
+
+    task = tasks.get("centring")
+    robot, _ = task.robot()
+    rb.check_clearance(corridor, [0.3, 0.5, 0.0], 0.05)  # the footprint is clear
+    with pytest.raises(ValueError, match="outside the corridor"):
+        task.check_start(corridor, [0.3, 0.5, 0.0], robot)
+
+
+def test_clearance_from_the_geometry(corridor):
+    assert float(rb.clearance(corridor, jnp.array([1.0, 0.1]))) == pytest.approx(0.2, abs=1e-5)
+    obst = R.worlds.corridor_with_obstacle(capacity=CAP)  # a box on the left wall, 2 m in
+    d = float(rb.clearance(obst, jnp.array([2.0, -0.2])))
+    assert 0 < d < 0.3
+    g = jax.grad(lambda y: rb.clearance(corridor, jnp.stack([1.0, y])))(0.1)
+    assert float(g) == pytest.approx(-1.0, abs=1e-4)  # nearer the left wall
+
+
+def test_collision_is_reported_not_nan(corridor):
+    robot = rb.corridor_robot(horizon=40)
+    p = _with(_with(robot.default_params(), "centring.gain", 1e-3), "centring.damping", 0.0)
+    st, sig = jax.jit(rb.rollout)(robot, p, corridor, jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 1.2]))
+    assert bool(st.collided) and bool(sig.collided[-1]) and float(jnp.min(sig.clearance)) < 0
+    for leaf in jax.tree_util.tree_leaves(sig):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_jit_needs_no_wrapper_and_batches_trace_once(corridor):
+    robot = rb.corridor_robot(horizon=15)
+    assert hash(robot) == hash(rb.corridor_robot(horizon=15)) and not jax.tree_util.tree_leaves(robot)
+    p = robot.default_params()
+    traces = []
+
+    def f(scene, k, x):  # the scene is an argument: captured as a constant it compiles slowly
+        traces.append(1)
+        return rb.rollout(robot, p, scene, k, x)[1].pose
+
+    poses = jnp.array([[0.3, 0.1, 0.0], [0.5, -0.1, 0.05], [0.4, 0.0, -0.05]])
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    batched = jax.jit(jax.vmap(f, (None, 0, 0)))(corridor, keys, poses)
+    one = jax.jit(f)
+    looped = np.stack([np.asarray(one(corridor, keys[i], poses[i])) for i in range(3)])
+    np.testing.assert_allclose(batched, looped, atol=2e-4)
+    assert len(traces) == 2  # one trace for the batch, one for the single robot
+    direct = jax.jit(rb.rollout)(robot, p, corridor, keys[0], poses[0])[1].pose
+    np.testing.assert_allclose(direct, looped[0], atol=2e-4)
+
+
+def test_rollout_gradient_wrt_centring_gain(lean):
+    robot = rb.corridor_robot(horizon=30)
+    p0 = robot.default_params()
+
+    def loss(gain, scene):
+        p = p0.replace(centring=p0.centring.replace(gain=gain))
+        _, sig = rb.rollout(robot, p, scene, jax.random.PRNGKey(0), jnp.array([0.3, 0.12, 0.0]))
+        return jnp.mean(sig.pose[:, 1] ** 2)
+
+    f = jax.jit(loss)
+    g = float(jax.jit(jax.grad(loss))(2.0, lean))
+    h = 0.05
+    fd = float((f(2.0 + h, lean) - f(2.0 - h, lean)) / (2 * h))
+    assert np.isfinite(g) and g < 0  # more gain, faster centring
+    assert abs(g - fd) < 0.15 * abs(fd)
+
+
+def test_noise_gives_variability(corridor):
+    robot = rb.corridor_robot(horizon=20, noise=True)
+    p = P.replace(robot.default_params(), {"ring.image_noise": 0.01, "body.actuator_noise": 0.05})
+    f = jax.jit(jax.vmap(lambda s, k: rb.rollout(robot, p, s, k, jnp.array([0.3, 0.0, 0.0]))[0].body.travelled,
+                         (None, 0)))
+    d = np.asarray(f(corridor, jax.random.split(jax.random.PRNGKey(0), 4)))
+    assert d.std() > 0 and np.all(np.isfinite(d))
+
+
+# -- a part written outside the package plugs in without touching diffnav -----------------
+
+@rb.params_dataclass
+class WallFollowParams:
+    target: float = rb.param(0.15, low=0.0, high=1.0, low_open=True, unit="m", doc="distance to keep from the wall")
+    gain: float = rb.param(4.0, low=0.0, high=50.0, unit="rad/s per m")
+
+
+@rb.part
+class WallFollower(rb.Part):
+    """Keeps ``target`` m from the left wall by its depth at +90 deg (a range sensor part of
+    its own, reading the scene), damped by the heading."""
+
+    name = "follow"
+    Params = WallFollowParams
+    reads = ("scene", "pose")
+    writes = ("turn_command", "left_range")
+
+    def step(self, params, state, bus):
+        d = R.render_depth(bus["scene"], R.Ring(n_units=4), bus["pose"]).depth[1]
+        return (), {"turn_command": params.gain * (d - params.target) - 2.0 * bus["pose"][2], "left_range": d}
+
+
+def test_a_controller_written_outside_the_package(lean):
+    robot = rb.Robot((WallFollower(), rb.CruiseSpeed()), horizon=200)
+    assert "left_range" in robot.signal_names()
+    p = robot.default_params()
+    sig = jax.jit(rb.rollout)(robot, p, lean, jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 0.0]))[1]
+    assert abs(float(sig.left_range[-1]) - 0.15) < 0.01 and not bool(sig.collided[-1])
+    g = jax.grad(lambda t: jnp.mean(rb.rollout(robot, P.replace(p, {"follow.target": t}), lean,
+                                               jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 0.0]))[1].pose[-20:, 1]))(0.15)
+    assert float(g) == pytest.approx(-1.0, abs=0.1)  # further from the left wall: y goes down
+    with pytest.raises(ValueError, match=r"params.follow.target must be in \(0, 1\] m"):
+        rb.rollout(robot, P.replace(p, {"follow.target": 0.0}), lean, jax.random.PRNGKey(0), jnp.zeros(3))
+
+
+def test_egomotion_part_integrates_a_path():
+    room = R.worlds.textured_room(n_objects=0, seed=1)
+    robot = rb.Robot((rb.RingPairSensor(separation=0.04, acceptance=2.0, samples=4), rb.Egomotion(separation=0.04),
+                      rb.CruiseSpeed(), rb.ConstantTurn()), horizon=10, dt=0.25)
+    p = P.replace(robot.default_params(), {"cruise.speed": 0.16, "rings.blur": 1.0, "turn.rate": 0.2})
+    sig = jax.jit(rb.rollout)(robot, p, room, jax.random.PRNGKey(0), jnp.array([-0.5, 0.0, 0.0]))[1]
+    # the sensors see the world at the start of a step (before the body moves): the estimate
+    # of step k is the pose after step k - 1
+    true, est = np.asarray(sig.pose[-2]), np.asarray(sig.ego_pose[-1])
+    path = float(sig.travelled[-2])
+    assert path > 0.3 and np.hypot(*(true[:2] - est[:2])) < 0.03 * path
+    assert abs(true[2] - est[2]) < math.radians(1.0)
+
+
+def test_egomotion_refine_under_jit():
+    import diffnav as dn
+
+    rng = np.random.default_rng(0)
+    base = dn.blur_ring(jnp.asarray(rng.random(250), jnp.float32), 3.0)
+    front = dn.shift_ring(base, 1.5)
+    cur = 0.5 * (base + front)
+    eager = dn.egomotion.egomotion(base, front, cur, separation=0.04, refine=2)
+    jitted = jax.jit(lambda a, b, c: dn.egomotion.egomotion(a, b, c, separation=0.04, refine=2))(base, front, cur)
+    np.testing.assert_allclose(float(jitted.distance), float(eager.distance), rtol=1e-3)  # float32, fused differently
+
+
+def test_ring_windows_are_concrete_under_jit():
+    import diffnav as dn
+
+    w = jax.jit(lambda x: x * jnp.sum(jnp.asarray(dn.ring_windows(60, (math.pi / 2,), 0.5, shape="box"))))(1.0)
+    assert float(w) > 0
