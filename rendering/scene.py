@@ -57,6 +57,15 @@ class Capacity:
             check_int(f"capacity.{f.name}", getattr(self, f.name),
                       minimum=1 if f.name in ("textures", "components", "image_size") else 0)
 
+    @classmethod
+    def only(cls, *, textures: int = 4, **kinds: int) -> "Capacity":
+        """A capacity with only the primitive kinds named (``only(walls=2, planes=1)``),
+        every other kind 0: unused kinds cost compile time (most in gradients)."""
+        unknown = set(kinds) - set(KIND_NAMES)
+        if unknown:
+            raise ValueError(f"unknown primitive kinds {sorted(unknown)}; kinds: {list(KIND_NAMES)}")
+        return cls(**{k: kinds.get(k, 0) for k in KIND_NAMES}, textures=textures)
+
     def offsets(self) -> dict[str, int]:
         """First object id of each primitive kind."""
         out, o = {}, 0

@@ -397,7 +397,7 @@ def test_textureless_and_motionless_views_are_finite_with_zero_confidence():
     (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(11)), "same shape"),
     (lambda: dn.i2a_ring(jnp.zeros(10, jnp.int32), jnp.zeros(10, jnp.int32)), "floating-point"),
     (lambda: dn.i2a_ring(jnp.zeros((3, 10)), jnp.zeros((3, 10))), "dimensions"),
-    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), step=0.0), "step must be finite and > 0"),
+    (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), step=0.0), "step must be a finite number > 0"),
     (lambda: dn.i2a_ring(jnp.zeros(10), jnp.zeros(10), step=-1.0), "step must be"),
     (lambda: dn.i2a(jnp.zeros((8, 8)), jnp.zeros((8, 8)), deformations=("twist",)), "unknown deformation"),
     (lambda: dn.flow_field(jnp.zeros((8, 8)), jnp.zeros((8, 8)), patch=16), "patch"),

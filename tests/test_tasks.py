@@ -11,10 +11,11 @@ from diffnav.robot import params as P
 
 ALL = tasks.list_tasks()
 CLOSED = [n for n in ALL if tasks.get(n).closed_loop]
-# the gradients of these compile in 20-30 s each; frontal's (virtual peering in the loop)
-# in about two minutes: behind -m slow
-SLOW_GRADIENTS = {"frontal", "obstacle", "odometry"}
-SLOW_QUICK_RUNS = {"frontal"}  # 70 s, most of it compiling the paraxial views' I2A
+# the default run keeps a few of each (compilation dominates: 10-25 s a quick run, 20-30 s
+# a gradient; frontal's virtual peering in the loop: 70 s and two minutes); the rest run
+# under -m slow
+FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion"}
+FAST_GRADIENTS = {"centring", "speed"}
 
 
 def test_registry():
@@ -40,7 +41,7 @@ def test_protocol_is_complete(name):
 
 
 def _quick(name):
-    marks = [pytest.mark.slow] if name in SLOW_QUICK_RUNS else []
+    marks = [] if name in FAST_QUICK_RUNS else [pytest.mark.slow]
     return pytest.param(name, marks=marks)
 
 
@@ -53,7 +54,7 @@ def test_quick_run_passes_its_reference(name):
 
 
 def _grad(name):
-    marks = [pytest.mark.slow] if name in SLOW_GRADIENTS else []
+    marks = [] if name in FAST_GRADIENTS else [pytest.mark.slow]
     return pytest.param(name, marks=marks)
 
 
