@@ -124,8 +124,8 @@ def test_collision_is_reported_not_nan(corridor):
 
 
 def test_jit_needs_no_wrapper_and_batches_trace_once(corridor):
-    robot = rb.corridor_robot(horizon=15)
-    assert hash(robot) == hash(rb.corridor_robot(horizon=15)) and not jax.tree_util.tree_leaves(robot)
+    robot = rb.corridor_robot(horizon=6)
+    assert hash(robot) == hash(rb.corridor_robot(horizon=6)) and not jax.tree_util.tree_leaves(robot)
     p = robot.default_params()
     traces = []
 

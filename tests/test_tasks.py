@@ -15,7 +15,7 @@ CLOSED = [n for n in ALL if tasks.get(n).closed_loop]
 # a gradient; frontal's virtual peering in the loop: 70 s and two minutes); the rest run
 # under -m slow
 FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion"}
-FAST_GRADIENTS = {"centring", "speed"}
+FAST_GRADIENTS = {"centring"}
 
 
 def test_registry():

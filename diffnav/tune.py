@@ -1,0 +1,241 @@
+"""Gradient tuning of a task's parameters with optax.
+
+``tune(task, names=("centring.gain", ...))`` descends the gradient of ``task.loss``
+through renderer, vision, controller and dynamics, over freshly randomised worlds every
+iteration, and reports the loss on a fixed set of validation worlds it never trains on.
+Parameters move in unconstrained coordinates (``to_unconstrained``: a logit between the
+declared bounds, a log above a lower bound alone), so every step stays inside the ranges
+declared beside each field. One step is compiled once; later iterations reuse it.
+
+A run with ``checkpoint=DIR`` saves its state (parameters, optimiser state, iteration,
+history) atomically every ``every`` iterations; ``resume=True`` continues from it and
+reaches the same result, bit for bit, as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import os
+import pickle
+import tempfile
+import time
+from typing import Any, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .robot import params as P
+
+__all__ = ["TuneResult", "from_unconstrained", "to_unconstrained", "tune"]
+
+_EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
+
+
+def to_unconstrained(x, rng: P.Range):
+    """``x`` inside ``rng`` to the real line: a logit between two bounds, a log above a
+    lower bound (below an upper bound), the identity without bounds."""
+    x = jnp.asarray(x, jnp.float32)
+    if rng.low is not None and rng.high is not None:
+        u = jnp.clip((x - rng.low) / (rng.high - rng.low), _EDGE, 1 - _EDGE)
+        return jnp.log(u) - jnp.log1p(-u)
+    if rng.low is not None:
+        return jnp.log(jnp.maximum(x - rng.low, 1e-12))
+    if rng.high is not None:
+        return -jnp.log(jnp.maximum(rng.high - x, 1e-12))
+    return x
+
+
+def from_unconstrained(z, rng: P.Range):
+    """The inverse of ``to_unconstrained``; open bounds are never reached."""
+    if rng.low is not None and rng.high is not None:
+        u = _EDGE + (1 - 2 * _EDGE) * jax.nn.sigmoid(z)
+        return rng.low + (rng.high - rng.low) * u
+    if rng.low is not None:
+        return rng.low + jnp.exp(z)
+    if rng.high is not None:
+        return rng.high - jnp.exp(-z)
+    return z
+
+
+class TuneResult(NamedTuple):
+    """``params``: the tuned parameters (the best on the validation worlds); ``history``:
+    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``seconds``; ``best_val_loss``;
+    ``start_val_loss``: the validation loss before tuning."""
+
+    params: Any
+    history: dict
+    best_val_loss: float
+    start_val_loss: float
+    iterations: int
+
+
+def _subset(params, names):
+    flat = P.flatten(params)
+    if names is None:
+        names = tuple(flat)
+    names = tuple(names)
+    unknown = [n for n in names if n not in flat]
+    if unknown:
+        raise ValueError(f"unknown parameter {unknown[0]!r} to tune; known: {', '.join(flat)}")
+    if not names:
+        raise ValueError("names must name at least one parameter to tune")
+    return names
+
+
+def _params(base, z, names, ranges):
+    return P.replace(base, {n: from_unconstrained(z[n], ranges[n]) for n in names})
+
+
+@functools.partial(jax.jit, static_argnames=("task", "setup", "opt", "names", "ranges"))
+def _step(z, opt_state, base, scenes, info, starts, key, *, task, setup, opt, names, ranges):
+    from tasks.base import Worlds
+
+    def f(zz):
+        p = _params(base, zz, names, dict(ranges))
+        return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
+
+    loss, g = jax.value_and_grad(f)(z)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(g)])) & jnp.isfinite(loss)
+    g = jax.tree_util.tree_map(lambda v: jnp.where(finite, v, 0.0), g)  # a non-finite step is skipped
+    gnorm = optax.global_norm(g)
+    updates, opt_state = opt.update(g, opt_state, z)
+    return optax.apply_updates(z, updates), opt_state, loss, gnorm
+
+
+@functools.partial(jax.jit, static_argnames=("task", "setup", "names", "ranges"))
+def _val(z, base, scenes, info, starts, key, *, task, setup, names, ranges):
+    from tasks.base import Worlds
+
+    p = _params(base, z, names, dict(ranges))
+    return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
+
+
+def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) -> str:
+    desc = json.dumps({"task": task.name, "names": list(names), "optimizer": optimizer_name, "robots": robots,
+                       "val_robots": val_robots, "seed": seed,
+                       "base": {k: np.asarray(v).tolist() for k, v in P.flatten(base).items()}}, sort_keys=True)
+    return hashlib.sha256(desc.encode()).hexdigest()[:16]
+
+
+def _save(path: str, state: dict) -> None:
+    """Atomically: write a temporary file beside ``path``, then rename it over."""
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".checkpoint-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _load(path: str, fingerprint: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            state = pickle.load(f)
+    except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ValueError) as exc:
+        raise ValueError(f"checkpoint {path!r} cannot be read ({type(exc).__name__}: {exc}); it is left as it is") \
+            from None
+    if not isinstance(state, dict) or state.get("format") != 1:
+        raise ValueError(f"checkpoint {path!r} is not a diffnav tuning checkpoint; it is left as it is")
+    if state.get("fingerprint") != fingerprint:
+        raise ValueError(f"checkpoint {path!r} belongs to another run (task, parameters, optimiser, sizes or seed "
+                         f"differ); it is left as it is: resume with the same settings or choose another directory")
+    return state
+
+
+def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: optax.GradientTransformation | None = None,
+         learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
+         horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
+         every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True) -> TuneResult:
+    """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
+
+    ``optimizer``: any optax transformation (default Adam at ``learning_rate``), applied to
+    the unconstrained coordinates after clipping the gradient's global norm to
+    ``clip_norm``. Each iteration draws ``robots`` new worlds and starts (seeded by
+    ``seed`` and the iteration); ``val_robots`` validation worlds (seed ``seed + 10**6``)
+    are fixed. ``horizon``: rollout steps (default: the task's quick or full horizon).
+    The returned parameters are the best on the validation worlds.
+    """
+    from tasks.base import Task
+
+    if not isinstance(task, Task):
+        raise ValueError(f"task must be a tasks.Task (tasks.get(name)), got {type(task).__name__}")
+    for nm, v, lo in (("iterations", iterations, 0), ("every", every, 1)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{nm} must be an integer >= {lo}, got {v!r}")
+    if not (isinstance(learning_rate, (int, float)) and math.isfinite(learning_rate) and learning_rate > 0):
+        raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
+    setup, default = task.setup(quick=quick, horizon=horizon)
+    base = P.as_arrays(default if params is None else params)
+    P.check(base)
+    names = _subset(base, names)
+    ranges_all = P.ranges(base)
+    ranges = tuple((n, ranges_all[n]) for n in names)
+    robots = robots or (task.n_quick if quick else task.n_default)
+    val_robots = val_robots or robots
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optimizer or optax.adam(learning_rate))
+    opt_name = "adam" if optimizer is None else repr(optimizer)
+    fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick), robots, val_robots, seed, base)
+    flat = P.flatten(base)
+    z = {n: to_unconstrained(flat[n], dict(ranges)[n]) for n in names}
+    opt_state = opt.init(z)
+    statics = dict(task=task, setup=setup, names=names, ranges=ranges)
+    vkey = jax.random.PRNGKey(seed + 10**6)
+    vw, vs = task.batch(vkey, val_robots, setup)
+    val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
+    history = {"loss": [], "val_loss": [], "grad_norm": [], "seconds": []}
+    start = 0
+    path = os.path.join(checkpoint, "checkpoint.pkl") if checkpoint else None
+    if resume:
+        if not path:
+            raise ValueError("resume=True needs checkpoint=DIR")
+        if os.path.exists(path):
+            st = _load(path, fp)
+            z, opt_state, history, start = st["z"], st["opt_state"], st["history"], st["iteration"]
+            best = (st["best_val"], st["best_z"])
+            start_val = st["start_val"]
+    if start == 0:
+        start_val = val(z)
+        best = (start_val, z)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=iterations, initial=start, desc=f"tune {task.name}", unit="it", dynamic_ncols=True)
+    try:
+        for it in range(start, iterations):
+            t0 = time.perf_counter()
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), it)
+            w, s = task.batch(key, robots, setup)
+            z, opt_state, loss, gnorm = _step(z, opt_state, base, w.scenes, w.info, s, key, opt=opt, **statics)
+            v = val(z)
+            if v < best[0]:
+                best = (v, z)
+            history["loss"].append(float(loss))
+            history["val_loss"].append(v)
+            history["grad_norm"].append(float(gnorm))
+            history["seconds"].append(time.perf_counter() - t0)
+            if bar is not None:
+                bar.set_postfix(loss=f"{float(loss):.4g}", val=f"{v:.4g}", grad=f"{float(gnorm):.3g}")
+                bar.update(1)
+            if path and ((it + 1) % every == 0 or it + 1 == iterations):
+                _save(path, {"format": 1, "fingerprint": fp, "z": jax.device_get(z),
+                             "opt_state": jax.device_get(opt_state), "history": history, "iteration": it + 1,
+                             "best_val": best[0], "best_z": jax.device_get(best[1]), "start_val": start_val})
+    finally:
+        if bar is not None:
+            bar.close()
+    tuned = _params(base, best[1], names, dict(ranges))
+    tuned = jax.tree_util.tree_map(lambda x: np.asarray(x), tuned)
+    return TuneResult(tuned, history, float(best[0]), float(start_val), len(history["loss"]))

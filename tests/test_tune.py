@@ -1,0 +1,81 @@
+"""Gradient tuning: unconstrained coordinates, one compilation, checkpoints and resume."""
+
+import os
+
+import hypothesis.strategies as st
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+import tasks
+from diffnav import tune as T
+from diffnav.robot.params import Range
+
+RANGES = [Range(0.0, 20.0), Range(0.0, 2.0, low_open=True), Range(-10.0, 10.0), Range(0.1, None), Range(None, None)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(i=st.integers(0, len(RANGES) - 1), z=st.floats(-30, 30))
+def test_unconstrained_coordinates_stay_inside_the_range(i, z):
+    r = RANGES[i]
+    x = float(T.from_unconstrained(jnp.float32(z), r))
+    assert np.isfinite(x) and r.contains(np.asarray(x)) and (not r.low_open or x > r.low)
+    if abs(z) < 8:  # round trip away from the saturated ends
+        assert float(T.to_unconstrained(x, r)) == pytest.approx(z, abs=1e-3 * (1 + abs(z)))
+
+
+def _surface():
+    # a cheap open-loop task: tune the peering baseline of the surface experiment
+    return tasks.get("surface", cases=((-60.0, 0.0), (25.0, 15.0)))
+
+
+def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
+    task = _surface()
+    kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False)
+    start = tasks.get("surface").robot()[1]
+    full = T.tune(task, iterations=4, checkpoint=str(tmp_path / "a"), every=2, **kw)
+    assert T._step._cache_size() == 1  # four iterations, one compiled step
+    assert len(full.history["loss"]) == 4 and all(np.isfinite(full.history["grad_norm"]))
+    assert full.best_val_loss <= full.start_val_loss
+    assert float(full.params.peering.baseline) != float(start.peering.baseline)
+    # interrupted after 2 iterations, then resumed to 4
+    half = T.tune(task, iterations=2, checkpoint=str(tmp_path / "b"), every=2, **kw)
+    assert half.iterations == 2
+    resumed = T.tune(task, iterations=4, checkpoint=str(tmp_path / "b"), every=2, resume=True, **kw)
+    assert resumed.history == full.history
+    assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
+
+
+def test_corrupt_or_mismatched_checkpoints_are_refused_and_kept(tmp_path):
+    task = _surface()
+    kw = dict(names=("peering.baseline",), robots=2, val_robots=2, progress=False, iterations=1)
+    d = tmp_path / "c"
+    d.mkdir()
+    (d / "checkpoint.pkl").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot be read"):
+        T.tune(task, checkpoint=str(d), resume=True, **kw)
+    assert (d / "checkpoint.pkl").read_bytes() == b"not a checkpoint"
+    T.tune(task, checkpoint=str(tmp_path / "e"), seed=1, **kw)
+    before = os.path.getmtime(tmp_path / "e" / "checkpoint.pkl")
+    with pytest.raises(ValueError, match="belongs to another run"):
+        T.tune(task, checkpoint=str(tmp_path / "e"), seed=2, resume=True, **kw)
+    assert os.path.getmtime(tmp_path / "e" / "checkpoint.pkl") == before
+
+
+def test_bad_arguments():
+    task = _surface()
+    with pytest.raises(ValueError, match="unknown parameter 'peering.basline'"):
+        T.tune(task, names=("peering.basline",), iterations=1, progress=False)
+    with pytest.raises(ValueError, match="learning_rate must be"):
+        T.tune(task, learning_rate=-1.0, iterations=1, progress=False)
+    with pytest.raises(ValueError, match="task must be a tasks.Task"):
+        T.tune("surface", iterations=1)
+    with pytest.raises(ValueError, match="resume=True needs checkpoint"):
+        T.tune(task, resume=True, iterations=1, progress=False)
+
+
+def test_jax_key_folding_is_deterministic():
+    a = jax.random.fold_in(jax.random.PRNGKey(3), 5)
+    assert np.array_equal(np.asarray(a), np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 5)))
