@@ -41,7 +41,8 @@ def to_unconstrained(x, rng: P.Range):
     lower bound (below an upper bound), the identity without bounds."""
     x = jnp.asarray(x, jnp.float32)
     if rng.low is not None and rng.high is not None:
-        u = jnp.clip((x - rng.low) / (rng.high - rng.low), _EDGE, 1 - _EDGE)
+        u = ((x - rng.low) / (rng.high - rng.low) - _EDGE) / (1 - 2 * _EDGE)
+        u = jnp.clip(u, 1e-7, 1 - 1e-7)
         return jnp.log(u) - jnp.log1p(-u)
     if rng.low is not None:
         return jnp.log(jnp.maximum(x - rng.low, 1e-12))
@@ -102,7 +103,7 @@ def _step(z, opt_state, base, scenes, info, starts, key, *, task, setup, opt, na
     loss, g = jax.value_and_grad(f)(z)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(g)])) & jnp.isfinite(loss)
     g = jax.tree_util.tree_map(lambda v: jnp.where(finite, v, 0.0), g)  # a non-finite step is skipped
-    gnorm = optax.global_norm(g)
+    gnorm = optax.tree.norm(g)
     updates, opt_state = opt.update(g, opt_state, z)
     return optax.apply_updates(z, updates), opt_state, loss, gnorm
 

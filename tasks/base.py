@@ -35,7 +35,7 @@ import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-__all__ = ["Check", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing"]
+__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,3 +254,16 @@ class Task:
         metrics = {k: float(np.asarray(v)) for k, v in self.metrics(signals).items()}
         checks = self.verdict(metrics)
         return Result(self.name, metrics, checks, all(c.passed for c in checks), signals, params, seed)
+
+
+class OpenLoopTask(Task):
+    """An experiment without a rollout: ``simulate`` runs the vision algorithm on rendered
+    images; the setup is the camera rig (static), the starts are the camera's poses."""
+
+    closed_loop = False
+
+    def starts(self, key, n: int, worlds: Worlds):
+        return np.zeros((n, 3), np.float32)
+
+    def check_start(self, scene, pose, setup) -> None:
+        return None  # the cameras stand where the experiment puts them

@@ -21,7 +21,7 @@ from diffnav.robot.estimators import EgomotionParams
 from diffnav.vision import blur_ring
 from diffnav.vision import egomotion as ego
 
-from .base import Ref, Task, Worlds
+from .base import OpenLoopTask, Ref, Worlds
 
 STEPS = ((0.04, 1.0), (0.03, -5.0), (0.04, 10.0))  # (distance m, turn deg)
 
@@ -56,12 +56,11 @@ def _batch(setup, params, scenes, p0, p1):
     return jax.vmap(_step, (None, None, 0, 0, 0))(setup, params, scenes, p0, p1)
 
 
-class EgomotionSteps(Task):
+class EgomotionSteps(OpenLoopTask):
     name = "egomotion"
     description = "Egomotion steps from two rings by interpolation (Fig. 9): distance and rotation"
     reference = {"max_distance_error": Ref.at_most(0.035, "Section 5: distance of each step"),
                  "max_rotation_error_deg": Ref.at_most(0.5, "Section 5: rotation of each step")}
-    closed_loop = False
     n_default, n_quick = 3, 2
 
     def __init__(self, *, steps=STEPS, room_seeds=(1,)):

@@ -18,7 +18,7 @@ import rendering as R
 from diffnav.robot import Bundle
 from diffnav.vision import patch_centers, peering_range
 
-from .base import Ref, Task, Worlds
+from .base import OpenLoopTask, Ref, Worlds
 from .surface import PeeringParams
 
 CAPACITY = R.Capacity(walls=0, boxes=1, cylinders=0, planes=0, spheres=0, quads=1, textures=2)
@@ -64,12 +64,11 @@ def _batch(setup, params, scenes):
     return jax.vmap(_map, (None, None, 0))(setup, params, scenes)
 
 
-class Peering(Task):
+class Peering(OpenLoopTask):
     name = "peering"
     description = "Peering rangefinder (Fig. 1): a range map separating a near box from the wall behind"
     reference = {"wall_range_error": Ref.at_most(0.10, "Section 2: range from image motion"),
                  "box_range_error": Ref.at_most(0.10, "the near object")}
-    closed_loop = False
     n_default, n_quick = 2, 1
 
     def __init__(self, *, walls=(1.0, 1.2), boxes=(0.5, 0.6)):
@@ -83,12 +82,6 @@ class Peering(Task):
 
     def robot(self):
         return PeeringRangefinder(), Bundle(peering=PeeringParams())
-
-    def starts(self, key, n, worlds):
-        return jnp.zeros((n, 3))
-
-    def check_start(self, scene, pose, setup):
-        return None
 
     def simulate(self, setup, params, worlds, starts, key):
         depth, conf, true = _batch(setup, params, worlds.scenes)

@@ -18,7 +18,7 @@ import rendering as R
 from diffnav.robot import Bundle, param, params_dataclass
 from diffnav.vision import surface_orientation
 
-from .base import Ref, Task, Worlds
+from .base import OpenLoopTask, Ref, Worlds
 
 CASES = ((-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0))  # (slope, tilt) deg
 
@@ -58,12 +58,11 @@ def _batch(setup, params, scenes):
     return jax.vmap(_estimate, (None, None, 0))(setup, params, scenes)
 
 
-class Surface(Task):
+class Surface(OpenLoopTask):
     name = "surface"
     description = "Surface range, slope and tilt by peering (Fig. 3): within 2 deg and 2 %"
     reference = {"max_slope_error_deg": Ref.at_most(2.0, "Fig. 3"), "max_tilt_error_deg": Ref.at_most(2.0, "Fig. 3"),
                  "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
-    closed_loop = False
     n_default, n_quick = 4, 2
 
     def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.05):
@@ -79,12 +78,6 @@ class Surface(Task):
 
     def robot(self):
         return PeeringCamera(), Bundle(peering=PeeringParams())
-
-    def starts(self, key, n, worlds):
-        return jnp.zeros((n, 3))
-
-    def check_start(self, scene, pose, setup):
-        return None  # the camera stands in front of the plane
 
     def simulate(self, setup, params, worlds, starts, key):
         s = _batch(setup, params, worlds.scenes)

@@ -44,7 +44,8 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     half = T.tune(task, iterations=2, checkpoint=str(tmp_path / "b"), every=2, **kw)
     assert half.iterations == 2
     resumed = T.tune(task, iterations=4, checkpoint=str(tmp_path / "b"), every=2, resume=True, **kw)
-    assert resumed.history == full.history
+    timing = lambda h: {k: v for k, v in h.items() if k != "seconds"}  # noqa: E731
+    assert timing(resumed.history) == timing(full.history)
     assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
 
 

@@ -124,10 +124,6 @@ class Kinematic(Part):
     writes = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command")
     signals = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command")
 
-    @property
-    def random(self):
-        return self.noise
-
     def init(self, params, bus):
         z = jnp.zeros((), jnp.float32)
         v0 = jnp.asarray(bus.get("speed_command", 0.0), jnp.float32)

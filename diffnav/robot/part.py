@@ -47,11 +47,16 @@ class Part:
     reads: ClassVar[tuple[str, ...]] = ()
     writes: ClassVar[tuple[str, ...]] = ()
     signals: ClassVar[tuple[str, ...] | None] = None  # None: every output
-    random: ClassVar[bool] = False
 
     def default_params(self):
         """This part's default parameters (a ``Params`` instance)."""
         return self.Params()
+
+    @property
+    def random(self) -> bool:
+        """Whether the part draws noise (and gets ``bus["key"]``): a part with a ``noise``
+        field does when it is set."""
+        return bool(getattr(self, "noise", False))
 
     def recorded(self) -> tuple[str, ...]:
         return self.writes if self.signals is None else self.signals

@@ -34,8 +34,21 @@ def _noisy(img, params, bus, noise: bool):
     return img + params.image_noise * jax.random.normal(bus["key"], img.shape)
 
 
+class _Camera(Part):
+    """A sensor that renders every step, at the start pose too (``_look``)."""
+
+    def _look(self, params, bus) -> dict:
+        raise NotImplementedError
+
+    def init(self, params, bus):
+        return (), self._look(params, bus)
+
+    def step(self, params, state, bus):
+        return (), self._look(params, bus)
+
+
 @part
-class RingSensor(Part):
+class RingSensor(_Camera):
     """A level panoramic ring of ``n_units`` photoreceptors at ``height`` m, each with an
     acceptance of ``acceptance`` units (FWHM) sampled by ``samples`` rays. Writes ``ring`` (n_units,) low-pass filtered by ``params.blur`` and
     ``min_depth`` (m, the nearest object the ring sees; a signal)."""
@@ -52,10 +65,6 @@ class RingSensor(Part):
     writes = ("ring", "min_depth")
     signals = ("min_depth",)
 
-    @property
-    def random(self):  # noqa: D401 - a part needs a key only when it draws noise
-        return self.noise
-
     def camera(self) -> R.Ring:
         return R.Ring(n_units=self.n_units, acceptance=self.acceptance * 2 * math.pi / self.n_units, height=self.height,
                       samples=self.samples)
@@ -64,12 +73,6 @@ class RingSensor(Part):
         out = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"])
         img = _noisy(out.intensity, params, bus, self.noise)
         return {"ring": blur_ring(img, params.blur, radius=_BLUR_RADIUS), "min_depth": jnp.min(out.depth)}
-
-    def init(self, params, bus):
-        return (), self._look(params, bus)
-
-    def step(self, params, state, bus):
-        return (), self._look(params, bus)
 
 
 @part
@@ -95,7 +98,7 @@ class ImageParams:
 
 
 @part
-class PinholeSensor(Part):
+class PinholeSensor(_Camera):
     """A forward-looking level pinhole camera (``width`` x ``height`` px, horizontal field
     ``fov_deg``). Writes ``image`` (height, width), low-pass filtered, and ``focal`` (px)."""
 
@@ -111,10 +114,6 @@ class PinholeSensor(Part):
     writes = ("image", "focal")
     signals = ()
 
-    @property
-    def random(self):
-        return self.noise
-
     def camera(self):
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg),
                          mount_height=self.mount_height)
@@ -127,12 +126,6 @@ class PinholeSensor(Part):
         img = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"]).intensity
         img = _noisy(img, params, bus, self.noise)
         return {"image": blur_image(img, params.blur, radius=3), "focal": self.focal}
-
-    def init(self, params, bus):
-        return (), self._look(params, bus)
-
-    def step(self, params, state, bus):
-        return (), self._look(params, bus)
 
 
 @part

@@ -1,0 +1,75 @@
+"""Gradient checks over a sweep: a task's loss gradient against central finite differences.
+
+``sweep(task, "centring.gain", values)`` evaluates, at every value of one parameter (the
+others at their defaults), the pathwise gradient of the task's batch loss and the central
+finite difference of the same loss with steps of ``rel_step`` of the value, on one fixed
+batch of worlds. A gradient right at one value and wrong at the next is the failure this
+catches; a check at a single point cannot.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .robot import params as P
+
+__all__ = ["SweepPoint", "sweep"]
+
+
+class SweepPoint(NamedTuple):
+    """One point of a sweep: the parameter's ``value``, the ``loss``, its ``gradient``, the
+    central finite difference ``fd`` and their ``error`` (relative to ``max(|fd|, floor)``)."""
+
+    value: float
+    loss: float
+    gradient: float
+    fd: float
+    error: float
+
+
+@functools.partial(jax.jit, static_argnames=("task", "setup", "name"))
+def _value_and_grad(x, base, scenes, info, starts, key, *, task, setup, name):
+    from tasks.base import Worlds
+
+    def f(v):
+        return task.loss(task.simulate(setup, P.replace(base, {name: v}), Worlds(scenes, info), starts, key))
+
+    return jax.value_and_grad(f)(x)
+
+
+def sweep(task, name: str, values: Sequence[float], *, rel_step: float = 0.01, robots: int | None = None,
+          horizon: int | None = None, seed: int = 0, floor: float = 0.0, params=None, quick: bool = True
+          ) -> list[SweepPoint]:
+    """The gradient of ``task``'s loss with respect to the parameter ``name`` against central
+    finite differences (steps ``rel_step * |value|``) at each of ``values``, on one batch of
+    ``robots`` worlds (seeded). ``floor``: the absolute floor of the relative error's
+    denominator (a loss flat in the parameter)."""
+    setup, default = task.setup(quick=quick, horizon=horizon)
+    base = P.as_arrays(default if params is None else params)
+    if name not in P.flatten(base):
+        raise ValueError(f"unknown parameter {name!r}; known: {', '.join(P.flatten(base))}")
+    rng = P.ranges(base)[name]
+    n = robots or (task.n_quick if quick else task.n_default)
+    key = jax.random.PRNGKey(seed)
+    w, s = task.batch(key, n, setup)
+    run = functools.partial(_value_and_grad, base=base, scenes=w.scenes, info=w.info, starts=s, key=key, task=task,
+                            setup=setup, name=name)
+    out = []
+    for v in values:
+        v = float(v)
+        if not rng.contains(np.asarray(v)):
+            raise ValueError(f"{name} = {v} is outside its range {rng.describe()}")
+        h = rel_step * max(abs(v), 1e-6)
+        hi, lo = np.float32(v + h), np.float32(v - h)  # the steps as float32 represents them
+        loss, g = run(jnp.float32(v))
+        lp, _ = run(jnp.asarray(hi))
+        lm, _ = run(jnp.asarray(lo))
+        fd = (float(lp) - float(lm)) / float(hi - lo)
+        err = abs(float(g) - fd) / max(abs(fd), floor, 1e-30)
+        out.append(SweepPoint(v, float(loss), float(g), fd, err))
+    return out
