@@ -190,7 +190,7 @@ class Task:
         return None
 
     def simulate(self, setup, params, worlds: Worlds, starts, key) -> Bundle:
-        n = np.asarray(starts).shape[0]
+        n = jnp.shape(starts)[0]
         keys = jax.random.split(key, n)
         per = self.per_robot_params(params, worlds)
         sig = batched_rollout(setup, params if per is None else per, worlds.scenes, keys, starts,

@@ -29,11 +29,11 @@ __all__ = ["Egomotion", "FrontalRange", "LateralSpeeds", "Odometer"]
 
 
 @functools.lru_cache(maxsize=16)
-def _lateral_windows(n: int, window_deg: float):
-    """Box windows about +-90 deg (concrete: the local I2A reads their support), and the
+def _lateral_windows(n: int, window_deg: float, shape: str = "box"):
+    """Windows about +-90 deg (concrete: the local I2A reads their support), and the
     window's mean of sin^2: a wall parallel to the path moves at ``v sin^2(theta) / d``, so
     dividing by it converts the measured speed to the perpendicular value ``v / d``."""
-    w = np.asarray(ring_windows(n, (math.pi / 2, -math.pi / 2), math.radians(window_deg), shape="box"))
+    w = np.asarray(ring_windows(n, (math.pi / 2, -math.pi / 2), math.radians(window_deg), shape=shape))
     az = 2 * math.pi * np.arange(n) / n
     return w, float((w[0] * np.sin(az) ** 2).sum() / w[0].sum())
 
@@ -47,13 +47,14 @@ class LateralParams:
 
 @part
 class LateralSpeeds(Part):
-    """Image speeds of the lateral fields (boxes of ``window_deg`` about +-90 deg) of the
-    ``ring``, by I2A against the previous ring turned in software by the robot's known
+    """Image speeds of the lateral fields (windows of ``window_deg`` about +-90 deg: ``"box"``,
+    or ``"hann"``, tapering to zero at its edges) of the ``ring``, by I2A against the previous ring turned in software by the robot's known
     rotation. ``levels == 1``: local Lanczos I2A (fast); ``> 1``: FFT references, coarse to
     fine. Writes ``omega_left``, ``omega_right`` (rad/s, scaled to the perpendicular
     direction: ``v / d`` for a wall parallel to the path at ``d`` m) and ``texture`` (2,)."""
 
     window_deg: float = 30.0
+    window: str = "box"
     iterations: int = 4
     levels: int = 1
     max_shift: float = 6.0
@@ -79,7 +80,7 @@ class LateralSpeeds(Part):
         n = ring.shape[-1]
         if n % (2 ** (self.levels - 1)):
             raise ValueError(f"LateralSpeeds.levels={self.levels} needs a ring size divisible by {2 ** (self.levels - 1)}")
-        windows, sin2 = _lateral_windows(n, self.window_deg)
+        windows, sin2 = _lateral_windows(n, self.window_deg, self.window)
         unit = 2 * math.pi / n
         # the previous ring, turned in software as the robot turned, is the reference (the
         # known rotation is the estimate's starting point)

@@ -48,13 +48,15 @@ def ring_windows(n_units: int, centers, width: float, *, shape: str = "gaussian"
     """
     n = check_int("n_units", n_units, minimum=1)
     check_positive("width", width)
-    if shape not in ("gaussian", "box"):
-        raise ValueError(f"shape must be 'gaussian' or 'box', got {shape!r}")
+    if shape not in ("gaussian", "box", "hann"):
+        raise ValueError(f"shape must be 'gaussian', 'box' or 'hann', got {shape!r}")
     az = 2 * math.pi * np.arange(n) / n
     c = np.atleast_1d(np.asarray(centers, np.float64))
     d = np.angle(np.exp(1j * (az[None, :] - c[:, None])))
     if shape == "box":
         w = (np.abs(d) <= width / 2).astype(np.float32)
+    elif shape == "hann":
+        w = np.where(np.abs(d) < width / 2, np.cos(math.pi * d / width) ** 2, 0.0).astype(np.float32)
     else:
         w = np.exp(-0.5 * (d / (width / 2)) ** 2).astype(np.float32)
     return w
