@@ -65,7 +65,7 @@ def from_unconstrained(z, rng: P.Range):
 
 class TuneResult(NamedTuple):
     """``params``: the tuned parameters (the best on the validation worlds); ``history``:
-    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``seconds``; ``best_val_loss``;
+    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``skipped``, ``seconds``; ``best_val_loss``;
     ``start_val_loss``: the validation loss before tuning."""
 
     params: Any
@@ -93,7 +93,7 @@ def _params(base, z, names, ranges):
 
 
 @functools.partial(jax.jit, static_argnames=("task", "setup", "opt", "names", "ranges"))
-def _step(z, opt_state, base, scenes, info, starts, key, *, task, setup, opt, names, ranges):
+def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setup, opt, names, ranges):
     from tasks.base import Worlds
 
     def f(zz):
@@ -101,11 +101,16 @@ def _step(z, opt_state, base, scenes, info, starts, key, *, task, setup, opt, na
         return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
 
     loss, g = jax.value_and_grad(f)(z)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(g)])) & jnp.isfinite(loss)
-    g = jax.tree_util.tree_map(lambda v: jnp.where(finite, v, 0.0), g)  # a non-finite step is skipped
     gnorm = optax.tree.norm(g)
-    updates, opt_state = opt.update(g, opt_state, z)
-    return optax.apply_updates(z, updates), opt_state, loss, gnorm
+    # a step whose gradient is not finite, or an outlier (``max_norm``: a multiple of the
+    # recent median norm; a closed loop's gradient can burst by orders of magnitude on one
+    # batch of worlds), is skipped: parameters and optimiser state stay as they were
+    ok = jnp.isfinite(loss) & jnp.isfinite(gnorm) & (gnorm <= max_norm)
+    g = jax.tree_util.tree_map(lambda v: jnp.where(ok, v, 0.0), g)
+    updates, new_state = opt.update(g, opt_state, z)
+    keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+    return (jax.tree_util.tree_map(keep, optax.apply_updates(z, updates), z),
+            jax.tree_util.tree_map(keep, new_state, opt_state), loss, gnorm, ok)
 
 
 @functools.partial(jax.jit, static_argnames=("task", "setup", "names", "ranges"))
@@ -158,7 +163,8 @@ def _load(path: str, fingerprint: str) -> dict:
 def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: optax.GradientTransformation | None = None,
          learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
          horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
-         every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True) -> TuneResult:
+         every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True,
+         outlier: float = 10.0) -> TuneResult:
     """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
 
     ``optimizer``: any optax transformation (default Adam at ``learning_rate``), applied to
@@ -166,7 +172,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     ``clip_norm``. Each iteration draws ``robots`` new worlds and starts (seeded by
     ``seed`` and the iteration); ``val_robots`` validation worlds (seed ``seed + 10**6``)
     are fixed. ``horizon``: rollout steps (default: the task's quick or full horizon).
-    The returned parameters are the best on the validation worlds.
+    A step whose gradient is not finite or whose norm exceeds ``outlier`` times the median
+    of the last 20 taken steps' is skipped (``history["skipped"]``). The returned
+    parameters are the best on the validation worlds.
     """
     from tasks.base import Task
 
@@ -195,7 +203,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     vkey = jax.random.PRNGKey(seed + 10**6)
     vw, vs = task.batch(vkey, val_robots, setup)
     val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
-    history = {"loss": [], "val_loss": [], "grad_norm": [], "seconds": []}
+    history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "seconds": []}
     start = 0
     path = os.path.join(checkpoint, "checkpoint.pkl") if checkpoint else None
     if resume:
@@ -219,13 +227,17 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
             t0 = time.perf_counter()
             key = jax.random.fold_in(jax.random.PRNGKey(seed), it)
             w, s = task.batch(key, robots, setup)
-            z, opt_state, loss, gnorm = _step(z, opt_state, base, w.scenes, w.info, s, key, opt=opt, **statics)
+            recent = [g for g, sk in zip(history["grad_norm"][-20:], history["skipped"][-20:]) if not sk]
+            max_norm = outlier * float(np.median(recent)) if len(recent) >= 2 else np.inf
+            z, opt_state, loss, gnorm, ok = _step(z, opt_state, base, w.scenes, w.info, s, key,
+                                                  jnp.float32(max_norm), opt=opt, **statics)
             v = val(z)
             if v < best[0]:
                 best = (v, z)
             history["loss"].append(float(loss))
             history["val_loss"].append(v)
             history["grad_norm"].append(float(gnorm))
+            history["skipped"].append(not bool(ok))
             history["seconds"].append(time.perf_counter() - t0)
             if bar is not None:
                 bar.set_postfix(loss=f"{float(loss):.4g}", val=f"{v:.4g}", grad=f"{float(gnorm):.3g}")

@@ -35,7 +35,7 @@ import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing"]
+__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing", "rng_from"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +131,11 @@ def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, pe
     with ``params`` shared (or, with ``per_robot_params``, one per robot along each leaf's
     leading axis). Compiled once per robot, capacity and batch size."""
     return _batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32), per_robot_params=per_robot_params)
+
+
+def rng_from(key) -> np.random.Generator:
+    """A NumPy generator seeded by a JAX key (for building randomised worlds in Python)."""
+    return np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
 
 
 def first_crossing(values, along, level):

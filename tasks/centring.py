@@ -14,7 +14,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds
+from .base import Ref, Task, Worlds, rng_from
 
 TEXTURE_PAIRS = {
     "gratings_5cm_vs_10cm": (R.textures.square_grating(0.05), R.textures.square_grating(0.1)),
@@ -40,14 +40,22 @@ class Centring(Task):
     horizon = 250
     settle = 50  # steps averaged for the final position
 
-    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), widths=(0.6,), offset: float = 0.25):
+    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), widths=(0.6,), offset: float = 0.25, randomise: bool = False,
+                 width_range=(0.4, 0.9), offset_range=(0.05, 0.3)):
         self.pairs, self.widths, self.offset = tuple(pairs), tuple(widths), offset
+        self.randomise, self.width_range, self.offset_range = randomise, tuple(width_range), tuple(offset_range)
 
     def worlds(self, key, n):
         """World i: texture pair ``pairs[(i // 2) % len(pairs)]``, width ``widths[i % len]``
-        (two robots, one each side of the midline, per pair)."""
-        pair = [self.pairs[(i // 2) % len(self.pairs)] for i in range(n)]
-        width = [self.widths[i % len(self.widths)] for i in range(n)]
+        (two robots, one each side of the midline, per pair). With ``randomise``, drawn
+        from ``key``: a random pair and a width uniform in ``width_range`` for each."""
+        if self.randomise:
+            rng = rng_from(key)
+            pair = [self.pairs[k] for k in rng.integers(0, len(self.pairs), n)]
+            width = [float(w) for w in rng.uniform(*self.width_range, n)]
+        else:
+            pair = [self.pairs[(i // 2) % len(self.pairs)] for i in range(n)]
+            width = [self.widths[i % len(self.widths)] for i in range(n)]
         return Worlds(R.stack([world(p, width=w) for p, w in zip(pair, width)]),
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 
@@ -56,7 +64,14 @@ class Centring(Task):
         return robot, robot.default_params()
 
     def starts(self, key, n, worlds):
+        """Alternately ``offset`` widths left and right of the midline (with ``randomise``:
+        a random side and an offset uniform in ``offset_range``, and a heading within
+        +-0.1 rad)."""
         side = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)
+        if self.randomise:
+            rng = rng_from(key)
+            y = rng.choice([-1.0, 1.0], n) * rng.uniform(*self.offset_range, n) * np.asarray(worlds.info.width)
+            return np.stack([np.full(n, 0.3), y, rng.uniform(-0.1, 0.1, n)], 1)
         y = side * self.offset * np.asarray(worlds.info.width)
         return np.stack([np.full(n, 0.3), y, np.zeros(n)], 1)
 

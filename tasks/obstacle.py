@@ -56,7 +56,13 @@ class Obstacle(Task):
         return jnp.where(seen, jnp.abs(y - signals.world.gap_middle) / signals.world.gap, jnp.inf)
 
     def loss(self, signals):
-        return jnp.mean(jnp.minimum(self._offsets(signals), 10.0) ** 2)
+        """Mean squared lateral offset from the gap's middle (in gap widths), each step
+        weighted by its nearness to the obstacle's centre (a Gaussian of the obstacle's
+        length: smooth, and never zero, so that short rollouts have a gradient too)."""
+        px, py = signals.pose[..., 0], signals.pose[..., 1]
+        w = jnp.exp(-(((px - self.x) / self.length_obstacle) ** 2))
+        off = (py - signals.world.gap_middle[:, None]) / signals.world.gap[:, None]
+        return jnp.mean(jnp.sum(w * off**2, 1) / jnp.sum(w, 1))
 
     def metrics(self, signals):
         return {"max_offset_over_gap": jnp.max(self._offsets(signals)),

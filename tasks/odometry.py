@@ -18,7 +18,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, first_crossing
+from .base import Ref, Task, Worlds, first_crossing, rng_from
 
 PAPER_TABLE1 = {  # SD as % of mean
     "started centred": {"distance1": 2.375, "distance2": 0.717},
@@ -71,7 +71,7 @@ class Odometry(Task):
 
     def starts(self, key, n, worlds):
         """Off-centre starts: random sides and distances up to ``offset`` from the midline."""
-        rng = np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
+        rng = rng_from(key)
         cond = np.asarray(worlds.info.condition)
         y0 = np.array([0.0 if c < 0 else CONDITIONS[list(CONDITIONS)[c]][0] * self.offset for c in cond])
         ys = y0 * rng.choice([-1.0, 1.0], n) * rng.uniform(0.3, 1.0, n)

@@ -80,3 +80,27 @@ def test_bad_arguments():
 def test_jax_key_folding_is_deterministic():
     a = jax.random.fold_in(jax.random.PRNGKey(3), 5)
     assert np.array_equal(np.asarray(a), np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 5)))
+
+
+def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss():
+    task = tasks.get("centring", randomise=True)
+    _, p = task.robot()
+    poor = p.replace(centring=p.centring.replace(gain=0.2))  # a tenth of the default
+    res = T.tune(task, names=("centring.gain",), params=poor, learning_rate=0.5, iterations=8, robots=4,
+                 val_robots=4, horizon=60, progress=False)
+    # measured: gain 0.2 -> 0.50, validation loss 0.0362 -> 0.0252; iteration 2's batch had a
+    # gradient burst (norm 8e6 against 5e-3) and was skipped
+    assert float(res.params.centring.gain) > 0.4
+    assert res.best_val_loss < 0.8 * res.start_val_loss
+    assert any(res.history["skipped"])
+    assert T._step._cache_size() >= 1 and all(np.isfinite(res.history["loss"]))
+
+
+def test_randomised_worlds_differ_by_key():
+    task = tasks.get("centring", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 4, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 4, setup)
+    assert not np.allclose(np.asarray(a.info.width), np.asarray(b.info.width)) and not np.allclose(sa, sb)
+    w = np.asarray(a.info.width)
+    assert np.all((w >= 0.4) & (w <= 0.9))

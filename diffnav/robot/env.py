@@ -199,13 +199,14 @@ jax.tree_util.register_static(Robot)
 
 
 def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n_units: int = 250,
-                   acceptance: float = 1.0, noise: bool = False, radius: float = 0.05, horizon: int = 200,
+                   acceptance: float = 2.0, noise: bool = False, radius: float = 0.05, horizon: int = 200,
                    dt: float = 0.1, lateral: LateralSpeeds | None = None) -> Robot:
     """The paper's corridor robot (Section 3): a ring, lateral image speeds, odometers,
     centring, and a cruise speed or speed control, optionally stopping before a frontal
     obstacle seen by virtual peering. ``acceptance``: the ring's photoreceptor acceptance
     (units, FWHM). A convenience: any other composition is a ``Robot(parts)``."""
-    parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise), lateral or LateralSpeeds(),
+    parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise),
+                         lateral or LateralSpeeds(window="hann", window_deg=60.0),
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
     if frontal_stop:
