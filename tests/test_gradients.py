@@ -8,7 +8,7 @@ from diffnav import gradcheck
 
 def test_centring_gain_sweep_matches_finite_differences():
     """The centring task's batch loss (4 robots, 60 steps), gains 0.2 to 2 (the default):
-    within 5 %. (Measured with the ring's acceptance of 2 units and Hann windows; with the
+    within 5 %. (Measured with the ring's acceptance of 2 units and Hann windows of 40 deg; with the
     former 1-unit acceptance and box windows the gradient was off by 178 % at 1.5, 2e5 at
     2 and 5e12 at 4: aliased ring detail and the windows' edges made the image-speed
     estimate wiggle with the robot's rotation, and the centring law's rate term amplified

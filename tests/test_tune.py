@@ -49,6 +49,15 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
 
 
+def test_outlier_steps_are_skipped():
+    """``outlier=0``: every step after the first two exceeds 0 x the median norm."""
+    task = _surface()
+    res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=4,
+                 outlier=0.0, progress=False)
+    assert res.history["skipped"] == [False, False, True, True]
+    assert res.history["val_loss"][1] == res.history["val_loss"][2] == res.history["val_loss"][3]
+
+
 def test_corrupt_or_mismatched_checkpoints_are_refused_and_kept(tmp_path):
     task = _surface()
     kw = dict(names=("peering.baseline",), robots=2, val_robots=2, progress=False, iterations=1)
@@ -83,16 +92,14 @@ def test_jax_key_folding_is_deterministic():
 
 
 def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss():
-    task = tasks.get("centring", randomise=True)
+    task = tasks.get("centring")
     _, p = task.robot()
     poor = p.replace(centring=p.centring.replace(gain=0.2))  # a tenth of the default
     res = T.tune(task, names=("centring.gain",), params=poor, learning_rate=0.5, iterations=8, robots=4,
                  val_robots=4, horizon=60, progress=False)
-    # measured: gain 0.2 -> 0.50, validation loss 0.0362 -> 0.0252; iteration 2's batch had a
-    # gradient burst (norm 8e6 against 5e-3) and was skipped
-    assert float(res.params.centring.gain) > 0.4
-    assert res.best_val_loss < 0.8 * res.start_val_loss
-    assert any(res.history["skipped"])
+    # measured: gain 0.2 -> 3.77, validation loss 0.0354 -> 0.0173, no step skipped
+    assert float(res.params.centring.gain) > 1.0
+    assert res.best_val_loss < 0.6 * res.start_val_loss
     assert T._step._cache_size() >= 1 and all(np.isfinite(res.history["loss"]))
 
 

@@ -206,7 +206,7 @@ def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n
     obstacle seen by virtual peering. ``acceptance``: the ring's photoreceptor acceptance
     (units, FWHM). A convenience: any other composition is a ``Robot(parts)``."""
     parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise),
-                         lateral or LateralSpeeds(window="hann", window_deg=60.0),
+                         lateral or LateralSpeeds(window="hann", window_deg=40.0),
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
     if frontal_stop:
