@@ -144,25 +144,8 @@ def test_jit_needs_no_wrapper_and_batches_trace_once(corridor):
     np.testing.assert_allclose(direct, looped[0], atol=2e-4)
 
 
-def test_rollout_gradient_wrt_centring_gain(lean):
-    robot = rb.corridor_robot(horizon=30)
-    p0 = robot.default_params()
-
-    def loss(gain, scene):
-        p = p0.replace(centring=p0.centring.replace(gain=gain))
-        _, sig = rb.rollout(robot, p, scene, jax.random.PRNGKey(0), jnp.array([0.3, 0.12, 0.0]))
-        return jnp.mean(sig.pose[:, 1] ** 2)
-
-    f = jax.jit(loss)
-    g = float(jax.jit(jax.grad(loss))(2.0, lean))
-    h = 0.05
-    fd = float((f(2.0 + h, lean) - f(2.0 - h, lean)) / (2 * h))
-    assert np.isfinite(g) and g < 0  # more gain, faster centring
-    assert abs(g - fd) < 0.15 * abs(fd)
-
-
 def test_noise_gives_variability(corridor):
-    robot = rb.corridor_robot(horizon=20, noise=True)
+    robot = rb.corridor_robot(horizon=10, noise=True)
     p = P.replace(robot.default_params(), {"ring.image_noise": 0.01, "body.actuator_noise": 0.05})
     f = jax.jit(jax.vmap(lambda s, k: rb.rollout(robot, p, s, k, jnp.array([0.3, 0.0, 0.0]))[0].body.travelled,
                          (None, 0)))

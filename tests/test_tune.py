@@ -35,8 +35,9 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     task = _surface()
     kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False)
     start = tasks.get("surface").robot()[1]
+    before = T._step._cache_size()  # other tests in this process compiled other steps
     full = T.tune(task, iterations=4, checkpoint=str(tmp_path / "a"), every=2, **kw)
-    assert T._step._cache_size() == 1  # four iterations, one compiled step
+    assert T._step._cache_size() == before + 1  # four iterations, one compiled step
     assert len(full.history["loss"]) == 4 and all(np.isfinite(full.history["grad_norm"]))
     assert full.best_val_loss <= full.start_val_loss
     assert float(full.params.peering.baseline) != float(start.peering.baseline)
