@@ -1,18 +1,16 @@
 """Test configuration: strict numerics and a small fast world."""
 
-import hashlib
 import os
-import tempfile
 
 import jax
 import pytest
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # one persistent compilation cache for the run's workers (the same programs are compiled by
-# several tests: a task's quick run, its command line and the README's snippets); the path
-# is fixed per checkout, so a repeated local run reuses it too
-jax.config.update("jax_compilation_cache_dir", os.path.join(tempfile.gettempdir(), "diffnav-test-jax-cache-"
-                                                            + hashlib.sha1(__file__.encode()).hexdigest()[:12]))
+# several tests: a task's quick run, its command line and the README's snippets), inside the
+# checkout's (git-ignored) .pytest_cache, so a repeated local run reuses it too
+jax.config.update("jax_compilation_cache_dir",
+                  os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "jax"))
 
 import rendering as R  # noqa: E402
 
