@@ -35,7 +35,7 @@ import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing", "rng_from"]
+__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing", "per_robot", "rng_from"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +131,12 @@ def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, pe
     with ``params`` shared (or, with ``per_robot_params``, one per robot along each leaf's
     leading axis). Compiled once per robot, capacity and batch size."""
     return _batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32), per_robot_params=per_robot_params)
+
+
+def per_robot(params, n: int):
+    """``params`` with every leaf repeated along a new leading axis of ``n`` robots (for a
+    task's ``per_robot_params`` to replace some of them)."""
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
 
 
 def rng_from(key) -> np.random.Generator:

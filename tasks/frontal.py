@@ -3,7 +3,6 @@ the robot stops at a set distance. Reference: within 10 % of the set distance.""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 import rendering as R
@@ -11,7 +10,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds
+from .base import Ref, Task, Worlds, per_robot
 
 
 def world(length=3.0, width=0.6) -> R.Scene:
@@ -44,7 +43,7 @@ class Frontal(Task):
     def per_robot_params(self, params, worlds):
         """Each robot's stop distance is its world's."""
         n = worlds.info.stop_distance.shape[0]
-        per = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
+        per = per_robot(params, n)
         return per.replace(stop=per.stop.replace(stop_distance=worlds.info.stop_distance))
 
     def _errors(self, signals):

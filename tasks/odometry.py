@@ -9,7 +9,6 @@ the distances travelled are summarised as in Table 1.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -18,7 +17,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, first_crossing, rng_from
+from .base import Ref, Task, Worlds, first_crossing, per_robot, rng_from
 
 PAPER_TABLE1 = {  # SD as % of mean
     "started centred": {"distance1": 2.375, "distance2": 0.717},
@@ -83,7 +82,7 @@ class Odometry(Task):
         """Each condition's speed; steering as a curvature law (the same lateral transient
         per metre at either speed); no noise for the calibration run."""
         n = worlds.info.speed.shape[0]
-        per = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
+        per = per_robot(params, n)
         v = worlds.info.speed
         calib = worlds.info.condition < 0
         quiet = jnp.where(calib, 0.0, 1.0)
