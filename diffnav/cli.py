@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     r.add_argument("--height", type=int, default=48)
     r.add_argument("--out", default="view.png", help="output picture (default: view.png)")
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    b.add_argument("what", choices=["render", "flow", "rollout"])
+    b.add_argument("what", choices=["render", "flow", "rollout", "tune"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
     t = sub.add_parser("task", help="run one of the paper's experiments and check it against the paper")
     t.add_argument("name", help="task name (see 'diffnav tasks')")

@@ -31,7 +31,7 @@ import optax
 
 from .robot import params as P
 
-__all__ = ["TuneResult", "from_unconstrained", "to_unconstrained", "tune"]
+__all__ = ["TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation"]
 
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
 
@@ -121,6 +121,28 @@ def _val(z, base, scenes, info, starts, key, *, task, setup, names, ranges):
     return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
 
 
+@functools.partial(jax.jit, static_argnames=("task", "setup"))
+def _loss(params, scenes, info, starts, key, *, task, setup):
+    from tasks.base import Worlds
+
+    return task.loss(task.simulate(setup, params, Worlds(scenes, info), starts, key))
+
+
+def _validation_key(seed: int):
+    return jax.random.PRNGKey(seed + 10**6)
+
+
+def validation(task, *, robots: int | None = None, seed: int = 0, quick: bool = True, horizon: int | None = None):
+    """``params -> loss`` (a float) on the validation worlds ``tune(task, val_robots=robots,
+    seed=seed, quick=quick, horizon=horizon)`` validates on: what a grid or random search
+    compares with a tuning run. Compiled once; any parameter values, same structure."""
+    setup, _ = task.setup(quick=quick, horizon=horizon)
+    n = robots or (task.n_quick if quick else task.n_default)
+    key = _validation_key(seed)
+    w, s = task.batch(key, n, setup)
+    return lambda params: float(_loss(P.as_arrays(params), w.scenes, w.info, s, key, task=task, setup=setup))
+
+
 def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) -> str:
     desc = json.dumps({"task": task.name, "names": list(names), "optimizer": optimizer_name, "robots": robots,
                        "val_robots": val_robots, "seed": seed,
@@ -164,23 +186,27 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
          learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
          horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
          every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True,
-         outlier: float = 10.0) -> TuneResult:
+         outlier: float = 10.0, val_every: int = 1) -> TuneResult:
     """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
 
-    ``optimizer``: any optax transformation (default Adam at ``learning_rate``), applied to
+    ``optimizer``: any optax transformation (default Adam at ``learning_rate`` with a short
+    second-moment memory, ``b2=0.9``: a closed loop's gradient changes scale by orders of
+    magnitude as the parameters move, and Adam's usual ``b2=0.999`` then keeps the steps of
+    a parameter whose gradient has shrunk too small for a hundred iterations), applied to
     the unconstrained coordinates after clipping the gradient's global norm to
     ``clip_norm``. Each iteration draws ``robots`` new worlds and starts (seeded by
     ``seed`` and the iteration); ``val_robots`` validation worlds (seed ``seed + 10**6``)
     are fixed. ``horizon``: rollout steps (default: the task's quick or full horizon).
     A step whose gradient is not finite or whose norm exceeds ``outlier`` times the median
-    of the last 20 taken steps' is skipped (``history["skipped"]``). The returned
-    parameters are the best on the validation worlds.
+    of the last 20 taken steps' is skipped (``history["skipped"]``). The validation loss
+    is measured every ``val_every`` iterations and after the last (``history["val_loss"]``
+    holds NaN between); the returned parameters are the best on the validation worlds.
     """
     from tasks.base import Task
 
     if not isinstance(task, Task):
         raise ValueError(f"task must be a tasks.Task (tasks.get(name)), got {type(task).__name__}")
-    for nm, v, lo in (("iterations", iterations, 0), ("every", every, 1)):
+    for nm, v, lo in (("iterations", iterations, 0), ("every", every, 1), ("val_every", val_every, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"{nm} must be an integer >= {lo}, got {v!r}")
     if not (isinstance(learning_rate, (int, float)) and math.isfinite(learning_rate) and learning_rate > 0):
@@ -193,14 +219,15 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     ranges = tuple((n, ranges_all[n]) for n in names)
     robots = robots or (task.n_quick if quick else task.n_default)
     val_robots = val_robots or robots
-    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optimizer or optax.adam(learning_rate))
-    opt_name = "adam" if optimizer is None else repr(optimizer)
-    fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick), robots, val_robots, seed, base)
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optimizer or optax.adam(learning_rate, b2=0.9))
+    opt_name = "adam(b2=0.9)" if optimizer is None else repr(optimizer)
+    fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick, outlier, val_every), robots,
+                      val_robots, seed, base)
     flat = P.flatten(base)
     z = {n: to_unconstrained(flat[n], dict(ranges)[n]) for n in names}
     opt_state = opt.init(z)
     statics = dict(task=task, setup=setup, names=names, ranges=ranges)
-    vkey = jax.random.PRNGKey(seed + 10**6)
+    vkey = _validation_key(seed)
     vw, vs = task.batch(vkey, val_robots, setup)
     val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
     history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "seconds": []}
@@ -231,7 +258,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
             max_norm = outlier * float(np.median(recent)) if len(recent) >= 2 else np.inf
             z, opt_state, loss, gnorm, ok = _step(z, opt_state, base, w.scenes, w.info, s, key,
                                                   jnp.float32(max_norm), opt=opt, **statics)
-            v = val(z)
+            v = val(z) if ((it + 1) % val_every == 0 or it + 1 == iterations) else math.nan
             if v < best[0]:
                 best = (v, z)
             history["loss"].append(float(loss))
@@ -240,7 +267,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
             history["skipped"].append(not bool(ok))
             history["seconds"].append(time.perf_counter() - t0)
             if bar is not None:
-                bar.set_postfix(loss=f"{float(loss):.4g}", val=f"{v:.4g}", grad=f"{float(gnorm):.3g}")
+                last = next((x for x in reversed(history["val_loss"]) if not math.isnan(x)), start_val)
+                bar.set_postfix(loss=f"{float(loss):.4g}", val=f"{last:.4g}", grad=f"{float(gnorm):.3g}")
                 bar.update(1)
             if path and ((it + 1) % every == 0 or it + 1 == iterations):
                 _save(path, {"format": 1, "fingerprint": fp, "z": jax.device_get(z),

@@ -14,10 +14,12 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav.robot import Bundle
 from diffnav.robot.estimators import EgomotionParams
+from diffnav.robot.params import param, params_dataclass
 from diffnav.vision import blur_ring
 from diffnav.vision import egomotion as ego
 
@@ -29,7 +31,8 @@ STEPS = ((0.04, 1.0), (0.03, -5.0), (0.04, 10.0))  # (distance m, turn deg)
 @dataclasses.dataclass(frozen=True)
 class RingPairRig:
     """Two rings ``separation`` m apart (250 units, acceptance 2 units, 4 rays a unit: nearly
-    free of aliasing), a 1-unit blur, and ``iterations`` of the interpolation."""
+    free of aliasing) and ``iterations`` of the interpolation; the rings' low-pass
+    (``params.ring.blur``, default 1 unit) is a parameter."""
 
     separation: float = 0.04
     n_units: int = 250
@@ -43,10 +46,19 @@ class RingPairRig:
 jax.tree_util.register_static(RingPairRig)
 
 
+@params_dataclass
+class RigParams:
+    blur: float = param(1.0, low=0.25, high=6.0, unit="ring units", doc="Gaussian low-pass of both rings")
+
+
+_BLUR_RADIUS = 18  # ring units: 3 x the largest blur
+
+
 def _step(setup, params, scene, p0, p1):
     rig = setup.rig()
-    refs = blur_ring(R.render(scene, rig, p0).intensity, 1.0, radius=6)
-    cur = blur_ring(R.render(scene, rig, p1).intensity[0], 1.0, radius=6)
+    blur = params.ring.blur
+    refs = blur_ring(R.render(scene, rig, p0).intensity, blur, radius=_BLUR_RADIUS)
+    cur = blur_ring(R.render(scene, rig, p1).intensity[0], blur, radius=_BLUR_RADIUS)
     return ego.egomotion(refs[0], refs[1], cur, separation=setup.separation,
                          rotation_step=params.egomotion.rotation_step, iterations=setup.iterations)
 
@@ -63,20 +75,43 @@ class EgomotionSteps(OpenLoopTask):
                  "max_rotation_error_deg": Ref.at_most(0.5, "Section 5: rotation of each step")}
     n_default, n_quick = 3, 2
 
-    def __init__(self, *, steps=STEPS, room_seeds=(1,)):
-        self.steps, self.room_seeds = tuple(steps), tuple(room_seeds)
+    def __init__(self, *, steps=STEPS, room_seeds=(1,), randomise: bool = False, distance_range=(0.02, 0.04),
+                 turn_range_deg=(-10.0, 10.0)):
+        self.steps, self.room_seeds, self.randomise = tuple(steps), tuple(room_seeds), randomise
+        self.distance_range, self.turn_range_deg = tuple(distance_range), tuple(turn_range_deg)
+
+    def _draw(self, key, n):
+        from .base import rng_from
+
+        rng = rng_from(key)
+        seeds = rng.integers(0, 10_000, n)
+        st = list(zip(rng.uniform(*self.distance_range, n), rng.uniform(*self.turn_range_deg, n)))
+        r, a = 0.3 * np.sqrt(rng.uniform(0, 1, n)), rng.uniform(-math.pi, math.pi, n)
+        poses = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(-math.pi, math.pi, n)], 1)
+        return seeds, st, poses
 
     def worlds(self, key, n):
-        st = [self.steps[i % len(self.steps)] for i in range(n)]
-        rooms = [R.worlds.textured_room(n_objects=4, seed=self.room_seeds[i % len(self.room_seeds)]) for i in range(n)]
+        """World i: room ``room_seeds[i % len]`` and step ``steps[i % len]``; with
+        ``randomise``, drawn from ``key``: a random room, a step distance in
+        ``distance_range`` (m) and a turn in ``turn_range_deg``."""
+        if self.randomise:
+            seeds, st, _ = self._draw(key, n)
+        else:
+            st = [self.steps[i % len(self.steps)] for i in range(n)]
+            seeds = [self.room_seeds[i % len(self.room_seeds)] for i in range(n)]
+        rooms = [R.worlds.textured_room(n_objects=4, seed=int(sd)) for sd in seeds]
         return Worlds(R.stack(rooms), Bundle(distance=jnp.asarray([d for d, _ in st], jnp.float32),
                                              rotation=jnp.radians(jnp.asarray([t for _, t in st], jnp.float32))))
 
     def robot(self):
-        return RingPairRig(), Bundle(egomotion=EgomotionParams())
+        return RingPairRig(), Bundle(ring=RigParams(), egomotion=EgomotionParams())
 
     def starts(self, key, n, worlds):
-        return jnp.tile(jnp.array([[0.1, -0.2, 0.3]]), (n, 1))
+        """A fixed pose near the room's centre; with ``randomise``, a random pose within
+        0.3 m of it (objects stand 0.5 m or more away) and a random heading."""
+        if self.randomise:
+            return self._draw(key, n)[2]
+        return np.tile(np.array([[0.1, -0.2, 0.3]]), (n, 1))
 
     def check_start(self, scene, pose, setup):
         from diffnav.robot import check_clearance

@@ -1,5 +1,6 @@
 """Rollout gradients against central finite differences over a sweep of a parameter."""
 
+import jax
 import pytest
 
 import tasks
@@ -23,3 +24,60 @@ def test_sweep_refuses_values_outside_the_range():
         gradcheck.sweep(tasks.get("centring"), "centring.gain", [25.0], robots=2, horizon=4)
     with pytest.raises(ValueError, match="unknown parameter 'centring.gian'"):
         gradcheck.sweep(tasks.get("centring"), "centring.gian", [1.0], robots=2, horizon=4)
+
+
+def _random_params(base, n, rng):
+    """``n`` per-robot parameter sets, each number drawn anywhere in its declared range
+    (log-uniform where the range is positive, uniform where it includes 0)."""
+    import math
+
+    import numpy as np
+
+    from diffnav.robot import params as P
+
+    draws = {}
+    for name, r in P.ranges(base).items():
+        lo = r.low if r.low is not None else -10.0
+        hi = r.high if r.high is not None else 10.0
+        if lo > 0:
+            draws[name] = np.exp(rng.uniform(math.log(lo), math.log(hi), n)).astype(np.float32)
+        else:
+            x = rng.uniform(lo, hi, n)
+            if r.low_open:
+                x = np.maximum(x, lo + 1e-3 * (hi - lo))
+            draws[name] = x.astype(np.float32)
+    return P.replace(jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x, np.float32), (n,)), base), draws)
+
+
+@pytest.mark.slow
+def test_no_nan_over_1000_random_worlds_starts_and_parameters():
+    """The cruise task (random widths, textures, start offsets and headings) with every
+    parameter drawn anywhere in its declared range, one set per robot: 1000 robots in 10
+    batches of 100, 100 steps; the loss and its gradient with respect to every robot's
+    parameters are finite."""
+    import numpy as np
+
+    from diffnav.robot import Bundle
+    from diffnav.robot import params as P
+    from tasks.base import batched_rollout
+
+    task = tasks.get("cruise")
+    setup, p0 = task.setup(quick=True)
+    rng = np.random.default_rng(0)
+
+    @jax.jit
+    def loss_and_grad(params, scenes, info, keys, starts):
+        def f(p):
+            sig = batched_rollout(setup, p, scenes, keys, starts, per_robot_params=True)
+            return task.loss(Bundle({**sig, "world": info, "params": p}))
+
+        return jax.value_and_grad(f)(params)
+
+    for b in range(10):
+        key = jax.random.PRNGKey(100 + b)
+        w, s = task.batch(key, 100, setup)
+        params = _random_params(p0, 100, rng)
+        loss, g = loss_and_grad(params, w.scenes, w.info, jax.random.split(key, 100), s)
+        assert np.isfinite(float(loss)), b
+        for name, v in P.flatten(g).items():
+            assert np.all(np.isfinite(np.asarray(v))), (b, name)

@@ -19,8 +19,8 @@ FAST_GRADIENTS = {"centring"}
 
 
 def test_registry():
-    assert ALL == ["centring", "moving_grating", "obstacle", "speed", "frontal", "odometry", "bee_tunnel", "peering",
-                   "surface", "egomotion"]
+    assert ALL == ["centring", "moving_grating", "obstacle", "speed", "cruise", "frontal", "odometry", "bee_tunnel",
+                   "peering", "surface", "egomotion"]
     assert isinstance(tasks.get("speed"), tasks.Task)
     assert tasks.get("centring", widths=(0.4, 0.8)).widths == (0.4, 0.8)
     with pytest.raises(ValueError, match="task name must be one of"):

@@ -50,6 +50,30 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
 
 
+def test_validation_is_the_loss_tuning_validates_on_and_val_every():
+    task = _surface()
+    res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=3,
+                 val_every=2, seed=4, progress=False)
+    val = T.validation(task, robots=2, seed=4)
+    assert val(task.robot()[1]) == pytest.approx(res.start_val_loss, rel=1e-6)
+    assert val(res.params) == pytest.approx(res.best_val_loss, rel=1e-6)
+    v = res.history["val_loss"]
+    assert np.isnan(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])  # every 2nd and the last
+    with pytest.raises(ValueError, match="val_every must be an integer >= 1"):
+        T.tune(task, val_every=0, iterations=1, progress=False)
+
+
+def test_randomised_egomotion_rooms_and_steps():
+    task = tasks.get("egomotion", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 3, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 3, setup)
+    assert not np.allclose(np.asarray(a.info.distance), np.asarray(b.info.distance)) and not np.allclose(sa, sb)
+    d, r = np.asarray(a.info.distance), np.degrees(np.asarray(a.info.rotation))
+    assert np.all((d >= 0.02) & (d <= 0.04)) and np.all(np.abs(r) <= 10)
+    assert np.all(np.hypot(sa[:, 0], sa[:, 1]) <= 0.3)
+
+
 def test_outlier_steps_are_skipped():
     """``outlier=0``: every step after the first two exceeds 0 x the median norm."""
     task = _surface()

@@ -19,12 +19,12 @@ from .part import Part, part
 
 __all__ = ["RingSensor", "RingPairSensor", "PinholeSensor", "ParaxialSensor"]
 
-_BLUR_RADIUS = 18  # ring units: the static support of the Gaussian low-pass (3 x the largest blur)
+_BLUR_RADIUS = 36  # ring units: the static support of the Gaussian low-pass (3 x the largest blur)
 
 
 @params_dataclass
 class RingParams:
-    blur: float = param(1.5, low=0.25, high=6.0, unit="ring units", doc="Gaussian low-pass before image motion")
+    blur: float = param(1.5, low=0.25, high=12.0, unit="ring units", doc="Gaussian low-pass before image motion")
     image_noise: float = param(0.0, low=0.0, high=1.0, doc="intensity standard deviation per unit (noise=True)")
 
 
@@ -72,7 +72,7 @@ class RingSensor(_Camera):
     def _look(self, params, bus):
         out = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"])
         img = _noisy(out.intensity, params, bus, self.noise)
-        return {"ring": blur_ring(img, params.blur, radius=_BLUR_RADIUS), "min_depth": jnp.min(out.depth)}
+        return {"ring": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)), "min_depth": jnp.min(out.depth)}
 
 
 @part
@@ -88,7 +88,7 @@ class RingPairSensor(RingSensor):
     def _look(self, params, bus):
         out = R.render(bus["scene"], R.ring_pair(self.separation, self.camera()), bus["pose"], bus["t"])
         img = _noisy(out.intensity, params, bus, self.noise)
-        return {"rings": blur_ring(img, params.blur, radius=_BLUR_RADIUS), "min_depth": jnp.min(out.depth)}
+        return {"rings": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)), "min_depth": jnp.min(out.depth)}
 
 
 @params_dataclass

@@ -1,0 +1,190 @@
+"""Gradient tuning against grid and random search, measured in the same run.
+
+Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
+
+- ``cruise`` (centring with speed control, ``tasks.get("cruise")``): from a poor start
+  (centring gain a tenth of the default, ring blur four times the default, speed set
+  point halved), ``diffnav.tune`` tunes those three parameters; a grid search evaluates
+  8 values of each (512 points) on the same validation worlds.
+- ``egomotion`` (``tasks.get("egomotion", randomise=True)``: random rooms, poses and
+  steps): the rings' blur and the software rotation step, from half the default blur and
+  five times the default step, against an 8 x 8 grid.
+- ``many`` (the cruise task, 8 parameters at once: gains, set point, blur, reference
+  step, texture gate, initial speed), where a grid is out of reach: tuning against random
+  search given the same wall time, both in this run.
+
+Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
+``random_val_loss``), ``loss_ratio`` (tuned / grid), ``time_ratio`` (tuning / grid wall
+time, compilation included on both sides) and the parameters found. ``gradient_check``:
+the largest relative error of the cruise task's gradient against central differences
+over sweeps of the three parameters.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+import time
+
+import numpy as np
+
+
+def _log(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _grid(task, base, axes: dict, *, val_robots, seed):
+    from diffnav.robot import params as P
+    from diffnav.tune import validation
+
+    t0 = time.perf_counter()
+    val = validation(task, robots=val_robots, seed=seed)
+    best = (math.inf, None)
+    for values in itertools.product(*axes.values()):
+        v = val(P.replace(base, dict(zip(axes, values))))
+        if v < best[0]:
+            best = (v, dict(zip(axes, map(float, values))))
+    return best[0], best[1], time.perf_counter() - t0, len(list(itertools.product(*axes.values())))
+
+
+def _random(task, base, names, budget_s, *, val_robots, seed):
+    """Random search (log-uniform within each parameter's range, or uniform where a
+    range includes 0) for ``budget_s`` seconds of wall time, compilation included."""
+    from diffnav.robot import params as P
+    from diffnav.tune import validation
+
+    rng = np.random.default_rng(seed)
+    ranges = P.ranges(base)
+    t0 = time.perf_counter()
+    val = validation(task, robots=val_robots, seed=seed)
+    best, n = (val(base), {n: float(P.flatten(base)[n]) for n in names}), 1
+    while time.perf_counter() - t0 < budget_s:
+        draw = {}
+        for nm in names:
+            r = ranges[nm]
+            lo, hi = r.low, r.high
+            if lo is not None and lo > 0:
+                draw[nm] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+            else:
+                draw[nm] = float(rng.uniform(lo, hi))
+        v = val(P.replace(base, draw))
+        n += 1
+        if v < best[0]:
+            best = (v, draw)
+    return best[0], best[1], time.perf_counter() - t0, n
+
+
+def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed):
+    from diffnav.robot import params as P
+    from diffnav.tune import tune
+
+    t0 = time.perf_counter()
+    res = tune(task, names=names, params=base, iterations=iterations, robots=robots, val_robots=val_robots,
+               learning_rate=lr, seed=seed, val_every=max(1, iterations // 10), progress=False)
+    dt = time.perf_counter() - t0
+    flat = P.flatten(res.params)
+    return res, {n: float(flat[n]) for n in names}, dt
+
+
+def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, seed):
+    res, tuned, t_tune = _tune(task, base, tuple(axes), iterations=iterations, robots=robots, val_robots=val_robots,
+                               lr=lr, seed=seed)
+    _log(f"{name}: tuned {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} in {t_tune:.1f} s  {tuned}")
+    g_loss, g_best, t_grid, n_grid = _grid(task, base, axes, val_robots=val_robots, seed=seed)
+    _log(f"{name}: grid of {n_grid}: {g_loss:.4g} in {t_grid:.1f} s  {g_best}")
+    first = next(i for i, v in enumerate(res.history["val_loss"]) if v == v)  # noqa: PLR0124 (NaN between checks)
+    fivefold = next((i + 1 for i, v in enumerate(res.history["val_loss"]) if v <= res.start_val_loss / 5), None)
+    return dict(start_val_loss=res.start_val_loss, tuned_val_loss=res.best_val_loss, grid_val_loss=g_loss,
+                loss_ratio=res.best_val_loss / g_loss, improvement=res.start_val_loss / res.best_val_loss,
+                iterations=res.iterations, iterations_to_fivefold=fivefold, first_validation=first + 1,
+                skipped=int(sum(res.history["skipped"])), tune_s=t_tune, grid_s=t_grid, grid_points=n_grid,
+                time_ratio=t_tune / t_grid, tuned=tuned, grid_best=g_best, robots=robots, val_robots=val_robots)
+
+
+def _gradient_check(task, base, names, values, *, robots, seed):
+    from diffnav.gradcheck import sweep
+
+    worst, rows = 0.0, {}
+    for nm in names:
+        pts = sweep(task, nm, values[nm], robots=robots, seed=seed, params=base, floor=1e-4)
+        rows[nm] = [dict(value=p.value, gradient=p.gradient, fd=p.fd, error=p.error) for p in pts]
+        worst = max(worst, max(p.error for p in pts))
+        _log(f"gradient check {nm}: worst relative error {max(p.error for p in pts):.3g}")
+    return dict(max_relative_error=worst, robots=robots, floor=1e-4, sweeps=rows)
+
+
+def run(quick: bool = False) -> dict:
+    import jax
+
+    import tasks
+    from diffnav.robot import params as P
+
+    jax.config.update("jax_numpy_rank_promotion", "raise")
+    seed = 0
+    out = {}
+    cruise = tasks.get("cruise")
+    _, p0 = cruise.setup(quick=True)
+    p0 = P.as_arrays(p0)
+    d = P.flatten(p0)
+    poor = P.replace(p0, {"centring.gain": d["centring.gain"] / 10, "ring.blur": d["ring.blur"] * 4,
+                          "speed.setpoint": d["speed.setpoint"] / 2})
+    k = 4 if quick else 8
+    axes = {"centring.gain": np.geomspace(0.2, 6.4, k), "ring.blur": np.geomspace(0.5, 6.0, k),
+            "speed.setpoint": np.geomspace(0.5, 2.0, k)}
+    vr = 32 if quick else 256
+    out["cruise"] = _case_grid("cruise", cruise, poor, axes, iterations=30 if quick else 100, robots=8,
+                               val_robots=vr, lr=0.1, seed=seed)
+
+    ego = tasks.get("egomotion", randomise=True)
+    _, e0 = ego.setup()
+    e0 = P.as_arrays(e0)
+    ed = P.flatten(e0)
+    epoor = P.replace(e0, {"ring.blur": ed["ring.blur"] / 2, "egomotion.rotation_step": ed["egomotion.rotation_step"] * 5})
+    eaxes = {"ring.blur": np.geomspace(0.3, 6.0, k), "egomotion.rotation_step": np.geomspace(0.005, 0.2, k)}
+    out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=30 if quick else 100, robots=8,
+                                  val_robots=32 if quick else 128, lr=0.1, seed=seed)
+
+    many = ("centring.gain", "centring.damping", "speed.setpoint", "speed.gain", "speed.initial", "ring.blur",
+            "lateral.ref_step", "lateral.min_texture")
+    mpoor = P.replace(poor, {"centring.damping": d["centring.damping"] / 3, "speed.gain": d["speed.gain"] / 3,
+                             "lateral.ref_step": 0.5})
+    res, tuned, t_tune = _tune(cruise, mpoor, many, iterations=30 if quick else 100, robots=8, val_robots=vr, lr=0.1,
+                               seed=seed)
+    _log(f"many: tuned {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} in {t_tune:.1f} s")
+    r_loss, r_best, t_rand, n_rand = _random(cruise, mpoor, many, t_tune, val_robots=vr, seed=seed)
+    _log(f"many: random search of {n_rand} in {t_rand:.1f} s: {r_loss:.4g}")
+    out["many"] = dict(parameters=list(many), start_val_loss=res.start_val_loss, tuned_val_loss=res.best_val_loss,
+                       random_val_loss=r_loss, loss_ratio=res.best_val_loss / r_loss, random_points=n_rand,
+                       tune_s=t_tune, random_s=t_rand, tuned=tuned, random_best=r_best)
+
+    sweeps = {"centring.gain": [0.2, 0.5, 1.0, 2.0, 3.0, 5.0], "ring.blur": [0.5, 1.0, 1.5, 3.0, 6.0],
+              "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
+    if quick:
+        sweeps = {n: v[::2] for n, v in sweeps.items()}
+    out["gradient_check"] = _gradient_check(cruise, p0, tuple(sweeps), sweeps, robots=8, seed=seed)
+    return out
+
+
+def _summary(res: dict) -> str:
+    lines = []
+    for name in ("cruise", "egomotion"):
+        c = res[name]
+        lines.append(f"{name:10s} start {c['start_val_loss']:.4g}  tuned {c['tuned_val_loss']:.4g}  grid "
+                     f"{c['grid_val_loss']:.4g} ({c['grid_points']} points)  loss ratio {c['loss_ratio']:.3f}  "
+                     f"time ratio {c['time_ratio']:.3f}")
+    m = res["many"]
+    lines.append(f"{'many':10s} start {m['start_val_loss']:.4g}  tuned {m['tuned_val_loss']:.4g}  random "
+                 f"{m['random_val_loss']:.4g} ({m['random_points']} points, same time)  ratio {m['loss_ratio']:.3f}")
+    lines.append(f"gradient check: largest relative error {res['gradient_check']['max_relative_error']:.3g}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from ._cli import bench_main
+
+    return bench_main("tune", __doc__, run, argv, summary=_summary)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""Centring with speed control (Section 3): on the midline, at a speed set by the width.
+
+A robot that balances its lateral image speeds and holds their sum at a set point ``S``
+flies on the midline of a corridor of width ``W`` at ``v = S W / 4``: slower where it is
+narrow, as bees do. The task asks for the midline and a speed of ``speed_per_width * W``
+(default 0.125 /s, met by the task's default ``S = 0.5 rad/s``) in randomised corridors (widths,
+texture pairs, start offsets and headings). It is the tuning benchmark's task: centring
+gain, ring blur and speed set point all shape its loss. Reference: settled offset within
+3 % of the width, settled speed within 10 % of the target, no wall touched.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from diffnav import robot as rb
+from diffnav.robot import Bundle
+
+from . import _corridor
+from .base import Ref, Task, Worlds, rng_from
+from .centring import CAPACITY
+
+
+# texture coarse enough to be seen across the widest corridor through the ring's 2-unit
+# acceptance and blur (the centring task's 2 cm noise reads as no texture from 0.6 m:
+# no image speed on that side, an imbalance of 1, a turn into the wall)
+TEXTURE_PAIRS = {
+    "gratings_10cm_vs_15cm": (R.textures.square_grating(0.10), R.textures.square_grating(0.15)),
+    "grating_vs_noise": (R.textures.square_grating(0.12), R.textures.noise(0.08, seed=1)),
+    "noise_vs_noise": (R.textures.noise(0.08, seed=2), R.textures.noise(0.12, seed=3)),
+}
+
+
+def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0) -> R.Scene:
+    if pair not in TEXTURE_PAIRS:
+        raise ValueError(f"pair must be one of {sorted(TEXTURE_PAIRS)}, got {pair!r}")
+    left, right = TEXTURE_PAIRS[pair]
+    return R.worlds.corridor(length, width, left=left, right=right, capacity=CAPACITY)
+
+
+class Cruise(Task):
+    name = "cruise"
+    description = "Centring with speed control: on the midline at a speed in proportion to the width"
+    reference = {"max_final_offset_over_width": Ref.at_most(0.03, "Section 3: on the midline"),
+                 "max_speed_error": Ref.at_most(0.10, "Section 3: v = S W / 4"),
+                 "collisions": Ref.at_most(0, "no wall touched")}
+    n_default, n_quick = 8, 4
+    horizon, horizon_quick = 200, 100
+    settle = 30  # steps averaged for the final position and speed
+    skip = 20  # steps before the speed term of the loss counts
+
+    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), width_range=(0.4, 0.9), offset_range=(0.05, 0.2),
+                 speed_per_width: float = 0.25, length: float = 8.0):
+        from rendering.checks import check_positive
+
+        self.speed_per_width = check_positive("speed_per_width", speed_per_width)
+        self.pairs, self.width_range, self.offset_range = tuple(pairs), tuple(width_range), tuple(offset_range)
+        self.length = check_positive("length", length)
+
+    def worlds(self, key, n):
+        """A random texture pair and a width uniform in ``width_range`` per world."""
+        rng = rng_from(key)
+        pair = [self.pairs[k] for k in rng.integers(0, len(self.pairs), n)]
+        width = rng.uniform(*self.width_range, n)
+        return Worlds(R.stack([world(p, width=float(w), length=self.length) for p, w in zip(pair, width)]),
+                      Bundle(width=jnp.asarray(width, jnp.float32)))
+
+    def robot(self):
+        robot = rb.corridor_robot(speed_control=True)
+        p = robot.default_params()
+        # S = 4 * speed_per_width: about one ring unit of image motion a step on the
+        # midline, I2A's reference step (a faster robot outruns its own motion estimate)
+        return robot, p.replace(speed=p.speed.replace(setpoint=4 * self.speed_per_width))
+
+    def starts(self, key, n, worlds):
+        """A random side, an offset uniform in ``offset_range`` widths, a heading within
+        +-0.05 rad, 1 m inside the corridor (nearer its open end, a robot that turns sees
+        past the end of the wall beside it: no texture, no image speed)."""
+        rng = rng_from(key)
+        y = rng.choice([-1.0, 1.0], n) * rng.uniform(*self.offset_range, n) * np.asarray(worlds.info.width)
+        return np.stack([np.full(n, 1.0), y, rng.uniform(-0.05, 0.05, n)], 1)
+
+    check_start = staticmethod(_corridor.check_in_corridor)
+
+    def _speed_error(self, signals):
+        target = self.speed_per_width * signals.world.width[:, None]
+        return (signals.speed - target) / target
+
+    def loss(self, signals):
+        """Mean squared lateral offset (in widths) plus mean squared relative speed error
+        after the first ``skip`` steps."""
+        y = signals.pose[..., 1] / signals.world.width[:, None]
+        e = self._speed_error(signals)[:, min(self.skip, signals.speed.shape[1] // 4):]
+        return jnp.mean(y**2) + jnp.mean(e**2)
+
+    def metrics(self, signals):
+        off = jnp.abs(_corridor.settled_mean(signals.pose[..., 1], self.settle)) / signals.world.width
+        err = jnp.abs(_corridor.settled_mean(self._speed_error(signals), self.settle))
+        return {"max_final_offset_over_width": jnp.max(off), "mean_final_offset_over_width": jnp.mean(off),
+                "max_speed_error": jnp.max(err), "collisions": jnp.sum(signals.collided[:, -1])}
+
