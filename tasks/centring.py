@@ -24,10 +24,12 @@ TEXTURE_PAIRS = {
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
 
 
-def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0) -> R.Scene:
-    if pair not in TEXTURE_PAIRS:
-        raise ValueError(f"pair must be one of {sorted(TEXTURE_PAIRS)}, got {pair!r}")
-    left, right = TEXTURE_PAIRS[pair]
+def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0, pairs=None) -> R.Scene:
+    """A corridor with the texture pair ``pair`` of ``pairs`` (default ``TEXTURE_PAIRS``)."""
+    pairs = TEXTURE_PAIRS if pairs is None else pairs
+    if pair not in pairs:
+        raise ValueError(f"pair must be one of {sorted(pairs)}, got {pair!r}")
+    left, right = pairs[pair]
     return R.worlds.corridor(length, width, left=left, right=right, capacity=CAPACITY)
 
 

@@ -20,7 +20,7 @@ from diffnav.robot import Bundle
 
 from . import _corridor
 from .base import Ref, Task, Worlds, rng_from
-from .centring import CAPACITY
+from .centring import world
 
 
 # texture coarse enough to be seen across the widest corridor through the ring's 2-unit
@@ -31,13 +31,6 @@ TEXTURE_PAIRS = {
     "grating_vs_noise": (R.textures.square_grating(0.12), R.textures.noise(0.08, seed=1)),
     "noise_vs_noise": (R.textures.noise(0.08, seed=2), R.textures.noise(0.12, seed=3)),
 }
-
-
-def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0) -> R.Scene:
-    if pair not in TEXTURE_PAIRS:
-        raise ValueError(f"pair must be one of {sorted(TEXTURE_PAIRS)}, got {pair!r}")
-    left, right = TEXTURE_PAIRS[pair]
-    return R.worlds.corridor(length, width, left=left, right=right, capacity=CAPACITY)
 
 
 class Cruise(Task):
@@ -64,7 +57,8 @@ class Cruise(Task):
         rng = rng_from(key)
         pair = [self.pairs[k] for k in rng.integers(0, len(self.pairs), n)]
         width = rng.uniform(*self.width_range, n)
-        return Worlds(R.stack([world(p, width=float(w), length=self.length) for p, w in zip(pair, width)]),
+        scenes = [world(p, width=float(w), length=self.length, pairs=TEXTURE_PAIRS) for p, w in zip(pair, width)]
+        return Worlds(R.stack(scenes),
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 
     def robot(self):

@@ -220,3 +220,15 @@ def test_ring_windows_are_concrete_under_jit():
 
     w = jax.jit(lambda x: x * jnp.sum(jnp.asarray(dn.ring_windows(60, (math.pi / 2,), 0.5, shape="box"))))(1.0)
     assert float(w) > 0
+
+
+def test_grad_decay_keeps_values_and_scales_the_carried_gradient():
+    from diffnav.robot.env import _fade
+
+    x = jnp.float32(3.0)
+    assert float(_fade(x, 0.25)) == 3.0
+    assert float(jax.grad(lambda v: _fade(v, 0.25) ** 2)(x)) == pytest.approx(0.25 * 6.0)
+    key = jax.random.PRNGKey(0)
+    assert _fade(key, 0.5) is key  # integer leaves pass
+    with pytest.raises(ValueError, match=r"grad_decay must be a number in \(0, 1\]"):
+        rb.corridor_robot().replace(grad_decay=0.0)

@@ -66,7 +66,10 @@ class Robot:
     """Parts run in order each step, then the ``body``. ``dt`` (s) is the control period;
     ``horizon`` the number of steps a ``rollout`` takes; ``checkpoint`` rematerialises each
     step in the gradient (memory ~ horizon); ``record`` names the signals kept per step
-    (default: every part's ``signals``)."""
+    (default: every part's ``signals``). ``grad_decay`` in (0, 1]: the gradient carried
+    back through the state is multiplied by it at every step (values unchanged): below 1
+    the distant past's influence fades, which bounds the exponential growth of a closed
+    loop's pathwise gradient at high gains; 1 (default): the exact gradient."""
 
     parts: tuple[Part, ...]
     body: Part = dataclasses.field(default_factory=Kinematic)
@@ -74,12 +77,15 @@ class Robot:
     horizon: int = 200
     checkpoint: bool = True
     record: tuple[str, ...] | None = None
+    grad_decay: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "parts", tuple(self.parts))
         if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"robot dt must be a finite number > 0 (s), got {self.dt!r}")
         check_int("robot horizon", self.horizon, minimum=1)
+        if not (isinstance(self.grad_decay, (int, float)) and 0 < self.grad_decay <= 1):
+            raise ValueError(f"robot grad_decay must be a number in (0, 1], got {self.grad_decay!r}")
         names = [p.name for p in self.all_parts]
         for p in self.all_parts:
             if not isinstance(p, Part):
@@ -184,12 +190,26 @@ class Robot:
         return State(P.Bundle(states), state.t + self.dt, key), signals
 
 
+def _fade(x, a: float):
+    """``x`` in value; its gradient times ``a`` (integer leaves such as keys pass)."""
+    if not jnp.issubdtype(jnp.result_type(x), jnp.inexact):
+        return x
+    sg = jax.lax.stop_gradient(x)
+    return sg + a * (x - sg)
+
+
 def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.Bundle]:
     """Run ``robot.horizon`` steps from ``pose``: the final state and the per-step signals
     stacked along a leading time axis. Batch with ``vmap`` over ``params``, ``scene``,
     ``key`` or ``pose``; ``jax.jit(rollout)`` needs no wrapper (the robot is static)."""
     state = robot.reset(key, params, scene, pose)
-    body = lambda s, _: robot.step(s, params, scene)  # noqa: E731
+    a = robot.grad_decay
+
+    def body(s, _):
+        if a != 1.0:
+            s = jax.tree_util.tree_map(lambda x: _fade(x, a), s)
+        return robot.step(s, params, scene)
+
     if robot.checkpoint:
         body = jax.checkpoint(body)
     return jax.lax.scan(body, state, None, length=robot.horizon)
