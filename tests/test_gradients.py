@@ -8,13 +8,18 @@ from diffnav import gradcheck
 
 
 def test_centring_gain_sweep_matches_finite_differences():
-    """The centring task's batch loss (4 robots, 60 steps), gains 0.2 to 2 (the default):
-    within 5 %. (Measured with the ring's acceptance of 2 units and Hann windows of 40 deg; with the
-    former 1-unit acceptance and box windows the gradient was off by 178 % at 1.5, 2e5 at
-    2 and 5e12 at 4: aliased ring detail and the windows' edges made the image-speed
-    estimate wiggle with the robot's rotation, and the centring law's rate term amplified
-    the wiggle.) Gains 2.5 to 4 are within 25 %, beyond the loss is flat (see the note)."""
-    pts = gradcheck.sweep(tasks.get("centring"), "centring.gain", [0.2, 0.5, 1.0, 1.5, 2.0], robots=4, horizon=60)
+    """The centring task's batch loss (4 robots, 60 steps) over the gain's useful range, 0.2
+    to 5: within 5 % of the central difference, or of 1e-3 where the loss is flat (its
+    gradient is -0.065 at 0.2 and crosses zero between 3 and 4). Measured: 0.2-2 within
+    0.1 %, 4 and 5 within 2 %, 3: 4e-5 off a gradient of -2.9e-4. History: with a 1-unit
+    acceptance and box windows the error was 178 % at 1.5, 2e5 at 2 and 5e12 at 4
+    (aliased detail and window edges made the image-speed estimate wiggle with rotation);
+    with the 2-unit acceptance and Hann windows 35 % at 3; and until the lateral speeds
+    took the known rotation out of the ring by an FFT shift before I2A (instead of
+    starting I2A from it), their estimate answered a rotation by 0.1-0.7 rad/s per rad,
+    and in the cruise task the gradient grew several-fold a step (1e21 at gain 5)."""
+    pts = gradcheck.sweep(tasks.get("centring"), "centring.gain", [0.2, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0], robots=4,
+                          horizon=60, floor=1e-3)
     for p in pts:
         assert p.error < 0.05, p
 

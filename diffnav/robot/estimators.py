@@ -48,8 +48,8 @@ class LateralParams:
 @part
 class LateralSpeeds(Part):
     """Image speeds of the lateral fields (windows of ``window_deg`` about +-90 deg: ``"box"``,
-    or ``"hann"``, tapering to zero at its edges) of the ``ring``, by I2A against the previous ring turned in software by the robot's known
-    rotation. ``levels == 1``: local Lanczos I2A (fast); ``> 1``: FFT references, coarse to
+    or ``"hann"``, tapering to zero at its edges) of the ``ring``, by I2A against the previous
+    ring, after the robot's known rotation is taken out of the current ring in software. ``levels == 1``: local Lanczos I2A (fast); ``> 1``: FFT references, coarse to
     fine. Writes ``omega_left``, ``omega_right`` (rad/s, scaled to the perpendicular
     direction: ``v / d`` for a wall parallel to the path at ``d`` m) and ``texture`` (2,)."""
 
@@ -82,17 +82,22 @@ class LateralSpeeds(Part):
             raise ValueError(f"LateralSpeeds.levels={self.levels} needs a ring size divisible by {2 ** (self.levels - 1)}")
         windows, sin2 = _lateral_windows(n, self.window_deg, self.window)
         unit = 2 * math.pi / n
-        # the previous ring, turned in software as the robot turned, is the reference (the
-        # known rotation is the estimate's starting point)
+        # the robot's own rotation (known: its turn rate) is taken out of the current ring by
+        # an FFT shift before I2A measures what is left, the translation's image motion: the
+        # pathwise derivative of the estimate with respect to a rotation then cancels (the
+        # band-limited shift is exact for the filtered ring). Started instead from the known
+        # rotation (I2A's own shift of the reference), the estimate responded to a rotation
+        # by 0.1-0.7 rad/s per rad, which the centring law's rate term amplified into a
+        # pathwise gradient growing several-fold a step at gains of 3 and more.
         rot = -bus["turn"] * dt / unit
+        derotated = shift_ring(ring, -rot)
         if self.levels == 1:
-            est = i2a_ring_local(prev, ring, step=params.ref_step, window=windows, iterations=self.iterations,
-                                 initial=rot, max_shift=self.max_shift)
-            value = est.value - rot
+            est = i2a_ring_local(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
+                                 max_shift=self.max_shift)
         else:
-            est = i2a_ring(shift_ring(prev, rot), ring, step=params.ref_step, window=windows,
-                           iterations=self.iterations, levels=self.levels)
-            value = est.value
+            est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
+                           levels=self.levels)
+        value = est.value
         # a side without texture (or motion) gives no information: gated out smoothly
         gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
         s = value * gate  # (2,) units this step
