@@ -8,7 +8,8 @@ declared bounds, a log above a lower bound alone), so every step stays inside th
 declared beside each field. One step is compiled once; later iterations reuse it.
 
 A run with ``checkpoint=DIR`` saves its state (parameters, optimiser state, iteration,
-history) atomically every ``every`` iterations; ``resume=True`` continues from it and
+history) atomically every ``every`` iterations and on Ctrl-C (the last whole iteration);
+``resume=True`` continues from it and
 reaches the same result, bit for bit, as an uninterrupted run.
 """
 
@@ -31,8 +32,9 @@ import optax
 
 from .robot import params as P
 
-__all__ = ["TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation"]
+__all__ = ["OPTIMIZERS", "TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation"]
 
+OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
 
 
@@ -65,7 +67,8 @@ def from_unconstrained(z, rng: P.Range):
 
 class TuneResult(NamedTuple):
     """``params``: the tuned parameters (the best on the validation worlds); ``history``:
-    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``skipped``, ``seconds``; ``best_val_loss``;
+    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``skipped``, ``rescaled``, ``seconds``;
+    ``best_val_loss``;
     ``start_val_loss``: the validation loss before tuning."""
 
     params: Any
@@ -102,15 +105,20 @@ def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setu
 
     loss, g = jax.value_and_grad(f)(z)
     gnorm = optax.tree.norm(g)
-    # a step whose gradient is not finite, or an outlier (``max_norm``: a multiple of the
-    # recent median norm; a closed loop's gradient can burst by orders of magnitude on one
-    # batch of worlds), is skipped: parameters and optimiser state stay as they were
-    ok = jnp.isfinite(loss) & jnp.isfinite(gnorm) & (gnorm <= max_norm)
-    g = jax.tree_util.tree_map(lambda v: jnp.where(ok, v, 0.0), g)
+    # a step whose gradient is not finite is skipped (parameters and optimiser state stay as
+    # they were); an outlier (norm above ``max_norm``, a multiple of the recent median: a
+    # closed loop's gradient can burst by orders of magnitude on one batch of worlds) is
+    # scaled down to ``max_norm``, keeping its direction: skipped, a run that reached a
+    # place whose gradients are all large would stay there, and taken whole, one burst
+    # would swamp Adam's second moment for many steps
+    ok = jnp.isfinite(loss) & jnp.isfinite(gnorm)
+    big = ok & (gnorm > max_norm)
+    scale = jnp.where(big, max_norm / jnp.where(big, gnorm, 1.0), 1.0)
+    g = jax.tree_util.tree_map(lambda v: jnp.where(ok, v * scale, 0.0), g)
     updates, new_state = opt.update(g, opt_state, z)
     keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
     return (jax.tree_util.tree_map(keep, optax.apply_updates(z, updates), z),
-            jax.tree_util.tree_map(keep, new_state, opt_state), loss, gnorm, ok)
+            jax.tree_util.tree_map(keep, new_state, opt_state), loss, gnorm, ok, big)
 
 
 @functools.partial(jax.jit, static_argnames=("task", "setup", "names", "ranges"))
@@ -182,14 +190,30 @@ def _load(path: str, fingerprint: str) -> dict:
     return state
 
 
-def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: optax.GradientTransformation | None = None,
+def _optimizer(optimizer, learning_rate):
+    """(transformation, name for the checkpoint's fingerprint)."""
+    if optimizer is None or optimizer == "adam":
+        return optax.adam(learning_rate, b2=0.9), "adam(b2=0.9)"
+    if isinstance(optimizer, str):
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)} or an optax transformation, "
+                             f"got {optimizer!r}")
+        return getattr(optax, optimizer)(learning_rate), optimizer
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise ValueError(f"optimizer must be an optax transformation or a name, got {type(optimizer).__name__}")
+    return optimizer, "custom"  # a resumed run cannot see a custom transformation's settings
+
+
+def tune(task, *, names: Sequence[str] | None = None, params=None,
+         optimizer: optax.GradientTransformation | str | None = None,
          learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
          horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
          every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True,
          outlier: float = 10.0, val_every: int = 1) -> TuneResult:
     """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
 
-    ``optimizer``: any optax transformation (default Adam at ``learning_rate`` with a short
+    ``optimizer``: any optax transformation, or a name of ``OPTIMIZERS`` at
+    ``learning_rate`` (default Adam at ``learning_rate`` with a short
     second-moment memory, ``b2=0.9``: a closed loop's gradient changes scale by orders of
     magnitude as the parameters move, and Adam's usual ``b2=0.999`` then keeps the steps of
     a parameter whose gradient has shrunk too small for a hundred iterations), applied to
@@ -197,8 +221,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     ``clip_norm``. Each iteration draws ``robots`` new worlds and starts (seeded by
     ``seed`` and the iteration); ``val_robots`` validation worlds (seed ``seed + 10**6``)
     are fixed. ``horizon``: rollout steps (default: the task's quick or full horizon).
-    A step whose gradient is not finite or whose norm exceeds ``outlier`` times the median
-    of the last 20 taken steps' is skipped (``history["skipped"]``). The validation loss
+    A step whose gradient is not finite is skipped (``history["skipped"]``); one whose norm
+    exceeds ``outlier`` times the median of the last 20 ordinary steps' is scaled down to
+    that (``history["rescaled"]``). The validation loss
     is measured every ``val_every`` iterations and after the last (``history["val_loss"]``
     holds NaN between); the returned parameters are the best on the validation worlds.
     """
@@ -219,8 +244,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     ranges = tuple((n, ranges_all[n]) for n in names)
     robots = robots or (task.n_quick if quick else task.n_default)
     val_robots = val_robots or robots
-    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optimizer or optax.adam(learning_rate, b2=0.9))
-    opt_name = "adam(b2=0.9)" if optimizer is None else repr(optimizer)
+    inner, opt_name = _optimizer(optimizer, learning_rate)
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
     fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick, outlier, val_every), robots,
                       val_robots, seed, base)
     flat = P.flatten(base)
@@ -230,7 +255,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     vkey = _validation_key(seed)
     vw, vs = task.batch(vkey, val_robots, setup)
     val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
-    history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "seconds": []}
+    history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": []}
     start = 0
     path = os.path.join(checkpoint, "checkpoint.pkl") if checkpoint else None
     if resume:
@@ -244,6 +269,12 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
     if start == 0:
         start_val = val(z)
         best = (start_val, z)
+    def snapshot(z, opt_state, n, best):
+        return {"format": 1, "fingerprint": fp, "z": jax.device_get(z), "opt_state": jax.device_get(opt_state),
+                "history": {k: list(v[:n]) for k, v in history.items()}, "iteration": n, "best_val": best[0],
+                "best_z": jax.device_get(best[1]), "start_val": start_val}
+
+    done = None
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -254,9 +285,10 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
             t0 = time.perf_counter()
             key = jax.random.fold_in(jax.random.PRNGKey(seed), it)
             w, s = task.batch(key, robots, setup)
-            recent = [g for g, sk in zip(history["grad_norm"][-20:], history["skipped"][-20:]) if not sk]
+            recent = [g for g, sk, rs in zip(history["grad_norm"], history["skipped"], history["rescaled"])
+                      if not (sk or rs)][-20:]
             max_norm = outlier * float(np.median(recent)) if len(recent) >= 2 else np.inf
-            z, opt_state, loss, gnorm, ok = _step(z, opt_state, base, w.scenes, w.info, s, key,
+            z, opt_state, loss, gnorm, ok, big = _step(z, opt_state, base, w.scenes, w.info, s, key,
                                                   jnp.float32(max_norm), opt=opt, **statics)
             v = val(z) if ((it + 1) % val_every == 0 or it + 1 == iterations) else math.nan
             if v < best[0]:
@@ -265,15 +297,20 @@ def tune(task, *, names: Sequence[str] | None = None, params=None, optimizer: op
             history["val_loss"].append(v)
             history["grad_norm"].append(float(gnorm))
             history["skipped"].append(not bool(ok))
+            history["rescaled"].append(bool(big))
             history["seconds"].append(time.perf_counter() - t0)
             if bar is not None:
                 last = next((x for x in reversed(history["val_loss"]) if not math.isnan(x)), start_val)
                 bar.set_postfix(loss=f"{float(loss):.4g}", val=f"{last:.4g}", grad=f"{float(gnorm):.3g}")
                 bar.update(1)
+            done = (z, opt_state, it + 1, best)  # the last whole iteration
             if path and ((it + 1) % every == 0 or it + 1 == iterations):
-                _save(path, {"format": 1, "fingerprint": fp, "z": jax.device_get(z),
-                             "opt_state": jax.device_get(opt_state), "history": history, "iteration": it + 1,
-                             "best_val": best[0], "best_z": jax.device_get(best[1]), "start_val": start_val})
+                _save(path, snapshot(*done))
+    except KeyboardInterrupt:
+        # Ctrl-C: the last whole iteration is saved, so that resume=True continues from it
+        if path and done is not None:
+            _save(path, snapshot(*done))
+        raise
     finally:
         if bar is not None:
             bar.close()

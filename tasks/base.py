@@ -99,7 +99,8 @@ class Worlds(NamedTuple):
 
 class Result(NamedTuple):
     """What ``Task.run`` returns: the task's name, metrics (floats), checks, whether all
-    passed, the signals, the parameters and the seed."""
+    passed, the signals, the parameters, the seed, and the ``worlds`` and ``starts`` (n, 3)
+    the robots ran in (for plots)."""
 
     task: str
     metrics: dict
@@ -108,6 +109,8 @@ class Result(NamedTuple):
     signals: Bundle
     params: Any
     seed: int
+    worlds: Any = None
+    starts: Any = None
 
     def summary(self) -> str:
         lines = [f"{self.task}: {'PASS' if self.passed else 'FAIL'}"]
@@ -179,6 +182,7 @@ class Task:
     n_quick: int = 2  # and of ``run(quick=True)``
     horizon: int = 200  # steps of the full experiment's rollouts
     horizon_quick: int | None = None  # and of the quick one (None: the same)
+    tunable: tuple[str, ...] | None = None  # what ``diffnav tune`` tunes by default (None: every parameter)
 
     # -- what the experiment is ------------------------------------------------------
     def worlds(self, key, n: int) -> Worlds:
@@ -218,6 +222,11 @@ class Task:
 
     def metrics(self, signals: Bundle) -> dict:
         raise NotImplementedError
+
+    def figure(self, result: "Result"):
+        """The experiment's own figure (a matplotlib ``Figure``) of a run, or None; the
+        command line's ``run`` saves it as ``figure.png``."""
+        return None
 
     def verdict(self, metrics: dict) -> list[Check]:
         """One ``Check`` per reference value."""
@@ -264,7 +273,7 @@ class Task:
         signals = self.simulate(setup, params, worlds, starts, ksim)
         metrics = {k: float(np.asarray(v)) for k, v in self.metrics(signals).items()}
         checks = self.verdict(metrics)
-        return Result(self.name, metrics, checks, all(c.passed for c in checks), signals, params, seed)
+        return Result(self.name, metrics, checks, all(c.passed for c in checks), signals, params, seed, worlds, starts)
 
 
 class OpenLoopTask(Task):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle

@@ -39,6 +39,7 @@ class Centring(Task):
     reference = {"max_final_offset_over_width": Ref.at_most(0.02, "Section 3: within 2 % of the width"),
                  "collisions": Ref.at_most(0, "no wall touched")}
     n_default, n_quick = 6, 2
+    tunable = ("centring.gain", "centring.damping")
     horizon = 250
     settle = 50  # steps averaged for the final position
 
@@ -83,6 +84,13 @@ class Centring(Task):
         """Mean squared lateral offset over the run, in units of the width squared."""
         y = signals.pose[..., 1] / signals.world.width[:, None]
         return jnp.mean(y**2)
+
+    def figure(self, result):
+        """Fig. 4 (left): each robot's lateral position (in widths) settling on the midline."""
+        from . import _figures
+
+        return _figures.lateral(result, title="Centring (Fig. 4): lateral position / width over time",
+                                width=result.signals.world.width)
 
     def metrics(self, signals):
         y = _corridor.settled_mean(signals.pose[..., 1], self.settle)

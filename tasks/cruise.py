@@ -22,7 +22,6 @@ from . import _corridor
 from .base import Ref, Task, Worlds, rng_from
 from .centring import world
 
-
 # texture coarse enough to be seen across the widest corridor through the ring's 2-unit
 # acceptance and blur (the centring task's 2 cm noise reads as no texture from 0.6 m:
 # no image speed on that side, an imbalance of 1, a turn into the wall)
@@ -40,6 +39,7 @@ class Cruise(Task):
                  "max_speed_error": Ref.at_most(0.10, "Section 3: v = S W / 4"),
                  "collisions": Ref.at_most(0, "no wall touched")}
     n_default, n_quick = 8, 4
+    tunable = ("centring.gain", "ring.blur", "speed.setpoint")
     horizon, horizon_quick = 200, 100
     settle = 30  # steps averaged for the final position and speed
     skip = 20  # steps before the speed term of the loss counts
@@ -88,6 +88,27 @@ class Cruise(Task):
         y = signals.pose[..., 1] / signals.world.width[:, None]
         e = self._speed_error(signals)[:, min(self.skip, signals.speed.shape[1] // 4):]
         return jnp.mean(y**2) + jnp.mean(e**2)
+
+    def figure(self, result):
+        """Lateral position (in widths) and speed (over the target) over time."""
+        import numpy as np
+
+        from . import _figures
+
+        fig, (a, b) = _figures.plt().subplots(1, 2, figsize=(11, 3.8))
+        _figures.lateral(result, title="lateral position / width", width=result.signals.world.width, ax=a)
+        sig = result.signals
+        target = self.speed_per_width * np.asarray(sig.world.width)[:, None]
+        t = 0.1 * np.arange(1, np.asarray(sig.speed).shape[1] + 1)
+        for i, v in enumerate(np.asarray(sig.speed) / target):
+            b.plot(t, v, lw=1.2)
+        b.axhline(1, color="0.4", lw=0.8, ls="--")
+        b.set_xlabel("time (s)")
+        b.set_ylabel("speed / (speed_per_width x width)")
+        b.set_title("speed against its target", fontsize=10)
+        fig.suptitle("Centring with speed control", fontsize=10)
+        fig.tight_layout()
+        return fig
 
     def metrics(self, signals):
         off = jnp.abs(_corridor.settled_mean(signals.pose[..., 1], self.settle)) / signals.world.width

@@ -74,6 +74,7 @@ class EgomotionSteps(OpenLoopTask):
     reference = {"max_distance_error": Ref.at_most(0.035, "Section 5: distance of each step"),
                  "max_rotation_error_deg": Ref.at_most(0.5, "Section 5: rotation of each step")}
     n_default, n_quick = 3, 2
+    tunable = ("ring.blur", "egomotion.rotation_step")
 
     def __init__(self, *, steps=STEPS, room_seeds=(1,), randomise: bool = False, distance_range=(0.02, 0.04),
                  turn_range_deg=(-10.0, 10.0)):
@@ -129,6 +130,18 @@ class EgomotionSteps(OpenLoopTask):
     def loss(self, signals):
         w = signals.world
         return jnp.mean(((signals.distance - w.distance) / w.distance) ** 2 + (signals.rotation - w.rotation) ** 2)
+
+    def figure(self, result):
+        """Fig. 9: each step's measured against true distance and rotation."""
+        import numpy as np
+
+        from . import _figures
+
+        s, w = result.signals, result.signals.world
+        return _figures.measured_vs_true(
+            {"distance (m)": (w.distance, s.distance), "rotation (deg)": (np.degrees(w.rotation),
+                                                                          np.degrees(s.rotation))},
+            title="Egomotion by interpolation (Fig. 9)")
 
     def metrics(self, signals):
         w = signals.world

@@ -53,6 +53,24 @@ class Frontal(Task):
     def loss(self, signals):
         return jnp.mean(self._errors(signals) ** 2)
 
+    def figure(self, result):
+        """Speed over time: slowing to a stop before the wall ahead."""
+        import numpy as np
+
+        from . import _figures
+
+        sig = result.signals
+        fig, ax = _figures.plt().subplots(figsize=(6, 3.8))
+        t = 0.1 * np.arange(1, np.asarray(sig.speed).shape[1] + 1)
+        for i, v in enumerate(np.asarray(sig.speed)):
+            ax.plot(t, v, lw=1.2, label=f"robot {i}")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("speed (m/s)")
+        ax.set_title("A wall ahead: range by virtual peering, stopping at a set distance", fontsize=10)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        return fig
+
     def metrics(self, signals):
         return {"max_relative_error": jnp.max(jnp.abs(self._errors(signals))),
                 "max_final_speed": jnp.max(signals.speed[:, -1]),

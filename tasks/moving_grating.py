@@ -32,6 +32,7 @@ class MovingGrating(Task):
     reference = {"max_relative_error": Ref.at_most(0.05, "Fig. 4: within 5 % of (v - g) / v"),
                  "collisions": Ref.at_most(0, "no wall touched")}
     n_default, n_quick = 8, 4
+    tunable = ("centring.gain", "centring.damping")
     horizon = 300
     settle = 100
 
@@ -64,6 +65,13 @@ class MovingGrating(Task):
 
     def loss(self, signals):
         return jnp.mean(self._errors(signals) ** 2)
+
+    def figure(self, result):
+        """Fig. 4: lateral positions over time, settling nearer the wall whose grating moves
+        with the robot (farther from one moving against it)."""
+        from . import _figures
+
+        return _figures.lateral(result, title="Moving gratings (Fig. 4): lateral position over time")
 
     def metrics(self, signals):
         err = jnp.abs(self._errors(signals))

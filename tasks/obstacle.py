@@ -29,6 +29,7 @@ class Obstacle(Task):
     reference = {"max_offset_over_gap": Ref.at_most(0.10, "Section 3: through the gap's middle"),
                  "collisions": Ref.at_most(0, "no wall or obstacle touched")}
     n_default, n_quick = 2, 2
+    tunable = ("centring.gain", "centring.damping")
     horizon = 330
 
     def __init__(self, *, width=0.6, depth=0.2, length_obstacle=1.0, x=2.5):
@@ -63,6 +64,12 @@ class Obstacle(Task):
         w = jnp.exp(-(((px - self.x) / self.length_obstacle) ** 2))
         off = (py - signals.world.gap_middle[:, None]) / signals.world.gap[:, None]
         return jnp.mean(jnp.sum(w * off**2, 1) / jnp.sum(w, 1))
+
+    def figure(self, result):
+        """Lateral positions over time, passing the obstacle through the gap's middle."""
+        from . import _figures
+
+        return _figures.lateral(result, title="Obstacle beside a wall: lateral position over time")
 
     def metrics(self, signals):
         return {"max_offset_over_gap": jnp.max(self._offsets(signals)),

@@ -138,6 +138,12 @@ class Odometry(Task):
         sd = self._sd_pct(signals)
         return sum(sd[(name, "distance2")] for name in CONDITIONS) / len(CONDITIONS)
 
+    def figure(self, result):
+        """Table 1: the odometers' stop distances per condition."""
+        from . import _figures
+
+        return _figures.table(format_table1(self.table(result.signals)), title="Visual odometry (Table 1)")
+
     def metrics(self, signals):
         sd = self._sd_pct(signals)
         out = {f"{_key(name)}_{m}_sd_pct": v for (name, m), v in sd.items()}

@@ -108,6 +108,25 @@ class Peering(OpenLoopTask):
         rel = (signals.depth - signals.true_depth) / signals.true_depth
         return jnp.mean(jnp.minimum(rel**2, 1.0))
 
+    def figure(self, result):
+        """Fig. 1: the range map of robot 0 beside the true one; confidence below."""
+        import numpy as np
+
+        from . import _figures
+
+        s = result.signals
+        fig, axes = _figures.plt().subplots(1, 3, figsize=(12, 3.6))
+        true = np.asarray(s.true_depth)[0]
+        lo, hi = float(true.min()), float(true.max())
+        for ax, img, name in zip(axes, (np.asarray(s.depth)[0], true, np.asarray(s.confidence)[0]),
+                                 ("measured range (m)", "true range (m)", "confidence")):
+            im = ax.imshow(img, vmin=lo if "range" in name else None, vmax=hi if "range" in name else None)
+            ax.set_title(name, fontsize=9)
+            fig.colorbar(im, ax=ax, fraction=0.046)
+        fig.suptitle("Peering rangefinder (Fig. 1)", fontsize=10)
+        fig.tight_layout()
+        return fig
+
     def metrics(self, signals):
         e = self._errors(signals)
         return {"wall_range_error": jnp.nanmax(e["wall"]), "box_range_error": jnp.nanmax(e["box"])}

@@ -29,6 +29,7 @@ class Speed(Task):
                  "slope_error": Ref.at_most(0.05, "slope within 5 % of S / 4"),
                  "collisions": Ref.at_most(0, "no wall touched")}
     n_default, n_quick = 1, 1
+    tunable = ("speed.gain", "centring.gain")
     horizon = 400
     skip = 60  # steps before the speed has settled
 
@@ -68,6 +69,28 @@ class Speed(Task):
         S = signals.params.speed.setpoint
         _, _, keep, W = self._fit(signals)
         return jnp.sum(keep * ((signals.speed - S * W / 4) / (S * W / 4)) ** 2) / jnp.maximum(jnp.sum(keep), 1.0)
+
+    def figure(self, result):
+        """Speed against the local width once settled, beside the law v = S W / 4."""
+        import numpy as np
+
+        from . import _figures
+
+        slope, r2, keep, W = (np.asarray(x) for x in self._fit(result.signals))
+        v = np.asarray(result.signals.speed)
+        S = float(np.asarray(result.params.speed.setpoint))
+        fig, ax = _figures.plt().subplots(figsize=(6, 4))
+        k = keep > 0
+        ax.plot(W[k], v[k], ".", ms=3, label="robot")
+        w = np.linspace(W[k].min(), W[k].max(), 10)
+        ax.plot(w, S * w / 4, "--", color="0.3", label="v = S W / 4")
+        ax.plot(w, float(slope) * w, "-", color="tab:red", lw=1, label=f"fit: v = {float(slope):.3f} W (R2 {float(r2):.3f})")
+        ax.set_xlabel("corridor width (m)")
+        ax.set_ylabel("speed (m/s)")
+        ax.set_title("Speed control in a tapered corridor", fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        return fig
 
     def metrics(self, signals):
         slope, r2, _, _ = self._fit(signals)

@@ -89,6 +89,18 @@ class Surface(OpenLoopTask):
         return jnp.mean((signals.slope - w.slope) ** 2 + (signals.tilt - w.tilt) ** 2
                         + ((signals.depth - w.depth) / w.depth) ** 2)
 
+    def figure(self, result):
+        """Fig. 3: measured against true slope, tilt and range of each surface."""
+        import numpy as np
+
+        from . import _figures
+
+        s, w = result.signals, result.signals.world
+        return _figures.measured_vs_true(
+            {"slope (deg)": (np.degrees(w.slope), np.degrees(s.slope)), "tilt (deg)": (np.degrees(w.tilt),
+                                                                                    np.degrees(s.tilt)),
+             "range (m)": (w.depth, s.depth)}, title="Surface orientation by peering (Fig. 3)")
+
     def metrics(self, signals):
         w = signals.world
         return {"max_slope_error_deg": jnp.degrees(jnp.max(jnp.abs(signals.slope - w.slope))),

@@ -15,7 +15,7 @@ def test_help_runs():
 
 def test_render_writes_a_picture(tmp_path, capsys):
     out = tmp_path / "view.png"
-    assert main(["render", "--camera", "lateral", "--width", "16", "--height", "12", "--out", str(out)]) == 0
+    assert main(["--no-cache", "render", "--camera", "lateral", "--width", "16", "--height", "12", "--out", str(out)]) == 0
     img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     assert img is not None and img.shape[1] == 2 * img.shape[0] * 16 // 12 and img.std() > 10
     assert "nearest object 0.300 m" in capsys.readouterr().out
@@ -24,24 +24,100 @@ def test_render_writes_a_picture(tmp_path, capsys):
 @pytest.mark.parametrize("world", sorted(R.worlds.BUILDERS))
 def test_render_default_pose_sees_each_world(world, tmp_path):
     out = tmp_path / "view.png"
-    assert main(["render", "--world", world, "--out", str(out)]) == 0  # 64x48: the plane's 1 cm noise needs it
+    assert main(["--no-cache", "render", "--world", world, "--width", "64", "--height", "48", "--out", str(out)]) == 0
     img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     assert img.std() > 5  # not a uniform picture
 
 
-def test_task_through_the_registry_prints_json(capsys):
+def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     import json
 
-    assert main(["task", "surface", "--quick", "--json"]) == 0
+    import numpy as np
+
+    out = tmp_path / "run"
+    assert main(["--no-cache", "run", "surface", "--quick", "--json", "--out", str(out)]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["task"] == "surface" and res["pass"] and {c["name"] for c in res["checks"]} == {
         "max_slope_error_deg", "max_tilt_error_deg", "max_range_error"}
-    assert main(["task", "maze"]) == 2
+    assert set(res["reference"]) == {c["name"] for c in res["checks"]} and res["versions"]["diffnav"]
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["metrics"] == res["metrics"] and saved["params"]["peering.baseline"] > 0
+    assert np.load(out / "signals.npz")["slope"].shape == (2,)
+    for f in ("top_down.png", "figure.png"):
+        assert cv2.imread(str(out / f)) is not None
+    # the alias, and a failing check's exit status
+    assert main(["--no-cache", "task", "surface", "--quick", "--no-files", "--set", "peering.baseline=0.001"]) == 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "maze"], "task name must be one of"),
+    (["run", "centring", "--set", "centring.gain=99"], r"centring.gain = 99 is outside its range \[0, 20\]"),
+    (["run", "centring", "--set", "centring.gian=1"], "unknown parameter 'centring.gian'"),
+    (["run", "centring", "--set", "centring.gain=nan"], "must be a finite number"),
+    (["run", "centring", "--robots", "0"], "--robots must be an integer >= 1"),
+    (["run", "surface", "--video"], "open-loop experiment"),
+    (["run", "centring", "--params-file", "/nonexistent.json"], "cannot be read"),
+    (["tune", "centring", "--params", "centring.gian"], "unknown parameter 'centring.gian'"),
+    (["tune", "centring", "--optimizer", "newton"], "--optimizer must be one of"),
+    (["tune", "--resume", "/nonexistent"], "no config.json there"),
+    (["tune"], "TASK is required"),
+    (["render", "--x", "nan"], "--x must be a finite number"),
+    (["render", "--width", "0"], "--width must be an integer >= 1"),
+    (["render", "--out", "v.xyz"], "--out must end in one of"),
+    (["bench", "nothing"], "invalid choice"),
+])
+def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):
+    import re
+
+    try:
+        code = main(["--no-cache", *argv])
+    except SystemExit as exc:  # argparse's own checks
+        code = exc.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and re.search(message, err), err
+
+
+def test_tune_writes_params_a_loss_curve_and_resumes(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "tune"
+    argv = ["--no-cache", "tune", "surface", "--quick", "--iters", "2", "--every", "1", "--no-progress", "--out", str(out)]
+    assert main(argv) == 0
+    assert json.loads((out / "history.json").read_text())["loss"].__len__() == 2
+    params = json.loads((out / "params.json").read_text())
+    assert params["tuned"] == ["peering.baseline"] and cv2.imread(str(out / "loss.png")) is not None
+    capsys.readouterr()
+    assert main(["--no-cache", "tune", "--resume", str(out), "--iters", "3", "--no-progress", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["iterations"] == 3 and len(json.loads((out / "history.json").read_text())["loss"]) == 3
+    assert main(["--no-cache", "run", "surface", "--quick", "--no-files", "--params-file", str(out / "params.json")]) == 0
+
+
+def test_video_of_a_short_closed_loop_run(tmp_path):
+    out = tmp_path / "v"
+    assert main(["--no-cache", "run", "centring", "--robots", "1", "--steps", "6", "--video", "--out", str(out)]) in (0, 1)
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 7 and int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)) == 720
+
+
+def test_version(capsys):
+    import diffnav
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and diffnav.__version__ in capsys.readouterr().out
+
+
+def test_render_ring_strip_marks_bearings(tmp_path):
+    out = tmp_path / "ring.png"
+    assert main(["--no-cache", "render", "--camera", "ring", "--out", str(out)]) == 0
+    img = cv2.imread(str(out))
+    assert img.shape[1] == 720 and img.shape[0] == 62 and (img[40:46, :, 2] > 200).sum() > 0  # red ticks
 
 
 def test_tasks_lists_every_task(capsys):
     import tasks
 
-    assert main(["tasks"]) == 0
+    assert main(["--no-cache", "tasks"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in out] == tasks.list_tasks()

@@ -74,13 +74,14 @@ def test_randomised_egomotion_rooms_and_steps():
     assert np.all(np.hypot(sa[:, 0], sa[:, 1]) <= 0.3)
 
 
-def test_outlier_steps_are_skipped():
-    """``outlier=0``: every step after the first two exceeds 0 x the median norm."""
+def test_outlier_steps_are_rescaled():
+    """``outlier=0``: every step after the first two exceeds 0 x the median norm, so its
+    gradient is scaled to zero norm (Adam's momentum still moves the parameters)."""
     task = _surface()
     res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=4,
                  outlier=0.0, progress=False)
-    assert res.history["skipped"] == [False, False, True, True]
-    assert res.history["val_loss"][1] == res.history["val_loss"][2] == res.history["val_loss"][3]
+    assert res.history["rescaled"] == [False, False, True, True]
+    assert res.history["skipped"] == [False] * 4 and all(np.isfinite(res.history["val_loss"]))
 
 
 def test_corrupt_or_mismatched_checkpoints_are_refused_and_kept(tmp_path):

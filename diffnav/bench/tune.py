@@ -98,7 +98,7 @@ def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, se
     return dict(start_val_loss=res.start_val_loss, tuned_val_loss=res.best_val_loss, grid_val_loss=g_loss,
                 loss_ratio=res.best_val_loss / g_loss, improvement=res.start_val_loss / res.best_val_loss,
                 iterations=res.iterations, iterations_to_fivefold=fivefold, first_validation=first + 1,
-                skipped=int(sum(res.history["skipped"])), tune_s=t_tune, grid_s=t_grid, grid_points=n_grid,
+                skipped=int(sum(res.history["skipped"])), rescaled=int(sum(res.history["rescaled"])), tune_s=t_tune, grid_s=t_grid, grid_points=n_grid,
                 time_ratio=t_tune / t_grid, tuned=tuned, grid_best=g_best, robots=robots, val_robots=val_robots)
 
 

@@ -1,0 +1,77 @@
+"""The ``diffnav`` command line: ``run`` and ``tune`` tasks, list them, ``render`` views,
+``bench`` the pieces. Bad arguments get one line on stderr and exit status 2."""
+
+from __future__ import annotations
+
+import sys
+
+from ._common import Parser, UsageError, compilation_cache
+
+__all__ = ["main"]
+
+
+def _parser() -> Parser:
+    import diffnav
+    from rendering.worlds import BUILDERS
+
+    from . import render, run, tune
+
+    ap = Parser(prog="diffnav", description="Differentiable robot navigation by insect vision "
+                                            "(Srinivasan et al. 1999) on the CPU.")
+    ap.add_argument("--version", action="version", version=f"diffnav {diffnav.__version__}")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="no persistent compilation cache (also: DIFFNAV_NO_CACHE=1; folder: DIFFNAV_CACHE_DIR)")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    run.add_parser(sub)
+    run.add_parser(sub, "task", "the same as 'run'")
+    tune.add_parser(sub)
+    sub.add_parser("tasks", help="list the paper's experiments")
+    render.add_parser(sub, BUILDERS)
+    b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
+    b.add_argument("what", choices=["render", "flow", "rollout", "tune"])
+    b.add_argument("rest", nargs="...")
+    return ap
+
+
+def _tasks() -> int:
+    import tasks
+
+    for name in tasks.list_tasks():
+        t = tasks.get(name)
+        print(f"{name:15s} {'closed loop' if t.closed_loop else 'open loop  '}  {t.description}")
+    return 0
+
+
+def main(argv=None) -> int:
+    a = _parser().parse_args(argv)
+    compilation_cache(not a.no_cache)
+    try:
+        if a.cmd == "tasks":
+            return _tasks()
+        if a.cmd in ("run", "task"):
+            from .run import command
+
+            return command(a)
+        if a.cmd == "tune":
+            from .tune import command
+
+            return command(a)
+        if a.cmd == "render":
+            from .render import command
+
+            return command(a)
+        if a.cmd == "bench":
+            import importlib
+
+            return importlib.import_module(f"diffnav.bench.{a.what}").main(a.rest)
+    except UsageError as exc:
+        print(f"diffnav {a.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a value the library refuses (its messages name the argument)
+        print(f"diffnav {a.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

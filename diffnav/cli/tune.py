@@ -1,0 +1,156 @@
+"""``diffnav tune TASK``: tune a task's parameters by gradient descent, with a progress
+bar, checkpoints that ``--resume`` continues (Ctrl-C leaves one), a loss-curve plot and
+the tuned parameters as JSON for ``diffnav run --params-file``."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from diffnav.tune import OPTIMIZERS
+
+from ._common import (
+    UsageError,
+    finite_float,
+    get_task,
+    log,
+    new_out_dir,
+    positive_int,
+    versions,
+    write_json,
+)
+
+__all__ = ["add_parser", "command", "default_names"]
+_RESUMABLE = ("name", "params", "iters", "optimizer", "lr", "robots", "val_robots", "steps", "seed", "quick", "set",
+              "params_file", "every")
+
+
+def add_parser(sub):
+    p = sub.add_parser("tune", help="tune a task's parameters by gradient descent (optax)",
+                       description="Descend the task's loss through renderer, vision, controller and dynamics over "
+                                   "fresh random worlds each iteration; validate on fixed worlds; write params.json "
+                                   "(for 'diffnav run --params-file'), history.json, loss.png and checkpoints into "
+                                   "--out. Ctrl-C leaves a checkpoint that --resume DIR continues.")
+    p.add_argument("name", metavar="TASK", nargs="?", help="task name (see 'diffnav tasks'); not needed with --resume")
+    p.add_argument("--params", default=None, metavar="A,B,C",
+                   help="dotted parameter names to tune (default: the task's tunable ones)")
+    p.add_argument("--iters", type=positive_int("--iters"), default=None, help="iterations (default 100; --quick 10)")
+    p.add_argument("--optimizer", default="adam", help=f"an optax optimiser: {', '.join(OPTIMIZERS)}")
+    p.add_argument("--lr", type=finite_float("--lr", positive=True), default=0.1, help="learning rate (default 0.1)")
+    p.add_argument("--robots", type=positive_int("--robots"), default=None, help="robots per iteration")
+    p.add_argument("--val-robots", type=positive_int("--val-robots"), default=None, help="validation robots")
+    p.add_argument("--steps", type=positive_int("--steps"), default=None, help="rollout steps (default: the task's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="start from this value (repeatable)")
+    p.add_argument("--params-file", default=None, metavar="F", help="start from these parameters (JSON)")
+    p.add_argument("--every", type=positive_int("--every"), default=5, help="checkpoint every N iterations")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/tune-TASK-<time>)")
+    p.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
+    p.add_argument("--quick", action="store_true", help="few robots and iterations: about a minute")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout (progress on stderr)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def default_names(task, params) -> tuple[str, ...]:
+    """The task's ``tunable`` names, else every parameter but the body's and the noise levels."""
+    from diffnav.robot import params as P
+
+    if task.tunable:
+        return tuple(task.tunable)
+    return tuple(n for n in P.flatten(params) if not n.startswith("body.") and "noise" not in n)
+
+
+def _settings(a) -> dict:
+    if a.resume:
+        cfg_path = os.path.join(a.resume, "config.json")
+        try:
+            with open(cfg_path) as f:
+                saved = json.load(f)
+        except OSError:
+            raise UsageError(f"--resume {a.resume!r}: no config.json there (not a 'diffnav tune' folder)") from None
+        except json.JSONDecodeError:
+            raise UsageError(f"--resume {a.resume!r}: config.json is not JSON") from None
+        if a.name and a.name != saved.get("name"):
+            raise UsageError(f"--resume {a.resume!r} tuned {saved.get('name')!r}, not {a.name!r}")
+        cfg = {k: saved.get(k) for k in _RESUMABLE}
+        if a.iters:  # the one setting a resumed run may change: run further
+            cfg["iters"] = a.iters
+        return cfg
+    if not a.name:
+        raise UsageError("TASK is required (or --resume DIR)")
+    return {k: getattr(a, k) for k in _RESUMABLE}
+
+
+def command(a) -> int:
+    from diffnav import tune as T
+    from diffnav.robot import params as P
+
+    from .run import load_params
+
+    cfg = _settings(a)
+    task = get_task(cfg["name"])
+    quick = bool(cfg["quick"])
+    setup, default = task.setup(quick=quick, horizon=cfg["steps"])
+    start = load_params(task, default, argparse_namespace(set=cfg["set"], params_file=cfg["params_file"]))
+    names = tuple(n.strip() for n in cfg["params"].split(",")) if cfg["params"] else default_names(task, start)
+    flat = P.flatten(start)
+    unknown = [n for n in names if n not in flat]
+    if unknown:
+        raise UsageError(f"--params: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
+    iters = cfg["iters"] or (10 if quick else 100)
+    robots = cfg["robots"] or (task.n_quick if quick else task.n_default)
+    out = a.resume or new_out_dir(a.out, f"tune-{task.name}")
+    if not a.resume:
+        write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
+    if cfg["optimizer"] not in OPTIMIZERS:
+        raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
+    log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
+        f"(lr {cfg['lr']:g}); first iteration compiles (tens of seconds); Ctrl-C leaves a checkpoint in {out}")
+    t0 = time.perf_counter()
+    try:
+        res = T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"], iterations=iters,
+                     robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"], seed=cfg["seed"],
+                     checkpoint=out, every=cfg["every"], resume=bool(a.resume), progress=not a.no_progress,
+                     quick=quick, val_every=1 if quick else 5)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        log(f"interrupted: the last whole iteration is saved; continue with: diffnav tune --resume {out}")
+        return 130
+    seconds = time.perf_counter() - t0
+    from . import plots
+
+    tuned = {k: float(v) for k, v in P.flatten(P.as_arrays(res.params)).items()}
+    write_json(os.path.join(out, "params.json"), {"task": task.name, "tuned": list(names), "params": tuned,
+                                                  "best_val_loss": res.best_val_loss,
+                                                  "start_val_loss": res.start_val_loss})
+    write_json(os.path.join(out, "history.json"), res.history)
+    plots.loss_curve(res.history, os.path.join(out, "loss.png"),
+                     title=f"tune {task.name}: {', '.join(names)}", start=res.start_val_loss)
+    summary = {"task": task.name, "tuned": {n: tuned[n] for n in names},
+               "start": {n: float(flat[n]) for n in names}, "start_val_loss": res.start_val_loss,
+               "best_val_loss": res.best_val_loss, "iterations": res.iterations,
+               "skipped": int(sum(res.history["skipped"])),
+               "rescaled": int(sum(res.history["rescaled"])), "seconds": seconds, "out": out,
+               "files": {k: os.path.join(out, f) for k, f in (("params", "params.json"), ("history", "history.json"),
+                                                              ("loss_curve", "loss.png"),
+                                                              ("checkpoint", "checkpoint.pkl"))}}
+    if a.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"tune {task.name}: validation loss {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} "
+              f"in {res.iterations} iterations ({seconds:.0f} s)")
+        for n in names:
+            print(f"  {n:28s} {float(flat[n]):10.4g} -> {tuned[n]:10.4g}")
+        print(f"wrote params.json, history.json, loss.png to {out}; run with: diffnav run {task.name} "
+              f"--params-file {os.path.join(out, 'params.json')}")
+    return 0
+
+
+def argparse_namespace(**kw):
+    import argparse
+
+    return argparse.Namespace(**kw)
+
