@@ -67,8 +67,8 @@ def from_unconstrained(z, rng: P.Range):
 
 class TuneResult(NamedTuple):
     """``params``: the tuned parameters (the best on the validation worlds); ``history``:
-    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``skipped``, ``rescaled``, ``seconds``;
-    ``best_val_loss``;
+    per iteration ``loss``, ``val_loss``, ``grad_norm``, ``skipped``, ``rescaled``, ``seconds`` and
+    ``params`` (the tuned values after it); ``best_val_loss``;
     ``start_val_loss``: the validation loss before tuning."""
 
     params: Any
@@ -255,7 +255,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     vkey = _validation_key(seed)
     vw, vs = task.batch(vkey, val_robots, setup)
     val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
-    history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": []}
+    history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": [],
+               "params": []}
     start = 0
     path = os.path.join(checkpoint, "checkpoint.pkl") if checkpoint else None
     if resume:
@@ -298,6 +299,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             history["grad_norm"].append(float(gnorm))
             history["skipped"].append(not bool(ok))
             history["rescaled"].append(bool(big))
+            history["params"].append({n: float(from_unconstrained(z[n], dict(ranges)[n])) for n in names})
             history["seconds"].append(time.perf_counter() - t0)
             if bar is not None:
                 last = next((x for x in reversed(history["val_loss"]) if not math.isnan(x)), start_val)

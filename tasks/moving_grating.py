@@ -55,23 +55,38 @@ class MovingGrating(Task):
 
     check_start = staticmethod(_corridor.check_in_corridor)
 
-    def _errors(self, signals):
+    def _ratios(self, signals):
         y = _corridor.settled_mean(signals.pose[..., 1], self.settle)
         v = _corridor.settled_mean(signals.speed, self.settle)
         half = signals.world.width / 2
-        measured = (half - y) / (half + y)
-        predicted = 1 - signals.world.g / v
+        return (half - y) / (half + y), 1 - signals.world.g / v
+
+    def _errors(self, signals):
+        measured, predicted = self._ratios(signals)
         return (measured - predicted) / predicted
 
     def loss(self, signals):
         return jnp.mean(self._errors(signals) ** 2)
 
     def figure(self, result):
-        """Fig. 4: lateral positions over time, settling nearer the wall whose grating moves
-        with the robot (farther from one moving against it)."""
+        """Fig. 4: the settled ratio d_moving / d_still against (v - g) / v, and the lateral
+        positions over time."""
+        import numpy as np
+
         from . import _figures
 
-        return _figures.lateral(result, title="Moving gratings (Fig. 4): lateral position over time")
+        fig, (a, b) = _figures.plt().subplots(1, 2, figsize=(11, 4))
+        measured, predicted = (np.asarray(x) for x in self._ratios(result.signals))
+        lim = [0, 1.1 * max(measured.max(), predicted.max())]
+        a.plot(lim, lim, "--", color="0.5", lw=0.8, label="d_moving / d_still = (v - g) / v")
+        a.plot(predicted, measured, "o")
+        a.set_xlabel("(v - g) / v")
+        a.set_ylabel("settled d_moving / d_still")
+        a.legend(fontsize=8)
+        _figures.lateral(result, title="lateral position over time", ax=b)
+        fig.suptitle("Moving gratings (Fig. 4)", fontsize=10)
+        fig.tight_layout()
+        return fig
 
     def metrics(self, signals):
         err = jnp.abs(self._errors(signals))

@@ -51,6 +51,12 @@ def test_quick_run_passes_its_reference(name):
     assert [c.name for c in r.checks] == list(tasks.get(name).reference)
     assert all(np.isfinite(c.measured) for c in r.checks)
     assert r.passed, r.summary()
+    # its figure and the command line's top-down view draw from the result
+    from diffnav.cli import plots
+
+    fig = tasks.get(name).figure(r) or plots.metrics_figure(r)
+    assert fig.axes
+    plots._plt().close(fig)
 
 
 def _grad(name):

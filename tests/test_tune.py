@@ -74,6 +74,28 @@ def test_randomised_egomotion_rooms_and_steps():
     assert np.all(np.hypot(sa[:, 0], sa[:, 1]) <= 0.3)
 
 
+def test_ctrl_c_leaves_a_checkpoint_that_resumes(tmp_path):
+    surface = type(_surface())
+    kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False, every=100)
+    full = T.tune(_surface(), iterations=4, **kw)
+
+    class Interrupted(surface):
+        calls = 0
+
+        def batch(self, key, n, setup):  # call 1: the validation worlds; 2, 3, 4: iterations 1-3
+            Interrupted.calls += 1
+            if Interrupted.calls == 4:
+                raise KeyboardInterrupt
+            return super().batch(key, n, setup)
+
+    d = str(tmp_path / "ctrl-c")
+    with pytest.raises(KeyboardInterrupt):
+        T.tune(Interrupted(cases=((-60.0, 0.0), (25.0, 15.0))), iterations=4, checkpoint=d, **kw)
+    resumed = T.tune(_surface(), iterations=4, checkpoint=d, resume=True, **kw)
+    timing = lambda h: {k: v for k, v in h.items() if k != "seconds"}  # noqa: E731
+    assert timing(resumed.history) == timing(full.history)
+
+
 def test_outlier_steps_are_rescaled():
     """``outlier=0``: every step after the first two exceeds 0 x the median norm, so its
     gradient is scaled to zero norm (Adam's momentum still moves the parameters)."""
