@@ -90,16 +90,41 @@ class Surface(OpenLoopTask):
                         + ((signals.depth - w.depth) / w.depth) ** 2)
 
     def figure(self, result):
-        """Fig. 3: measured against true slope, tilt and range of each surface."""
+        """Fig. 3: depth profiles along the image's horizontal and vertical axes, from the
+        measured range, slope and tilt beside the true ones (a plane ``Z = Z0 + X tan(slope)
+        + Y tan(tilt)`` seen along pixel (x, y) is at ``Z0 / (1 - x tan(slope) / F + y
+        tan(tilt) / F)``, x right, y down, F the focal length in px)."""
         import numpy as np
 
         from . import _figures
 
+        setup = self.robot()[0]
+        F = float(setup.camera().focal)
         s, w = result.signals, result.signals.world
-        return _figures.measured_vs_true(
-            {"slope (deg)": (np.degrees(w.slope), np.degrees(s.slope)), "tilt (deg)": (np.degrees(w.tilt),
-                                                                                    np.degrees(s.tilt)),
-             "range (m)": (w.depth, s.depth)}, title="Surface orientation by peering (Fig. 3)")
+        n = min(4, np.asarray(s.depth).shape[0])
+        fig, axes = _figures.plt().subplots(n, 2, figsize=(9, 2.6 * n), squeeze=False)
+        x = np.linspace(-(setup.width - 1) / 2, (setup.width - 1) / 2, 50)
+        y = np.linspace(-(setup.height - 1) / 2, (setup.height - 1) / 2, 50)
+        for i in range(n):
+            for ax, px, term, name in ((axes[i, 0], x, "slope", "horizontal"), (axes[i, 1], y, "tilt", "vertical")):
+                zs = []
+                for src, style, lab in ((w, "--", "true"), (s, "-", "measured")):
+                    t = np.tan(float(np.asarray(getattr(src, term))[i]))
+                    z0 = float(np.asarray(src.depth)[i])
+                    z = z0 / (1 - px * t / F) if term == "slope" else z0 / (1 + px * t / F)
+                    z = np.where(z > 0, z, np.nan)  # beyond the plane's horizon
+                    ax.plot(px, z, style, label=lab)
+                    zs.append(z)
+                z0 = float(np.asarray(w.depth)[i])
+                ax.set_ylim(max(0.0, np.nanmin(zs) - 0.1 * z0), min(np.nanmax(zs) + 0.1 * z0, 3 * z0))
+                ax.set_xlabel(f"{'x' if term == 'slope' else 'y (down)'} from the image centre (px)")
+                ax.set_ylabel("depth (m)")
+                ax.set_title(f"surface {i}: slope {np.degrees(float(np.asarray(w.slope)[i])):.0f} deg, tilt "
+                             f"{np.degrees(float(np.asarray(w.tilt)[i])):.0f} deg; {name} axis", fontsize=8)
+                ax.legend(fontsize=7)
+        fig.suptitle("Surface orientation by peering (Fig. 3): depth profiles", fontsize=10)
+        fig.tight_layout()
+        return fig
 
     def metrics(self, signals):
         w = signals.world
