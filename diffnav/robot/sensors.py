@@ -1,5 +1,8 @@
 """Sensors: cameras mounted on the robot, rendering the world at the body's pose.
 
+Their images are differentiable in the pose only (``_pose_jacobian``: the ray caster's
+reverse pass was most of a rollout gradient's cost); the scene and the time are constants.
+
 Each writes its (filtered) images to the bus; none is recorded as a signal by default
 (images are large: add their names to ``Robot(record=...)`` to keep them).
 """
@@ -14,6 +17,7 @@ import jax.numpy as jnp
 import rendering as R
 
 from ..vision.filters import blur_image, blur_ring
+from ._pose_jacobian import intensity as look
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -70,9 +74,10 @@ class RingSensor(_Camera):
                       samples=self.samples)
 
     def _look(self, params, bus):
-        out = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"])
-        img = _noisy(out.intensity, params, bus, self.noise)
-        return {"ring": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)), "min_depth": jnp.min(out.depth)}
+        intensity, depth = look(bus["scene"], self.camera(), bus["pose"], bus["t"])
+        img = _noisy(intensity, params, bus, self.noise)
+        return {"ring": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)),
+                "min_depth": jnp.min(depth)}
 
 
 @part
@@ -86,9 +91,10 @@ class RingPairSensor(RingSensor):
     writes = ("rings", "min_depth")
 
     def _look(self, params, bus):
-        out = R.render(bus["scene"], R.ring_pair(self.separation, self.camera()), bus["pose"], bus["t"])
-        img = _noisy(out.intensity, params, bus, self.noise)
-        return {"rings": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)), "min_depth": jnp.min(out.depth)}
+        intensity, depth = look(bus["scene"], R.ring_pair(self.separation, self.camera()), bus["pose"], bus["t"])
+        img = _noisy(intensity, params, bus, self.noise)
+        return {"rings": blur_ring(img, params.blur, radius=min(_BLUR_RADIUS, (img.shape[-1] - 1) // 2)),
+                "min_depth": jnp.min(depth)}
 
 
 @params_dataclass
@@ -123,7 +129,7 @@ class PinholeSensor(_Camera):
         return (self.width / 2) / math.tan(math.radians(self.fov_deg) / 2)
 
     def _look(self, params, bus):
-        img = R.render(bus["scene"], self.camera(), bus["pose"], bus["t"]).intensity
+        img = look(bus["scene"], self.camera(), bus["pose"], bus["t"])[0]
         img = _noisy(img, params, bus, self.noise)
         return {"image": blur_image(img, params.blur, radius=3), "focal": self.focal}
 
@@ -147,7 +153,7 @@ class ParaxialSensor(Part):
     def _look(self, bus):
         cam = R.paraxial_pair(self.baseline, R.Pinhole(width=self.width, height=self.height,
                                                        fov=math.radians(self.fov_deg)))
-        views = R.render(bus["scene"], cam, bus["pose"], bus["t"]).intensity
+        views = look(bus["scene"], cam, bus["pose"], bus["t"])[0]
         focal = (self.width / 2) / math.tan(math.radians(self.fov_deg) / 2)
         return {"paraxial": views, "paraxial_baseline": self.baseline, "paraxial_focal": focal}
 
