@@ -16,12 +16,13 @@ from .frontal import Frontal
 from .moving_grating import MovingGrating
 from .obstacle import Obstacle
 from .odometry import Odometry
+from .path_integration import PathIntegration
 from .peering import Peering
 from .speed import Speed
 from .surface import Surface
 
 _TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Cruise, Frontal, Odometry, BeeTunnel, Peering, Surface,
-                              EgomotionSteps)}
+                              EgomotionSteps, PathIntegration)}
 
 
 def list_tasks() -> list[str]:

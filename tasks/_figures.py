@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -67,3 +69,23 @@ def table(text: str, *, title: str):
     fig.text(0.02, 0.98, title, va="top", fontsize=10)
     fig.text(0.02, 0.9, text, va="top", family="monospace", fontsize=8)
     return fig
+
+
+def draw_scene(ax, scene) -> None:
+    """Walls (lines), boxes (rectangles) and cylinders (circles) of one scene from above."""
+    from matplotlib.patches import Circle, Polygon
+
+    w = scene.walls
+    for p0, p1, m in zip(np.asarray(w.p0), np.asarray(w.p1), np.asarray(w.mask)):
+        if m:
+            ax.plot([p0[0], p1[0]], [p0[1], p1[1]], color="0.2", lw=2)
+    b = scene.boxes
+    for c, h, yaw, m in zip(np.asarray(b.center), np.asarray(b.half), np.asarray(b.yaw), np.asarray(b.mask)):
+        if m:
+            R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+            corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * h
+            ax.add_patch(Polygon(c + corners @ R.T, closed=True, fc="0.6", ec="0.2"))
+    cy = scene.cylinders
+    for c, r, m in zip(np.asarray(cy.center), np.asarray(cy.radius), np.asarray(cy.mask)):
+        if m:
+            ax.add_patch(Circle(c, r, fc="0.6", ec="0.2"))

@@ -232,3 +232,11 @@ def test_grad_decay_keeps_values_and_scales_the_carried_gradient():
     assert _fade(key, 0.5) is key  # integer leaves pass
     with pytest.raises(ValueError, match=r"grad_decay must be a number in \(0, 1\]"):
         rb.corridor_robot().replace(grad_decay=0.0)
+
+
+def test_weaving_turn_is_its_formula_and_traced():
+    part = C.WeavingTurn()
+    p = part.Params().replace(bias=0.1, amplitude=0.4, period=4.0)
+    f = jax.jit(lambda p, t: part.step(p, (), {"t": t})[1]["turn_command"])
+    assert float(f(p, 1.0)) == pytest.approx(0.1 + 0.4 * math.sin(2 * math.pi / 4))
+    assert float(jax.grad(lambda a: f(p.replace(amplitude=a), 1.0))(0.4)) == pytest.approx(1.0)

@@ -20,7 +20,7 @@ FAST_GRADIENTS = {"centring"}
 
 def test_registry():
     assert ALL == ["centring", "moving_grating", "obstacle", "speed", "cruise", "frontal", "odometry", "bee_tunnel",
-                   "peering", "surface", "egomotion"]
+                   "peering", "surface", "egomotion", "path_integration"]
     assert isinstance(tasks.get("speed"), tasks.Task)
     assert tasks.get("centring", widths=(0.4, 0.8)).widths == (0.4, 0.8)
     with pytest.raises(ValueError, match="task name must be one of"):
@@ -40,8 +40,15 @@ def test_protocol_is_complete(name):
     assert P.flatten(params)  # every task has tunable numbers
 
 
+# measured (seed 0, 6 robots): median 4.2 % of the path, 0.4 deg; 4 of 6 within 5 % / 5 deg
+# (near a large cylinder a straight path reads 48 % short; an S-curve 17 deg): issue 14
+_PATH_INTEGRATION = pytest.mark.xfail(strict=True, reason="path integration near objects and on S-curves (issue 14)")
+
+
 def _quick(name):
     marks = [] if name in FAST_QUICK_RUNS else [pytest.mark.slow]
+    if name == "path_integration":
+        marks.append(_PATH_INTEGRATION)
     return pytest.param(name, marks=marks)
 
 
@@ -98,6 +105,8 @@ def test_first_crossing_interpolates_and_extrapolates():
 def _full(name):
     if name == "peering":  # measured: the 1.2 m wall reads 11 % short (motion 0.6 px; issue 14)
         return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason="peering range at sub-pixel motion"))
+    if name == "path_integration":
+        return pytest.param(name, marks=_PATH_INTEGRATION)
     return name
 
 

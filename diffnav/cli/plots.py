@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from tasks._figures import draw_scene
+
 __all__ = ["draw_scene", "loss_curve", "metrics_figure", "save_task_figure", "top_down"]
 
 
@@ -24,26 +26,6 @@ def _world(scenes, i):
     import jax
 
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], scenes)
-
-
-def draw_scene(ax, scene) -> None:
-    """Walls (lines), boxes (rectangles) and cylinders (circles) of one scene from above."""
-    from matplotlib.patches import Circle, Polygon
-
-    w = scene.walls
-    for p0, p1, m in zip(np.asarray(w.p0), np.asarray(w.p1), np.asarray(w.mask)):
-        if m:
-            ax.plot([p0[0], p1[0]], [p0[1], p1[1]], color="0.2", lw=2)
-    b = scene.boxes
-    for c, h, yaw, m in zip(np.asarray(b.center), np.asarray(b.half), np.asarray(b.yaw), np.asarray(b.mask)):
-        if m:
-            R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-            corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * h
-            ax.add_patch(Polygon(c + corners @ R.T, closed=True, fc="0.6", ec="0.2"))
-    cy = scene.cylinders
-    for c, r, m in zip(np.asarray(cy.center), np.asarray(cy.radius), np.asarray(cy.mask)):
-        if m:
-            ax.add_patch(Circle(c, r, fc="0.6", ec="0.2"))
 
 
 def _limits(scene, xy, *, pad: float = 0.3, reach: float = 1.5):

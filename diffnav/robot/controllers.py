@@ -15,7 +15,7 @@ from rendering.checks import safe_div
 from .params import param, params_dataclass
 from .part import Part, part
 
-__all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedControl", "centring", "frontal_stop", "imbalance",
+__all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedControl", "WeavingTurn", "centring", "frontal_stop", "imbalance",
            "speed_control"]
 
 
@@ -168,3 +168,25 @@ class ConstantTurn(Part):
 
     def step(self, params, state, bus):
         return (), {"turn_command": jnp.asarray(params.rate, jnp.float32)}
+
+
+@params_dataclass
+class WeaveParams:
+    bias: float = param(0.0, low=-5.0, high=5.0, unit="rad/s", doc="constant part of the turn rate (CCW positive)")
+    amplitude: float = param(0.0, low=0.0, high=5.0, unit="rad/s", doc="amplitude of the sinusoidal part")
+    period: float = param(4.0, low=0.0, high=100.0, low_open=True, unit="s", doc="period of the sinusoidal part")
+
+
+@part
+class WeavingTurn(Part):
+    """A scripted turn rate ``bias + amplitude * sin(2 pi t / period)``: straight paths,
+    arcs and S-curves for open-loop path experiments (path integration)."""
+
+    name = "weave"
+    Params = WeaveParams
+    reads = ("t",)
+    writes = ("turn_command",)
+
+    def step(self, params, state, bus):
+        w = params.bias + params.amplitude * jnp.sin(2 * jnp.pi * bus["t"] / params.period)
+        return (), {"turn_command": jnp.asarray(w, jnp.float32)}
