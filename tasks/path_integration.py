@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,6 +24,11 @@ from diffnav.robot import Bundle
 from .base import Ref, Task, Worlds, per_robot, rng_from
 
 SHAPES = ("straight", "arc", "tight turn", "s-curve")
+
+
+@jax.jit
+def _clearances(scene, points):
+    return jax.vmap(rb.clearance, (None, 0))(scene, points)
 
 
 class PathIntegration(Task):
@@ -36,12 +42,13 @@ class PathIntegration(Task):
     tunable = ("rings.blur", "egomotion.rotation_step")
 
     def __init__(self, *, room_size: float = 5.0, n_objects: int = 6, speed: float = 0.12, dt: float = 0.25,
-                 separation: float = 0.04):
+                 separation: float = 0.04, margin: float = 0.15):
         from rendering.checks import check_positive
 
         self.room_size = check_positive("room_size", room_size)
         self.n_objects, self.speed, self.dt = int(n_objects), check_positive("speed", speed), check_positive("dt", dt)
         self.separation = check_positive("separation", separation)
+        self.margin = check_positive("margin", margin)
 
     def worlds(self, key, n):
         """A random room per robot (seeded), and a path: shape ``SHAPES[i % 4]`` with a
@@ -74,10 +81,34 @@ class PathIntegration(Task):
         return p.replace(weave=p.weave.replace(bias=w.bias, amplitude=w.amplitude, period=w.period))
 
     def starts(self, key, n, worlds):
-        """Within 0.2 m of the room's centre (objects stand 0.5 m or more from it), any heading."""
+        """Within 0.2 m of the room's centre (objects stand 0.5 m or more from it), a
+        heading whose planned path (the scripted speed and turns) keeps ``margin`` m
+        (0.15) from every object: a path experiment should not end in a collision, but it
+        may pass close to objects."""
         rng = rng_from(key)
-        r, a = 0.2 * np.sqrt(rng.uniform(0, 1, n)), rng.uniform(-math.pi, math.pi, n)
-        return np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(-math.pi, math.pi, n)], 1)
+        info = worlds.info
+        T = self.horizon + 1
+        out = np.zeros((n, 3))
+        for i in range(n):
+            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], worlds.scenes)
+            r, a = 0.2 * np.sqrt(rng.uniform(0, 1, 32)), rng.uniform(-math.pi, math.pi, 32)
+            cand = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(-math.pi, math.pi, 32)], 1)
+            paths = np.stack([self._planned(c, float(info.bias[i]), float(info.amplitude[i]),
+                                            float(info.period[i]), T) for c in cand])
+            gap = np.asarray(_clearances(scene, jnp.asarray(paths.reshape(-1, 2), jnp.float32))).reshape(32, T)
+            ok = np.flatnonzero(gap.min(1) >= self.margin)
+            out[i] = cand[ok[0]] if ok.size else cand[np.argmax(gap.min(1))]
+        return out
+
+    def _planned(self, start, bias, amplitude, period, T):
+        """(T, 2) positions of the scripted path from ``start`` (commanded rates, no lag)."""
+        t = self.dt * np.arange(T)
+        yaw = start[2] + np.concatenate([[0.0], np.cumsum(self.dt * (bias + amplitude * np.sin(2 * np.pi * t[:-1]
+                                                                                             / period)))])
+        step = self.speed * self.dt
+        xy = start[:2] + np.concatenate([[[0.0, 0.0]], np.cumsum(step * np.stack([np.cos(yaw[:-1]), np.sin(yaw[:-1])],
+                                                                                   1), 0)])
+        return xy
 
     def _errors(self, signals):
         # the sensors see the world before the body moves: the last estimate is of the pose
@@ -96,8 +127,6 @@ class PathIntegration(Task):
 
     def figure(self, result):
         """Fig. 9c: estimated (dashed) and true paths over each room."""
-        import jax
-
         from . import _figures
 
         sig = result.signals

@@ -40,8 +40,8 @@ def test_protocol_is_complete(name):
     assert P.flatten(params)  # every task has tunable numbers
 
 
-# measured (seed 0, 6 robots): median 4.2 % of the path, 0.4 deg; 4 of 6 within 5 % / 5 deg
-# (near a large cylinder a straight path reads 48 % short; an S-curve 17 deg): issue 14
+# measured (seed 0, 6 robots, no collision): median 5.8 % of the path, 3.1 deg; 3 of 6 within 5 % / 5 deg
+# (a straight path beside a cylinder reads as a 90 deg turn; an S-curve 46 deg; refine=2: 3.7 %, 1.0 deg): issue 14
 _PATH_INTEGRATION = pytest.mark.xfail(strict=True, reason="path integration near objects and on S-curves (issue 14)")
 
 
@@ -62,7 +62,7 @@ def test_quick_run_passes_its_reference(name):
     from diffnav.cli import plots
 
     fig = tasks.get(name).figure(r) or plots.metrics_figure(r)
-    assert fig.axes
+    assert fig.axes or fig.texts  # Table 1 is text
     plots._plt().close(fig)
 
 

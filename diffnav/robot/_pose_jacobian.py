@@ -18,8 +18,6 @@ time are ignored (no task differentiates them through a robot's camera; use
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
@@ -28,7 +26,7 @@ import rendering as R
 __all__ = ["intensity"]
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+@jax.custom_jvp
 def intensity(scene, camera, pose, t):
     """``rendering.render(scene, camera, pose, t)``'s intensity and depth; differentiable
     in ``pose`` (3,) only (the depth not at all)."""
@@ -37,9 +35,12 @@ def intensity(scene, camera, pose, t):
 
 
 @intensity.defjvp
-def _jvp(camera, primals, tangents):
-    scene, pose, t = primals
-    dpose = tangents[1]
+def _jvp(primals, tangents):
+    # the camera is an argument, not a non-differentiable one: a rig built inside a traced
+    # function holds traced offsets, which custom_jvp cannot close over; its tangents,
+    # like the scene's and the time's, are ignored
+    scene, camera, pose, t = primals
+    dpose = tangents[2]
 
     def look(p):
         out = R.render(scene, camera, p, t)
