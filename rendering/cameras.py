@@ -28,6 +28,11 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float, np.number)) or (isinstance(x, np.ndarray) and x.ndim == 0)
 
 
+def _checkable(x) -> bool:
+    """A concrete number or array (not a tracer, nor a placeholder JAX unflattens with)."""
+    return _is_number(x) or (isinstance(x, (jax.Array, np.ndarray)) and not isinstance(x, jax.core.Tracer))
+
+
 class RayGrid(NamedTuple):
     """Rays of a camera in its own frame.
 
@@ -76,6 +81,7 @@ class Ring:
         if _is_number(self.acceptance):
             check_positive("acceptance", self.acceptance)
             check_positive("elevation_band", self.elevation_band)
+        if _checkable(self.height):  # a traced height (jit, vmap, grad) is not inspected
             check_finite("height", self.height)
 
     @property
@@ -139,6 +145,7 @@ class Pinhole:
             if not (0 < f < math.pi):
                 raise ValueError(f"fov must be in (0, pi) rad, got {f!r}")
             check_positive("blur", self.blur)
+        if _checkable(self.mount_height):
             check_finite("mount_height", self.mount_height)
 
     @property

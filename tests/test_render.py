@@ -434,3 +434,33 @@ def test_render_under_shard_map():
         np.testing.assert_allclose(np.asarray(jax.jit(fd)(poses)),
                                    np.asarray(jax.vmap(lambda q, c=cam: R.render_depth(sc, c, q).depth)(poses)),
                                    rtol=1e-5)  # separate programs: float32 rounding
+
+
+CAMERA_PARAMETERS = {
+    "Ring.height": (lambda v: R.Ring(height=v), 0.15, 1e-3),  # its image varies at millimetres
+    "Ring.acceptance": (lambda v: R.Ring(acceptance=v), 0.03, 1e-2),
+    "Ring.elevation_band": (lambda v: R.Ring(elevation_band=v), 0.02, 1e-2),
+    "Pinhole.mount_height": (lambda v: R.Pinhole(width=16, height=12, mount_height=v), 0.15, 1e-2),
+    "Pinhole.fov": (lambda v: R.Pinhole(width=16, height=12, fov=v), 1.0, 1e-2),
+    "ring_pair.separation": (lambda v: R.ring_pair(v, R.Ring()), 0.04, 1e-2),
+    "paraxial_pair.baseline": (lambda v: R.paraxial_pair(v, R.Pinhole(width=16, height=12)), 0.02, 1e-2),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CAMERA_PARAMETERS))
+def test_every_camera_parameter_works_traced_batched_and_under_grad(name):
+    """Measured before the fix: a traced ``Ring(height=h)`` or ``Pinhole(mount_height=h)``
+    raised TracerArrayConversionError in its finite-value check."""
+    make, v, step = CAMERA_PARAMETERS[name]
+    scene = R.worlds.build("corridor")
+    pose = jnp.array([1.0, 0.0, 0.0])
+
+    def f(x):
+        return jnp.sum(jnp.sin(3 * R.render(scene, make(x), pose).intensity))
+
+    assert float(jax.jit(f)(v)) == pytest.approx(float(f(v)), rel=1e-5)
+    batched = jax.vmap(f)(jnp.array([v, 1.1 * v]))
+    assert batched.shape == (2,) and float(batched[0]) == pytest.approx(float(f(v)), rel=1e-5)
+    h = step * v
+    fd = (float(f(v + h)) - float(f(v - h))) / (2 * h)
+    assert float(jax.grad(f)(v)) == pytest.approx(fd, rel=0.15, abs=2e-2)
