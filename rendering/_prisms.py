@@ -2,7 +2,10 @@
 
 Private to ``raycast``. Rays are laid out (R, C); ``rho`` is the horizontal distance from
 the camera. A hit's footprint is the covariance of the texture coordinates over the
-ray's acceptance (textures are filtered by it).
+ray's acceptance (textures are filtered by it). A prism's interval ``(rin, rout, ok)`` is
+the horizontal range of a column inside its footprint; ``rin <= _NEAR`` with ``ok`` means
+the camera stands inside the footprint (over or under a box or cylinder): no side faces
+it, its caps may.
 """
 
 from __future__ import annotations
@@ -104,7 +107,9 @@ def _box_interval(q, cx, cy, dx, dy):
     t1y, t2y = (-hy - o_y) * iy, (hy - o_y) * iy
     rin = jnp.maximum(jnp.minimum(t1x, t2x), jnp.minimum(t1y, t2y))
     rout = jnp.minimum(jnp.maximum(t1x, t2x), jnp.maximum(t1y, t2y))
-    return rin, rout, (rin < rout) & (rin > _NEAR)
+    # rin <= 0 < rout: the camera stands inside the footprint (over or under the box): no
+    # side in front of it, but its caps are (the consumers check rin > _NEAR for a side)
+    return rin, rout, (rin < rout) & (rout > _NEAR)
 
 def _cylinder_interval(q, cx, cy, dx, dy):
     mx, my, r = q[0], q[1], q[2]
@@ -112,10 +117,10 @@ def _cylinder_interval(q, cx, cy, dx, dy):
     bb = dx * fx + dy * fy
     qq = fx * fx + fy * fy - r * r
     disc = bb * bb - qq
-    ok = (qq > 0) & (disc > 0)
+    ok = disc > 0  # qq <= 0: the camera inside the footprint (over or under the cylinder)
     sq = safe_sqrt(jnp.where(ok, disc, 0.0))
-    rin = -bb - sq
-    return rin, -bb + sq, ok & (rin > _NEAR)
+    rin, rout = -bb - sq, -bb + sq
+    return rin, rout, ok & (rout > _NEAR)
 
 def _wall_surface(q, px, py):
     ex, ey = q[2], q[3]

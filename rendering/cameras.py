@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .checks import check_int, check_positive, pytree_dataclass, check_finite
+from .checks import check_finite, check_int, check_positive, pytree_dataclass
 
 FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
 

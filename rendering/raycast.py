@@ -125,7 +125,7 @@ def _render_view(scene, cam, pose, mount, t):
 def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
     """Distance along a column to a prism's side or cap (``_BIG`` on a miss), and ``side``."""
     z_in = h + rin * tau
-    side = ok & (z_in >= zlo) & (z_in <= zhi)
+    side = ok & (rin > _NEAR) & (z_in >= zlo) & (z_in <= zhi)
     if not caps:
         return jnp.where(side, rin, _BIG), side
     zc = jnp.where(tau < 0, zhi, zlo)
@@ -185,8 +185,9 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
     # interval in each consumer, and in the rays' search for every ray
     one = 1.0 + 0.0 * h
     ok = ok & mask[None, :]
-    rin, rout = _stored(jnp.stack([jnp.where(ok, rin, -1.0), jnp.where(ok, rout, 1.0)]), one)
-    ok = rin > 0.0
+    rin, rout = _stored(jnp.stack([jnp.where(ok, rin, -1.0), jnp.where(ok, rout, -1.0)]), one)
+    inside = (rout > _NEAR) & (rin <= _NEAR)  # the camera over or under the prism: caps only
+    ok = rin > _NEAR
     rin = jnp.where(ok, rin, 1.0)
     # side: zlo <= h + rin tau <= zhi, i.e. tau in [(zlo - h) / rin, (zhi - h) / rin]
     tlo = jnp.where(ok, z[0][None, :] - h, _BIG) / rin
@@ -203,8 +204,10 @@ def _prism_kind_hit_columns(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Ra
         dz = jnp.where(top, z[1] - h, jnp.where(bot, z[0] - h, 0.0))  # (K,)
 
         def cap_hits(rin, rout, ok, k_side, rho):
-            okc = ok & (top | bot)[None, :]
-            a, b = dz[None, :] / rin, dz[None, :] / rout
+            okc = (ok | inside) & (top | bot)[None, :]
+            # from inside the footprint the cap spans rho in (0, rout]: slopes beyond dz / rout
+            a = jnp.where(inside, jnp.where(dz[None, :] < 0, -_BIG, _BIG), dz[None, :] / rin)
+            b = dz[None, :] / jnp.where(rout > _NEAR, rout, 1.0)
             clo = jnp.where(okc, jnp.where(top[None, :], a, b), _BIG)
             chi = jnp.where(okc, jnp.where(top[None, :], b, a), -_BIG)
             adz = jnp.broadcast_to(jnp.maximum(jnp.abs(dz), 1e-20)[None, :], okc.shape)

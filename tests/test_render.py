@@ -464,3 +464,30 @@ def test_every_camera_parameter_works_traced_batched_and_under_grad(name):
     h = step * v
     fd = (float(f(v + h)) - float(f(v - h))) / (2 * h)
     assert float(jax.grad(f)(v)) == pytest.approx(fd, rel=0.15, abs=2e-2)
+
+
+def _cap_scene(kind, z):
+    b = R.SceneBuilder(R.Capacity(walls=1, boxes=1, cylinders=1, planes=1, spheres=0, quads=0, textures=4))
+    t = tx.noise(0.05, seed=1)
+    if kind == "box":
+        b.add_box((0.0, 0.0), (0.3, 0.3), z=z, texture=t)
+    elif kind == "cylinder":
+        b.add_cylinder((0.0, 0.0), 0.3, z=z, texture=t)
+    else:
+        b.add_plane(z, texture=t)
+    return b.build()
+
+
+@pytest.mark.parametrize("kind", ["box", "cylinder"])
+@pytest.mark.parametrize("where", ["over", "under"])
+def test_caps_seen_from_inside_the_footprint(kind, where):
+    """A camera standing over a box or cylinder (inside its footprint, above its top) sees
+    the top, one under a floating one its bottom: the rays landing inside the footprint
+    report the same depth as a plane at the cap's height. Measured before the fix: they
+    saw through (the prism's entry distance had to be positive)."""
+    (z, cap, mount, row) = ((0.0, 0.1), 0.1, 0.2, -1) if where == "over" else ((0.5, 0.7), 0.5, 0.4, 0)
+    cam = R.Pinhole(width=32, height=24, fov=math.radians(90), mount_height=mount)
+    pose = jnp.array([0.0, 0.0, 0.0])
+    plane = np.asarray(R.render_depth(_cap_scene("plane", cap), cam, pose).depth)[row]
+    for out in (R.render_depth(_cap_scene(kind, z), cam, pose), R.render(_cap_scene(kind, z), cam, pose)):
+        np.testing.assert_allclose(np.asarray(out.depth)[row], plane, rtol=1e-4)
