@@ -76,14 +76,7 @@ def test_depths_match_mj_ray(seed, prism_search):
     turned by +-0.05 deg in azimuth or elevation (float32 grazing rays can be metres off).
     """
     scene = random_scene(seed)
-    model = mujoco.MjModel.from_xml_string(mjcf.dump(scene))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(model.ngeom)]
-    off = CAP.offsets()
-    kind_of = {"wall": "walls", "box": "boxes", "cylinder": "cylinders", "plane": "planes", "sphere": "spheres",
-               "quad": "quads"}
-    to_ours = np.array([off[kind_of[n.rsplit("_", 1)[0]]] + int(n.rsplit("_", 1)[1]) for n in names] + [-1])
+    model, data, to_ours = _model(scene)
     rng = np.random.default_rng(100 + seed)
     checked = 0
     for cam in (R.Ring(n_units=250), R.Pinhole(width=32, height=24, fov=math.radians(90)),
@@ -92,19 +85,84 @@ def test_depths_match_mj_ray(seed, prism_search):
         h = cam.height if isinstance(cam, R.Ring) else cam.mount_height
         for _ in range(3):
             pose = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-math.pi, math.pi)])
-            out = R.render(scene, cam, jnp.asarray(pose, jnp.float32))
-            ours_d = np.asarray(out.depth).reshape(-1) if isinstance(cam, R.Ring) else np.asarray(out.depth).T.reshape(-1)
-            ours_id = np.asarray(out.object_id).reshape(-1) if isinstance(cam, R.Ring) else np.asarray(out.object_id).T.reshape(-1)
-            origin = np.array([pose[0], pose[1], h])
-            d0, g0 = _mj_cast(model, data, origin, _rays(cam, pose))
-            stable = np.ones_like(g0, bool)
-            e = math.radians(0.05)
-            for jit in ((e, 0), (-e, 0), (0, e), (0, -e)):
-                stable &= _mj_cast(model, data, origin, _rays(cam, pose, jit))[1] == g0
-            np.testing.assert_allclose(ours_d[stable], d0[stable], atol=1e-4, rtol=0)
-            np.testing.assert_array_equal(ours_id[stable], to_ours[g0[stable]])
-            checked += stable.sum()
+            checked += _compare(scene, model, data, to_ours, cam, pose, h)
     assert checked > 2000
+
+
+def _model(scene):
+    model = mujoco.MjModel.from_xml_string(mjcf.dump(scene))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(model.ngeom)]
+    off = CAP.offsets()
+    kind_of = {"wall": "walls", "box": "boxes", "cylinder": "cylinders", "plane": "planes", "sphere": "spheres",
+               "quad": "quads"}
+    to_ours = np.array([off[kind_of[n.rsplit("_", 1)[0]]] + int(n.rsplit("_", 1)[1]) for n in names] + [-1])
+    return model, data, to_ours
+
+
+def _compare(scene, model, data, to_ours, cam, pose, h) -> int:
+    """Our depths and ids against mj_multiRay from ``pose`` at height ``h``, rays near a
+    silhouette left out; the number of rays compared."""
+    out = R.render(scene, cam, jnp.asarray(pose, jnp.float32))
+    flat = (lambda a: np.asarray(a).reshape(-1)) if isinstance(cam, R.Ring) else (lambda a: np.asarray(a).T.reshape(-1))
+    ours_d, ours_id = flat(out.depth), flat(out.object_id)
+    origin = np.array([pose[0], pose[1], h])
+    d0, g0 = _mj_cast(model, data, origin, _rays(cam, pose))
+    stable = np.ones_like(g0, bool)
+    e = math.radians(0.05)
+    for jit in ((e, 0), (-e, 0), (0, e), (0, -e)):
+        stable &= _mj_cast(model, data, origin, _rays(cam, pose, jit))[1] == g0
+    np.testing.assert_allclose(ours_d[stable], d0[stable], atol=1e-4, rtol=0)
+    np.testing.assert_array_equal(ours_id[stable], to_ours[g0[stable]])
+    return int(stable.sum())
+
+
+def _inside_other(scene, xy, h) -> bool:
+    """Whether (xy, h) lies inside a box or cylinder (a camera there sees their insides)."""
+    b = scene.boxes
+    for c, half, yaw, z, m in zip(*(np.asarray(a) for a in (b.center, b.half, b.yaw, b.z, b.mask))):
+        d = np.asarray(xy) - c
+        lx, ly = math.cos(yaw) * d[0] + math.sin(yaw) * d[1], -math.sin(yaw) * d[0] + math.cos(yaw) * d[1]
+        if m and abs(lx) <= half[0] and abs(ly) <= half[1] and z[0] <= h <= z[1]:
+            return True
+    cy = scene.cylinders
+    for c, r, z, m in zip(*(np.asarray(a) for a in (cy.center, cy.radius, cy.z, cy.mask))):
+        if m and np.hypot(*(np.asarray(xy) - c)) <= r and z[0] <= h <= z[1]:
+            return True
+    return False
+
+
+def test_cameras_over_under_and_beside_every_box_and_cylinder_match_mj_ray():
+    """Pinholes standing over each box and cylinder (inside its footprint), under the
+    floating cylinders, and beside each, at heights from near the floor to above the
+    tallest object: depths and ids as mj_multiRay's. (Measured before the fix: 4,783 of
+    4,791 mismatches on random scenes came from cameras over or under an object, which
+    saw through its top or bottom.)"""
+    scene = random_scene(0)
+    model, data, to_ours = _model(scene)
+    rng = np.random.default_rng(7)
+    cam = R.Pinhole(width=16, height=12, fov=math.radians(100))
+    tops = [float(z) for z in np.asarray(scene.boxes.z)[np.asarray(scene.boxes.mask), 1]] + \
+        [float(z) for z in np.asarray(scene.cylinders.z)[np.asarray(scene.cylinders.mask), 1]]
+    checked = 0
+    for kind in ("boxes", "cylinders"):
+        prim = getattr(scene, kind)
+        for c, z, m in zip(np.asarray(prim.center), np.asarray(prim.z), np.asarray(prim.mask)):
+            if not m:
+                continue
+            reach = 0.55 if kind == "boxes" else 0.35  # beyond the largest box's corner, cylinder's radius
+            places = [(c, z[1] + 0.05), (c, z[1] + 0.3), (c, max(tops) + 0.1),  # over
+                      (c + reach * np.array([1.0, 0.0]), 0.03), (c + reach * np.array([0.0, -1.0]), 0.5 * (z[0] + z[1]))]
+            if z[0] > 0.04:  # under a floating one
+                places.append((c, 0.5 * z[0]))
+            for xy, h in places:
+                if _inside_other(scene, xy, h):
+                    continue
+                pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+                checked += _compare(scene, model, data, to_ours, R.Pinhole(width=16, height=12, fov=cam.fov,
+                                                                           mount_height=float(h)), pose, h)
+    assert checked > 1500
 
 
 def test_round_trip_keeps_geometry_and_textures():
