@@ -447,7 +447,12 @@ CAMERA_PARAMETERS = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(CAMERA_PARAMETERS))
+# the two that failed run by default (each parameter compiles three renders); the rest under -m slow
+_FAST_CAMERA = {"Ring.height", "Pinhole.mount_height"}
+
+
+@pytest.mark.parametrize("name", [n if n in _FAST_CAMERA else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(CAMERA_PARAMETERS)])
 def test_every_camera_parameter_works_traced_batched_and_under_grad(name):
     """Measured before the fix: a traced ``Ring(height=h)`` or ``Pinhole(mount_height=h)``
     raised TracerArrayConversionError in its finite-value check."""
