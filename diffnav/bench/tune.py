@@ -41,12 +41,12 @@ def _grid(task, base, axes: dict, *, val_robots, seed):
 
     t0 = time.perf_counter()
     val = validation(task, robots=val_robots, seed=seed)
-    best = (math.inf, None)
-    for values in itertools.product(*axes.values()):
+    best, points = (math.inf, None), list(itertools.product(*axes.values()))
+    for values in points:
         v = val(P.replace(base, dict(zip(axes, values))))
         if v < best[0]:
             best = (v, dict(zip(axes, map(float, values))))
-    return best[0], best[1], time.perf_counter() - t0, len(list(itertools.product(*axes.values())))
+    return best[0], best[1], time.perf_counter() - t0, len(points)
 
 
 def _random(task, base, names, budget_s, *, val_robots, seed):

@@ -66,12 +66,11 @@ def _save_signals(path: str, signals) -> None:
     os.replace(tmp, path)
 
 
-def load_params(task, setup_params, a):
-    """The task's default parameters with ``--params-file`` and then ``--set`` applied."""
-    params = setup_params
-    if a.params_file:
-        params = apply_overrides(params, read_params_file(a.params_file), f"--params-file {a.params_file}")
-    return apply_overrides(params, parse_sets(a.set), "--set")
+def load_params(params, *, params_file: str | None, sets) -> object:
+    """``params`` with ``--params-file`` and then ``--set`` applied, each value checked."""
+    if params_file:
+        params = apply_overrides(params, read_params_file(params_file), f"--params-file {params_file}")
+    return apply_overrides(params, parse_sets(sets), "--set")
 
 
 def command(a) -> int:
@@ -81,7 +80,7 @@ def command(a) -> int:
     if a.video and not task.closed_loop:
         raise UsageError(f"--video: {task.name} is an open-loop experiment (no robot moves); drop --video")
     setup, default = task.setup(quick=a.quick, horizon=a.steps)
-    params = load_params(task, default, a)
+    params = load_params(default, params_file=a.params_file, sets=a.set)
     n = a.robots or (task.n_quick if a.quick else task.n_default)
     steps = getattr(setup, "horizon", None)
     out = None if a.no_files else new_out_dir(a.out, task.name)

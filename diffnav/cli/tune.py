@@ -93,7 +93,7 @@ def command(a) -> int:
     task = get_task(cfg["name"])
     quick = bool(cfg["quick"])
     setup, default = task.setup(quick=quick, horizon=cfg["steps"])
-    start = load_params(task, default, argparse_namespace(set=cfg["set"], params_file=cfg["params_file"]))
+    start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
     names = tuple(n.strip() for n in cfg["params"].split(",")) if cfg["params"] else default_names(task, start)
     flat = P.flatten(start)
     unknown = [n for n in names if n not in flat]
@@ -147,10 +147,3 @@ def command(a) -> int:
         print(f"wrote params.json, history.json, loss.png to {out}; run with: diffnav run {task.name} "
               f"--params-file {os.path.join(out, 'params.json')}")
     return 0
-
-
-def argparse_namespace(**kw):
-    import argparse
-
-    return argparse.Namespace(**kw)
-
