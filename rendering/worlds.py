@@ -96,13 +96,14 @@ def corridor_with_obstacle(length: float = 4.0, width: float = 0.6, *, obstacle_
 
 def obstacle_field(n: int = 8, *, seed: int = 0, extent=(0.0, 4.0, -1.5, 1.5),
                    radius=(0.05, 0.12), height: float = 0.5, clear=((0.0, 0.0, 0.3),),
-                   texture: tx.TextureSpec | None = None,
+                   gap: float = 0.02, texture: tx.TextureSpec | None = None,
                    floor: tx.TextureSpec | None = DEFAULT_FLOOR,
                    capacity: Capacity | None = None) -> Scene:
     """``n`` non-overlapping textured cylinders placed at random (seeded) in ``extent``.
 
     ``extent = (xmin, xmax, ymin, ymax)``; ``clear`` lists discs ``(x, y, r)`` kept free
-    (start and goal). Each cylinder gets a noise texture of its own seed unless
+    (start and goal); ``gap`` (m): the least free space between two cylinders (or a
+    cylinder and a clear disc). Each cylinder gets a noise texture of its own seed unless
     ``texture`` is given.
     """
     n = check_int("n", n)
@@ -114,6 +115,9 @@ def obstacle_field(n: int = 8, *, seed: int = 0, extent=(0.0, 4.0, -1.5, 1.5),
         raise ValueError(f"radius must be (min, max) with max >= min, got {radius}")
     H = check_positive("height", height)
     clear = [tuple(check_finite("clear", c)) for c in clear]
+    gap = float(check_finite("gap", gap))
+    if gap < 0:
+        raise ValueError(f"gap must be >= 0 (m), got {gap}")
     b = _builder(capacity, cylinders=n, textures=n + 1)
     rng = np.random.default_rng(seed)
     placed: list[tuple[float, float, float]] = []
@@ -124,7 +128,7 @@ def obstacle_field(n: int = 8, *, seed: int = 0, extent=(0.0, 4.0, -1.5, 1.5),
             raise ValueError(f"could not place {n} obstacles in extent {extent}: too crowded")
         r = rng.uniform(r0, r1)
         x, y = rng.uniform(x0 + r, x1 - r), rng.uniform(y0 + r, y1 - r)
-        if any(math.hypot(x - a, y - c) < r + rc + 0.02 for a, c, rc in placed + clear):
+        if any(math.hypot(x - a, y - c) < r + rc + gap for a, c, rc in placed + clear):
             continue
         placed.append((x, y, r))
     for i, (x, y, r) in enumerate(placed):

@@ -10,6 +10,7 @@ from __future__ import annotations
 from .base import Check, Ref, Result, Task, Worlds
 from .bee_tunnel import BeeTunnel
 from .centring import Centring
+from .clutter import Clutter
 from .cruise import Cruise
 from .egomotion import EgomotionSteps
 from .frontal import Frontal
@@ -21,7 +22,7 @@ from .peering import Peering
 from .speed import Speed
 from .surface import Surface
 
-_TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Cruise, Frontal, Odometry, BeeTunnel, Peering, Surface,
+_TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Cruise, Frontal, Clutter, Odometry, BeeTunnel, Peering, Surface,
                               EgomotionSteps, PathIntegration)}
 
 

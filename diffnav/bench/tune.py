@@ -76,21 +76,21 @@ def _random(task, base, names, budget_s, *, val_robots, seed):
     return best[0], best[1], time.perf_counter() - t0, n
 
 
-def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed):
+def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed, val_every=None):
     from diffnav.robot import params as P
     from diffnav.tune import tune
 
     t0 = time.perf_counter()
     res = tune(task, names=names, params=base, iterations=iterations, robots=robots, val_robots=val_robots,
-               learning_rate=lr, seed=seed, val_every=max(1, iterations // 10), progress=False)
+               learning_rate=lr, seed=seed, val_every=val_every or max(1, iterations // 10), progress=False)
     dt = time.perf_counter() - t0
     flat = P.flatten(res.params)
     return res, {n: float(flat[n]) for n in names}, dt
 
 
-def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, seed):
+def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, seed, val_every=None):
     res, tuned, t_tune = _tune(task, base, tuple(axes), iterations=iterations, robots=robots, val_robots=val_robots,
-                               lr=lr, seed=seed)
+                               lr=lr, seed=seed, val_every=val_every)
     _log(f"{name}: tuned {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} in {t_tune:.1f} s  {tuned}")
     g_loss, g_best, t_grid, n_grid = _grid(task, base, axes, val_robots=val_robots, seed=seed)
     _log(f"{name}: grid of {n_grid}: {g_loss:.4g} in {t_grid:.1f} s  {g_best}")
@@ -134,8 +134,8 @@ def run(quick: bool = False) -> dict:
     axes = {"centring.gain": np.geomspace(0.2, 6.4, k), "ring.blur": np.geomspace(0.5, 6.0, k),
             "speed.setpoint": np.geomspace(0.5, 2.0, k)}
     vr = 32 if quick else 256
-    out["cruise"] = _case_grid("cruise", cruise, poor, axes, iterations=30 if quick else 100, robots=8,
-                               val_robots=vr, lr=0.1, seed=seed)
+    out["cruise"] = _case_grid("cruise", cruise, poor, axes, iterations=30 if quick else 40, robots=8,
+                               val_robots=vr, lr=0.2, seed=seed, val_every=5)
 
     ego = tasks.get("egomotion", randomise=True)
     _, e0 = ego.setup()

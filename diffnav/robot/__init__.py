@@ -5,7 +5,7 @@ A new sensor, estimator or controller is a new ``Part`` subclass (see ``part.py`
 an edit of the loop.
 """
 
-from . import controllers, dynamics, estimators, params, sensors
+from . import clutter, controllers, dynamics, estimators, params, sensors
 from .controllers import Centring, ConstantTurn, CruiseSpeed, FrontalStop, SpeedControl, WeavingTurn
 from .dynamics import Body, Kinematic, check_clearance, clearance
 from .env import Robot, State, corridor_robot, rollout
@@ -15,7 +15,7 @@ from .part import NoParams, Part, part
 from .sensors import ParaxialSensor, PinholeSensor, RingPairSensor, RingSensor
 
 __all__ = [
-    "WeavingTurn", "Body", "Bundle", "Centring", "ConstantTurn", "CruiseSpeed", "Egomotion", "FrontalRange", "FrontalStop", "Kinematic",
+    "WeavingTurn", "Body", "Bundle", "Centring", "clutter", "ConstantTurn", "CruiseSpeed", "Egomotion", "FrontalRange", "FrontalStop", "Kinematic",
     "LateralSpeeds", "NoParams", "Odometer", "ParaxialSensor", "Part", "PinholeSensor", "Range", "RingPairSensor",
     "RingSensor", "Robot", "SpeedControl", "State", "check_clearance", "clearance", "controllers", "corridor_robot",
     "dynamics", "estimators", "params", "param", "params_dataclass", "part", "rollout", "sensors",
