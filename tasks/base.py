@@ -71,9 +71,13 @@ class Ref:
         return f"[{self.low:g}, {self.high:g}]"
 
     def passes(self, measured: float) -> bool:
+        """Whether ``measured`` lies in the range, to float32's precision (metrics are
+        float32: a success rate of 95 of 100 is 0.94999999)."""
         if not math.isfinite(measured):
             return False
-        return (self.low is None or measured >= self.low) and (self.high is None or measured <= self.high)
+        tol = lambda x: 1e-6 * max(1.0, abs(x))  # noqa: E731
+        return ((self.low is None or measured >= self.low - tol(self.low))
+                and (self.high is None or measured <= self.high + tol(self.high)))
 
 
 class Check(NamedTuple):

@@ -25,7 +25,7 @@ from diffnav.robot import Bundle, clutter
 from .base import Ref, Task, Worlds, per_robot, rng_from
 
 
-def clutter_robot(*, n_units: int = 360, n_sectors: int = 36, capacity: int = 576, horizon: int = 450,
+def clutter_robot(*, n_units: int = 360, n_sectors: int = 36, capacity: int = 576, horizon: int = 600,
                   dt: float = 0.1) -> rb.Robot:
     """The clutter robot: ring, segments, obstacle map, goal seeker, kinematic body."""
     return rb.Robot((rb.RingSensor(n_units=n_units, acceptance=2.0), clutter.Segments(),
@@ -55,8 +55,8 @@ class Clutter(Task):
     description = "Navigation through clutter to a goal (Fig. 6): segments, a map from image motion, safe directions"
     reference = {"success_rate": Ref.at_least(0.95, "Section 4: reaches the goal with no collision"),
                  "mean_path_ratio": Ref.at_most(1.3, "Section 4: path length / straight line, successful runs")}
-    n_default, n_quick = 100, 4
-    horizon = 450
+    n_default, n_quick = 100, 8
+    horizon = 600  # 60 s: at 0.15 m/s, 2.2 times the straight line
     tunable = ("seek.temperature", "seek.margin", "seek.danger", "seek.zigzag", "segment.length")
 
     def __init__(self, *, distance: float = 4.0, densities=(4, 16), goal_spread: float = 0.8, gap: float = 0.4,
@@ -85,7 +85,7 @@ class Clutter(Task):
         scenes = [R.worlds.obstacle_field(int(c), seed=int(s), extent=(0.5, D - 0.5, -1.5, 1.5), radius=self.radius,
                                           clear=((0.0, 0.0, 0.35), (D, float(y), 0.35)), gap=self.gap, capacity=cap)
                   for c, s, y in zip(count, seeds, gy)]
-        f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+        f = lambda a: jnp.asarray(a, jnp.float32)
         return Worlds(R.stack(scenes), Bundle(goal_x=f(np.full(n, D)), goal_y=f(gy), obstacles=f(count)))
 
     def robot(self):
@@ -118,12 +118,12 @@ class Clutter(Task):
     def loss(self, signals):
         """Mean distance to the goal over the run (in straight-line distances: fast and
         short paths score low) plus a penalty on coming within 3 cm of an object."""
-        d, straight, *_ = self._outcome(signals)
+        d, straight, _, _, _ = self._outcome(signals)
         near = jax.nn.relu(0.03 - signals.clearance) / 0.03
         return jnp.mean(d / straight[:, None]) + 10.0 * jnp.mean(near**2)
 
     def metrics(self, signals):
-        d, straight, reached, collided, ratio = self._outcome(signals)
+        d, _, reached, collided, ratio = self._outcome(signals)
         r = reached.astype(jnp.float32)
         n_ok = jnp.maximum(jnp.sum(r), 1.0)
         conf = signals.map_confidence

@@ -19,7 +19,7 @@ FAST_GRADIENTS = {"centring"}
 
 
 def test_registry():
-    assert ALL == ["centring", "moving_grating", "obstacle", "speed", "cruise", "frontal", "odometry", "bee_tunnel",
+    assert ALL == ["centring", "moving_grating", "obstacle", "speed", "cruise", "frontal", "clutter", "odometry", "bee_tunnel",
                    "peering", "surface", "egomotion", "path_integration"]
     assert isinstance(tasks.get("speed"), tasks.Task)
     assert tasks.get("centring", widths=(0.4, 0.8)).widths == (0.4, 0.8)

@@ -9,16 +9,19 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   known rotation removed; moving ``d`` m straight, an object at bearing ``theta`` and range
   ``r`` moves ``d sin(theta) / r`` rad in the image, so the inverse range of each sector
   is the least-squares slope of its image motions on the baselines ``d sin(theta)``
-  (weighted by texture). When the segment ends, each sector's estimate becomes a point of
-  the map (world coordinates, ``capacity`` points, the oldest overwritten) with a
-  confidence in [0, 1): ``B / (B + baseline^2)`` for the fused squared baseline ``B``
-  (m^2), times a smooth gate that is 0 for ranges beyond ``max_range``.
+  (weighted by texture, the last ``memory`` steps counting most). When the segment ends,
+  each sector's estimate becomes a point of the map (world coordinates, at the sector's
+  centroid of texture energy; ``capacity`` points, the oldest overwritten) with a
+  confidence in [0, 1): ``P / (P + baseline^2)`` for the position's precision
+  ``P = B (0.5 / r)^4`` (``B``: the fused squared baseline, m^2; range ``r`` m), times
+  smooth gates that are 0 beyond ``max_range`` and nearer than ``min_range``.
 - ``GoalSeeker``: at each new segment, scores ``n_directions`` directions by their angle
   from the goal (alternately offset by ``+-zigzag``: the zig-zag that widens the view),
   the map's confidence-weighted points inside a corridor of half-width ``margin`` along
   each direction up to ``lookahead`` m, and the angle from the last direction; the new
-  heading is the soft arg-max (softmax with ``temperature``) of those scores, a circular
-  mean, so that every parameter has a gradient. It then turns toward the heading and
+  heading is the soft arg-max of those scores (``soft_heading``: the best direction
+  refined by a softmax with ``temperature`` over its neighbours), so that every parameter
+  has a gradient. It then turns toward the heading and
   moves at ``speed`` (slower while the heading is far off), stopping at the goal.
 
 Angles are radians, counter-clockwise; bearings relative to the robot's heading.
@@ -45,7 +48,7 @@ __all__ = ["GoalSeeker", "MapState", "ObstacleMap", "Segments", "direction_score
 
 @params_dataclass
 class SegmentParams:
-    length: float = param(0.3, low=0.02, high=3.0, unit="m", doc="length of a straight segment")
+    length: float = param(0.2, low=0.02, high=3.0, unit="m", doc="length of a straight segment")
 
 
 @part
@@ -92,15 +95,20 @@ class MapParams:
     turn_tolerance: float = param(0.5, low=0.0, high=10.0, low_open=True, unit="rad/s",
                                   doc="motions measured while turning faster count less: weight exp(-(turn/tol)^2)")
     baseline: float = param(0.02, low=0.0, high=1.0, low_open=True, unit="m",
-                            doc="fused baseline at which a point's confidence is one half")
+                            doc="fused baseline at which a point 0.5 m away has confidence one half")
     memory: float = param(6.0, low=1.0, high=100.0, unit="steps",
                           doc="the fusion's memory: earlier steps' motions count exp(-age / memory)")
 
 
 @functools.lru_cache(maxsize=8)
 def _sectors(n_units: int, n_sectors: int, overlap: float):
+    """Windows (n_sectors, n_units), their centres (rad) and each unit's angle from each
+    centre (n_sectors, n_units), rad."""
     centres = 2 * math.pi * np.arange(n_sectors) / n_sectors
-    return ring_windows(n_units, centres, overlap * 2 * math.pi / n_sectors, shape="hann"), centres.astype(np.float32)
+    win = ring_windows(n_units, centres, overlap * 2 * math.pi / n_sectors, shape="hann")
+    az = 2 * math.pi * np.arange(n_units) / n_units
+    offset = np.angle(np.exp(1j * (az[None, :] - centres[:, None])))
+    return win, centres.astype(np.float32), (win * offset).astype(np.float32)
 
 
 @part
@@ -144,7 +152,7 @@ class ObstacleMap(Part):
     def step(self, params, st: MapState, bus):
         ring, dt, pose = bus["ring"], bus["dt"], bus["pose"]
         n = ring.shape[-1]
-        windows, centres = _sectors(n, self.n_sectors, self.overlap)
+        windows, centres, moment = _sectors(n, self.n_sectors, self.overlap)
         unit = 2 * math.pi / n
         # the rotation since the previous ring (known: the turn rate) is taken out first
         derotated = shift_ring(ring, bus["turn"] * dt / unit)
@@ -161,8 +169,16 @@ class ObstacleMap(Part):
         far_ok = jax.nn.sigmoid((rho - rho_min) * self.max_range * 10.0)  # 0 beyond max_range (or negative)
         rng = 1.0 / jnp.maximum(rho, rho_min)
         near_ok = jax.nn.sigmoid((rng - self.min_range) / 0.01)  # 0 nearer than the robot could be
-        conf = far_ok * near_ok * den / (den + params.baseline**2)
-        ang = pose[2] + centres
+        # the position's precision falls as range^4 (sigma_r = r^2 sigma_rho): half
+        # confidence for a point at 0.5 m whose fused baseline is params.baseline
+        precision = den / (rng / 0.5) ** 4
+        conf = far_ok * near_ok * precision / (precision + params.baseline**2)
+        # the bearing: each sector's centroid of texture energy (an object's edge, not the
+        # sector's middle)
+        fx = 0.5 * (jnp.roll(ring, -1) - jnp.roll(ring, 1))
+        e = fx * fx
+        bearing = centres + safe_div(jnp.asarray(moment) @ e, jnp.asarray(windows) @ e, eps=1e-12)
+        ang = pose[2] + bearing
         pts = pose[:2][None, :] + rng[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
         new = bus["new_segment"]
         slots = (st.next + jnp.arange(self.n_sectors)) % self.capacity
@@ -189,11 +205,21 @@ def direction_scores(xy, directions, points, confidence, *, margin, lookahead, s
     return 1.0 - jnp.exp(-(s @ confidence))
 
 
-def soft_heading(directions, cost, temperature):
-    """The soft arg-min of ``cost`` over ``directions`` (rad): the circular mean of the
-    directions weighted by ``softmax(-cost / temperature)``."""
-    w = jax.nn.softmax(-cost / temperature)
-    return jnp.arctan2(jnp.sum(w * jnp.sin(directions)), jnp.sum(w * jnp.cos(directions)))
+def soft_heading(directions, cost, temperature, *, window: int = 3):
+    """The soft arg-min of ``cost`` over ``directions`` (n,) rad, evenly spaced: the best
+    direction refined by the ``softmax(-cost / temperature)``-weighted mean of the angles
+    from it to the directions within ``window`` places of it on either side. Smooth in the
+    costs and the temperature except where the best direction changes; unlike a softmax
+    mean over all directions, it never averages two good ways round an obstacle into the
+    obstacle."""
+    n = directions.shape[0]
+    best = jnp.argmin(cost)
+    idx = (best + jnp.arange(-window, window + 1)) % n
+    c, a = cost[idx], directions[idx]
+    w = jax.nn.softmax(-(c - jax.lax.stop_gradient(jnp.min(c))) / temperature)
+    h0 = jax.lax.stop_gradient(directions[best])
+    off = jnp.arctan2(jnp.sin(a - h0), jnp.cos(a - h0))
+    return h0 + jnp.sum(w * off)
 
 
 @params_dataclass
@@ -202,12 +228,12 @@ class SeekParams:
     goal_y: float = param(0.0, unit="m", doc="goal, world y")
     speed: float = param(0.15, low=0.0, high=1.0, low_open=True, unit="m/s", doc="cruising speed")
     temperature: float = param(0.05, low=0.0, high=10.0, low_open=True, doc="of the soft arg-max over directions")
-    margin: float = param(0.15, low=0.0, high=1.0, low_open=True, unit="m",
+    margin: float = param(0.11, low=0.0, high=1.0, low_open=True, unit="m",
                           doc="half-width of the corridor a direction must keep free")
-    lookahead: float = param(0.6, low=0.0, high=5.0, low_open=True, unit="m", doc="how far ahead a direction is checked")
+    lookahead: float = param(0.8, low=0.0, high=5.0, low_open=True, unit="m", doc="how far ahead a direction is checked")
     danger: float = param(4.0, low=0.0, high=100.0, doc="cost of a direction blocked with certainty")
     zigzag: float = param(0.35, low=0.0, high=1.5, unit="rad", doc="alternate offset of the preferred direction")
-    persistence: float = param(0.2, low=0.0, high=10.0, doc="cost per unit (1 - cos) of turning from the last heading")
+    persistence: float = param(1.0, low=0.0, high=10.0, doc="cost per unit (1 - cos) of turning from the last heading")
     turn_gain: float = param(3.0, low=0.0, high=20.0, low_open=True, unit="1/s", doc="turn rate per rad of heading error")
     goal_radius: float = param(0.1, low=0.0, high=1.0, low_open=True, unit="m", doc="stop this near the goal")
 

@@ -1,0 +1,133 @@
+"""The clutter robot's parts (Section 4, Fig. 6): the obstacle map from image motion, the
+smooth direction choice, collisions reported; the full task under -m slow (test_tasks)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rendering as R
+import tasks
+from diffnav import robot as rb
+from diffnav.robot import clutter
+from diffnav.robot import params as P
+from tasks.base import Worlds
+
+
+def _field(cylinders):
+    b = R.SceneBuilder(R.Capacity.only(cylinders=len(cylinders), planes=1, textures=len(cylinders) + 1))
+    for i, (x, y, r) in enumerate(cylinders):
+        b.add_cylinder((x, y), r, z=(0.0, 0.5), texture=R.textures.noise(0.03, seed=i + 3))
+    b.add_plane(0.0, texture=R.worlds.DEFAULT_FLOOR)
+    return b.build()
+
+
+@pytest.fixture(scope="module")
+def passing():
+    """A robot driving straight past two cylinders, its final map."""
+    scene = _field([(1.0, 0.35, 0.1), (1.4, -0.5, 0.08)])
+    robot = rb.Robot((rb.RingSensor(n_units=360, acceptance=2.0), clutter.Segments(), clutter.ObstacleMap(),
+                      rb.CruiseSpeed(), rb.ConstantTurn()), horizon=80)
+    p = P.replace(robot.default_params(), {"cruise.speed": 0.15})
+    final, sig = jax.jit(rb.rollout)(robot, p, scene, jax.random.PRNGKey(0), jnp.zeros(3))
+    return scene, final.parts["map"], sig
+
+
+def test_map_points_lie_on_the_obstacles(passing):
+    scene, m, sig = passing
+    assert not bool(sig.collided[-1]) and int(sig.segment[-1]) == 5  # 1.2 m in 0.2 m segments
+    conf = np.asarray(m.confidence)
+    assert np.all((conf >= 0) & (conf < 1)) and np.all(np.isfinite(np.asarray(m.points)))
+    good = conf > 0.3
+    assert good.sum() >= 10
+    gap = np.abs(np.asarray(jax.vmap(rb.clearance, (None, 0))(scene, m.points)))[good]
+    # measured: median 3.0 cm, 90 % within 8.3 cm of a surface
+    assert np.median(gap) < 0.045 and np.percentile(gap, 90) < 0.12
+    # both cylinders are in the map
+    for c in ((1.0, 0.35), (1.4, -0.5)):
+        near = np.hypot(*(np.asarray(m.points)[good] - np.array(c)).T) < 0.2
+        assert near.any()
+
+
+def test_direction_scores_and_soft_heading():
+    # a wall of confident points across the way ahead, 0.5 m away
+    pts = jnp.stack([jnp.full(9, 0.5), jnp.linspace(-0.2, 0.2, 9)], -1)
+    conf = jnp.ones(9)
+    dirs = jnp.array([0.0, math.pi / 2, math.pi])
+    d = np.asarray(clutter.direction_scores(jnp.zeros(2), dirs, pts, conf, margin=0.1, lookahead=0.8))
+    assert d[0] > 0.95 and d[1] < 0.01 and d[2] < 1e-3
+    # out of range: nothing counts
+    far = np.asarray(clutter.direction_scores(jnp.zeros(2), dirs, pts, conf, margin=0.1, lookahead=0.3))
+    assert far[0] < 0.01
+    all_dirs = jnp.asarray(2 * np.pi * np.arange(36) / 36, jnp.float32)
+
+    def heading(t, margin=0.1):
+        danger = clutter.direction_scores(jnp.zeros(2), all_dirs, pts, conf, margin=margin, lookahead=0.8)
+        return clutter.soft_heading(all_dirs, (1 - jnp.cos(all_dirs)) + 4.0 * danger, t)
+
+    h = float(heading(0.05))
+    # the nearest direction to the goal (ahead) whose corridor clears the wall's end
+    assert 0.45 < abs(h) < 1.2
+    # the choice is smooth: its gradient with respect to the temperature and the margin
+    # agrees with central differences over a sweep (the symmetric case is tilted)
+    def tilted(t, margin):
+        danger = clutter.direction_scores(jnp.zeros(2), all_dirs, pts + jnp.array([[0.0, 0.05]]), conf, margin=margin,
+                                          lookahead=0.8)
+        return clutter.soft_heading(all_dirs, (1 - jnp.cos(all_dirs)) + 4.0 * danger, t)
+
+    for t in (0.03, 0.05, 0.1, 0.3, 1.0):
+        for m in (0.05, 0.1, 0.15):
+            g = jax.grad(tilted, argnums=(0, 1))(jnp.float32(t), jnp.float32(m))
+            for i, (x, step) in enumerate(((t, 0.01 * t), (m, 0.01 * m))):
+                args = [t, m]
+                args[i] = x + step
+                hi = float(tilted(*map(jnp.float32, args)))
+                args[i] = x - step
+                lo = float(tilted(*map(jnp.float32, args)))
+                fd = (hi - lo) / (2 * step)
+                assert abs(float(g[i]) - fd) <= 0.05 * abs(fd) + 0.02, (t, m, i, float(g[i]), fd)
+
+
+def _task_batch(task, cylinders_per_world, goals):
+    scenes = R.stack([_field(c) for c in cylinders_per_world])
+    f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    info = rb.Bundle(goal_x=f([g[0] for g in goals]), goal_y=f([g[1] for g in goals]),
+                     obstacles=f([len(c) for c in cylinders_per_world]))
+    return Worlds(scenes, info), np.zeros((len(goals), 3), np.float32)
+
+
+def test_collisions_are_reported_and_the_goal_reached():
+    t = tasks.get("clutter")
+    setup, p = t.setup(horizon=220)
+    # one world with a cylinder on the straight line, one with it aside; a robot blind to
+    # its map (danger 0) hits the first and reaches the goal of the second
+    worlds, starts = _task_batch(t, [[(1.2, 0.0, 0.1)], [(1.2, 0.8, 0.1)]], [(2.5, 0.0), (2.5, 0.0)])
+    blind = P.replace(P.as_arrays(p), {"seek.danger": 0.0, "seek.zigzag": 0.0})
+    sig = t.simulate(setup, blind, worlds, starts, jax.random.PRNGKey(0))
+    assert np.asarray(sig.collided[:, -1]).tolist() == [True, False]
+    m = t.metrics(sig)
+    assert float(m["collision_rate"]) == 0.5 and float(m["success_rate"]) == 0.5
+    # with its map it goes round the cylinder
+    sig = t.simulate(setup, P.as_arrays(p), worlds, starts, jax.random.PRNGKey(0))
+    assert not np.asarray(sig.collided[:, -1]).any()
+    assert float(t.metrics(sig)["success_rate"]) == 1.0
+    clear = np.asarray(sig.clearance[0])
+    assert clear.min() > 0.02
+
+
+def test_loss_gradient_is_finite_and_bad_parts_are_refused():
+    t = tasks.get("clutter")
+    setup, p = t.setup(horizon=40)
+    worlds, starts = _task_batch(t, [[(0.8, 0.1, 0.1)], [(0.9, -0.3, 0.08)]], [(2.0, 0.2), (2.0, -0.2)])
+    f = t.objective(setup, worlds, starts, jax.random.PRNGKey(0))
+    val, g = jax.jit(jax.value_and_grad(f))(P.as_arrays(p))
+    assert np.isfinite(float(val))
+    flat = P.flatten(g)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in flat.values())
+    assert abs(float(flat["seek.speed"])) > 0  # faster: nearer the goal sooner
+    with pytest.raises(ValueError, match="ObstacleMap.capacity"):
+        clutter.ObstacleMap(n_sectors=36, capacity=10)
+    with pytest.raises(ValueError, match=r"params.seek.temperature must be"):
+        t.run(n=1, params=P.replace(P.as_arrays(p), {"seek.temperature": 0.0}))
