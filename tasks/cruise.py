@@ -11,6 +11,8 @@ gain, ring blur and speed set point all shape its loss. Reference: settled offse
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -22,9 +24,13 @@ from . import _corridor
 from .base import Ref, Task, Worlds, rng_from
 from .centring import world
 
-# texture coarse enough to be seen across the widest corridor through the ring's 2-unit
-# acceptance and blur (the centring task's 2 cm noise reads as no texture from 0.6 m:
-# no image speed on that side, an imbalance of 1, a turn into the wall)
+# textures for a 0.6 m corridor, scaled with each corridor's width (``scale_textures``):
+# coarse enough to be seen across a wide corridor through the ring's 2-unit acceptance and
+# blur (the centring task's 2 cm noise reads as no texture from 0.6 m: no image speed on
+# that side, an imbalance of 1, a turn into the wall), fine enough for a narrow one (at
+# fixed periods of 8-15 cm a robot in a 0.24 m corridor, 12 cm from each wall, sees less
+# than a period in its lateral windows, weaves by +-0.25 rad and touches a wall; measured)
+REFERENCE_WIDTH = 0.6
 TEXTURE_PAIRS = {
     "gratings_10cm_vs_15cm": (R.textures.square_grating(0.10), R.textures.square_grating(0.15)),
     "grating_vs_noise": (R.textures.square_grating(0.12), R.textures.noise(0.08, seed=1)),
@@ -44,20 +50,28 @@ class Cruise(Task):
     settle = 30  # steps averaged for the final position and speed
     skip = 20  # steps before the speed term of the loss counts
 
-    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), width_range=(0.4, 0.9), offset_range=(0.05, 0.2),
-                 speed_per_width: float = 0.25, length: float = 8.0):
+    def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), width_range=(0.2, 1.2), offset_range=(0.05, 0.2),
+                 speed_per_width: float = 0.25, length: float = 8.0, scale_textures: bool = True):
         from rendering.checks import check_positive
 
         self.speed_per_width = check_positive("speed_per_width", speed_per_width)
         self.pairs, self.width_range, self.offset_range = tuple(pairs), tuple(width_range), tuple(offset_range)
         self.length = check_positive("length", length)
+        self.scale_textures = bool(scale_textures)
 
     def worlds(self, key, n):
-        """A random texture pair and a width uniform in ``width_range`` per world."""
+        """A random texture pair and a width uniform in ``width_range`` per world; with
+        ``scale_textures`` (default) the pair's periods are in proportion to the width
+        (as given for a 0.6 m corridor), so that the walls look alike from the midline of
+        every corridor."""
         rng = rng_from(key)
         pair = [self.pairs[k] for k in rng.integers(0, len(self.pairs), n)]
         width = rng.uniform(*self.width_range, n)
-        scenes = [world(p, width=float(w), length=self.length, pairs=TEXTURE_PAIRS) for p, w in zip(pair, width)]
+        scenes = []
+        for p, w in zip(pair, width):
+            f = float(w) / REFERENCE_WIDTH if self.scale_textures else 1.0
+            pairs = {p: tuple(dataclasses.replace(t, period=t.period * f) for t in TEXTURE_PAIRS[p])}
+            scenes.append(world(p, width=float(w), length=self.length, pairs=pairs))
         return Worlds(R.stack(scenes),
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 

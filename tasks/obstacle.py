@@ -32,8 +32,9 @@ class Obstacle(Task):
     tunable = ("centring.gain", "centring.damping")
     horizon = 330
 
-    def __init__(self, *, width=0.6, depth=0.2, length_obstacle=1.0, x=2.5):
+    def __init__(self, *, width=0.6, depth=0.2, length_obstacle=1.0, x=2.5, avoid: bool = False):
         self.width, self.depth, self.length_obstacle, self.x = width, depth, length_obstacle, x
+        self.avoid = bool(avoid)
 
     def worlds(self, key, n):
         """World i: the obstacle on the left wall for even i, on the right for odd i."""
@@ -44,7 +45,7 @@ class Obstacle(Task):
                                      gap=jnp.full((n,), self.width - self.depth, jnp.float32)))
 
     def robot(self):
-        robot = rb.corridor_robot()
+        robot = rb.corridor_robot(avoid=self.avoid)
         return robot, robot.default_params()
 
     check_start = staticmethod(_corridor.check_in_corridor)

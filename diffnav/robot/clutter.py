@@ -23,6 +23,8 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   refined by a softmax with ``temperature`` over its neighbours), so that every parameter
   has a gradient. It then turns toward the heading and
   moves at ``speed`` (slower while the heading is far off), stopping at the goal.
+- ``AvoidAhead``: for other robots (the corridor robot), the map's danger of the present
+  heading blends the turn command toward the free way round an obstacle ahead.
 
 Angles are radians, counter-clockwise; bearings relative to the robot's heading.
 """
@@ -43,7 +45,7 @@ from ..vision.ring import i2a_ring_local, ring_windows, shift_ring
 from .params import param, params_dataclass
 from .part import Part, part
 
-__all__ = ["GoalSeeker", "MapState", "ObstacleMap", "Segments", "direction_scores", "soft_heading"]
+__all__ = ["AvoidAhead", "GoalSeeker", "MapState", "ObstacleMap", "Segments", "direction_scores", "soft_heading"]
 
 
 @params_dataclass
@@ -53,14 +55,22 @@ class SegmentParams:
 
 @part
 class Segments(Part):
-    """Straight segments of ``params.length`` m (see the module docstring). State: the
-    distance into the current segment (m) and its index."""
+    """Straight segments of ``params.length`` m (default ``length``; see the module
+    docstring). State: the distance into the current segment (m) and its index."""
+
+    length: float = 0.2  # m: the default of ``params.length``
+
+    def __post_init__(self):
+        check_positive("Segments.length", self.length)
 
     name = "segment"
     Params = SegmentParams
     reads = ("speed", "dt")
     writes = ("new_segment", "segment")
     signals = ("segment",)
+
+    def default_params(self):
+        return self.Params(length=self.length)
 
     def init(self, params, bus):
         z = jnp.zeros((), jnp.float32)
@@ -125,6 +135,7 @@ class ObstacleMap(Part):
     max_shift: float = 6.0
     max_range: float = 3.0
     min_range: float = 0.07
+    detach: bool = True
 
     name = "map"
     Params = MapParams
@@ -150,17 +161,22 @@ class ObstacleMap(Part):
                     "sector_range": jnp.full((k,), self.max_range, jnp.float32)}
 
     def step(self, params, st: MapState, bus):
-        ring, dt, pose = bus["ring"], bus["dt"], bus["pose"]
+        ring, dt, pose, speed, turn = bus["ring"], bus["dt"], bus["pose"], bus["speed"], bus["turn"]
+        if self.detach:
+            # the map is the controller's data: no pathwise derivative through what the
+            # robot saw (through 1/range it grows without bound along a closed loop:
+            # 1.9e11 for the direction margin after 150 steps), only through its parameters
+            ring, pose, speed, turn = jax.lax.stop_gradient((ring, pose, speed, turn))
         n = ring.shape[-1]
         windows, centres, moment = _sectors(n, self.n_sectors, self.overlap)
         unit = 2 * math.pi / n
         # the rotation since the previous ring (known: the turn rate) is taken out first
-        derotated = shift_ring(ring, bus["turn"] * dt / unit)
+        derotated = shift_ring(ring, turn * dt / unit)
         est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations, max_shift=self.max_shift)
         delta = est.value * unit  # rad, positive counter-clockwise
         gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
-        w = gate * jnp.exp(-((bus["turn"] / params.turn_tolerance) ** 2))
-        b = bus["speed"] * dt * jnp.sin(centres)  # m: each sector's baseline this step
+        w = gate * jnp.exp(-((turn / params.turn_tolerance) ** 2))
+        b = speed * dt * jnp.sin(centres)  # m: each sector's baseline this step
         keep = jnp.exp(-1.0 / params.memory)
         num, den = keep * st.num + w * b * delta, keep * st.den + w * b * b
         # at the segment's end: inverse range by least squares, a point per sector
@@ -292,3 +308,47 @@ class GoalSeeker(Part):
         new_heading, dist = self._choose(params, pose, heading, pts, conf, bus["segment"])
         heading = jnp.where(bus["new_segment"], new_heading, heading)
         return heading, self._outputs(params, pose, heading, dist, pts, conf)
+
+
+@params_dataclass
+class AvoidParams:
+    margin: float = param(0.08, low=0.0, high=1.0, low_open=True, unit="m",
+                          doc="half-width of the corridor ahead that must be free")
+    urgency: float = param(3.0, low=0.0, high=50.0, low_open=True,
+                           doc="the override's weight is 1 - (1 - danger)^urgency")
+    lookahead: float = param(0.6, low=0.0, high=5.0, low_open=True, unit="m", doc="how far ahead to look")
+    danger: float = param(4.0, low=0.0, high=100.0, doc="cost of a direction blocked with certainty")
+    temperature: float = param(0.05, low=0.0, high=10.0, low_open=True, doc="of the soft arg-max over directions")
+    gain: float = param(3.0, low=0.0, high=20.0, low_open=True, unit="1/s", doc="turn rate per rad toward the free way")
+
+
+@part
+class AvoidAhead(Part):
+    """An obstacle ahead overrides the turn command of the controllers before it: with the
+    danger ``d`` (in [0, 1), ``direction_scores``) of the present heading in the map and
+    ``a = 1 - (1 - d)^urgency``, the turn becomes ``(1 - a) * turn_command + a * gain * (h - yaw)``, ``h`` the soft arg-max of
+    the directions' deviation from the heading plus ``danger`` times their danger, among
+    the directions within ``max_deviation_deg`` of the heading (a way forward). Writes
+    ``turn_command`` and ``avoiding`` (``a``)."""
+
+    n_directions: int = 36
+    max_deviation_deg: float = 60.0
+
+    name = "avoid"
+    Params = AvoidParams
+    reads = ("pose", "map_points", "map_confidence", "turn_command")
+    writes = ("turn_command", "avoiding")
+    signals = ("avoiding",)
+
+    def step(self, params, state, bus):
+        pose, pts, conf = bus["pose"], bus["map_points"], bus["map_confidence"]
+        dirs = jnp.asarray(2 * np.pi * np.arange(self.n_directions) / self.n_directions, jnp.float32)
+        danger = direction_scores(pose[:2], dirs, pts, conf, margin=params.margin, lookahead=params.lookahead)
+        dev = 1 - jnp.cos(dirs - pose[2])
+        # only ways forward: directions more than max_deviation_deg off the heading are out
+        out = jax.nn.relu(dev - (1 - math.cos(math.radians(self.max_deviation_deg)))) * 100.0
+        h = soft_heading(dirs, dev + params.danger * danger + out, params.temperature)
+        d = direction_scores(pose[:2], pose[2:3], pts, conf, margin=params.margin, lookahead=params.lookahead)[0]
+        a = 1 - (1 - d) ** params.urgency
+        err = jnp.arctan2(jnp.sin(h - pose[2]), jnp.cos(h - pose[2]))
+        return (), {"turn_command": (1 - a) * bus["turn_command"] + a * params.gain * err, "avoiding": a}

@@ -29,6 +29,7 @@ import rendering as R
 from rendering.checks import check_int, is_concrete
 
 from . import params as P
+from .clutter import AvoidAhead, ObstacleMap, Segments
 from .controllers import Centring, CruiseSpeed, FrontalStop, SpeedControl
 from .dynamics import Kinematic, check_clearance
 from .estimators import FrontalRange, LateralSpeeds, Odometer
@@ -220,15 +221,20 @@ jax.tree_util.register_static(Robot)
 
 def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n_units: int = 250,
                    acceptance: float = 2.0, noise: bool = False, radius: float = 0.05, horizon: int = 200,
-                   dt: float = 0.1, lateral: LateralSpeeds | None = None) -> Robot:
+                   dt: float = 0.1, lateral: LateralSpeeds | None = None, avoid: bool = False) -> Robot:
     """The paper's corridor robot (Section 3): a ring, lateral image speeds, odometers,
     centring, and a cruise speed or speed control, optionally stopping before a frontal
-    obstacle seen by virtual peering. ``acceptance``: the ring's photoreceptor acceptance
+    obstacle seen by virtual peering. ``avoid``: also map obstacles from the ring's image
+    motion (``clutter.Segments``, ``clutter.ObstacleMap``) and steer round one ahead
+    (``clutter.AvoidAhead``). ``acceptance``: the ring's photoreceptor acceptance
     (units, FWHM). A convenience: any other composition is a ``Robot(parts)``."""
     parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise),
                          lateral or LateralSpeeds(window="hann", window_deg=40.0),
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
+    if avoid:
+        parts[1:1] = [Segments(length=0.1), ObstacleMap()]
+        parts.append(AvoidAhead())
     if frontal_stop:
         parts += [ParaxialSensor(), FrontalRange(), FrontalStop()]
     return Robot(tuple(parts), Kinematic(radius=radius, noise=noise), dt=dt, horizon=horizon)
