@@ -1,7 +1,10 @@
 """An obstacle beside one wall (Section 3): the robot passes through the middle of the gap.
 
-Reference: the robot's lateral position beside the obstacle is within 10 % of the gap's
-width from the gap's middle, with no collision.
+Obstacles protrude 0.2 m and 0.3 m (to the midline) into a 0.6 m corridor, on either side.
+The corridor robot maps obstacles from its ring's image motion and steers round one
+ahead (``corridor_robot(avoid=True)``; without it, an obstacle reaching the midline is hit
+head-on at its corner). Reference: the robot's lateral position beside the obstacle is
+within 10 % of the gap's width from the gap's middle, with no collision.
 """
 
 from __future__ import annotations
@@ -28,21 +31,25 @@ class Obstacle(Task):
     description = "An obstacle beside one wall (Section 3): the robot passes through the middle of the gap"
     reference = {"max_offset_over_gap": Ref.at_most(0.10, "Section 3: through the gap's middle"),
                  "collisions": Ref.at_most(0, "no wall or obstacle touched")}
-    n_default, n_quick = 2, 2
+    n_default, n_quick = 4, 4
     tunable = ("centring.gain", "centring.damping")
     horizon = 330
 
-    def __init__(self, *, width=0.6, depth=0.2, length_obstacle=1.0, x=2.5, avoid: bool = False):
-        self.width, self.depth, self.length_obstacle, self.x = width, depth, length_obstacle, x
+    def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True):
+        self.width, self.depths, self.length_obstacle, self.x = width, tuple(depths), length_obstacle, x
+        if not self.depths or not all(0 < d < width for d in self.depths):
+            raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
         self.avoid = bool(avoid)
 
     def worlds(self, key, n):
-        """World i: the obstacle on the left wall for even i, on the right for odd i."""
+        """World i: the obstacle on the left wall for even i, on the right for odd i,
+        protruding ``depths[(i // 2) % len(depths)]``."""
         sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
-        scenes = R.stack([world(self.width, self.depth, self.length_obstacle, s, self.x) for s in sides])
+        depth = [self.depths[(i // 2) % len(self.depths)] for i in range(n)]
+        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x) for s, d in zip(sides, depth)])
         sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
-        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * self.depth / 2,
-                                     gap=jnp.full((n,), self.width - self.depth, jnp.float32)))
+        d = jnp.asarray(depth, jnp.float32)
+        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d))
 
     def robot(self):
         robot = rb.corridor_robot(avoid=self.avoid)
