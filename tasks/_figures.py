@@ -8,9 +8,8 @@ import numpy as np
 
 
 def plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """``matplotlib.pyplot``, leaving the backend to the caller (the command line chooses
+    Agg; a notebook keeps its inline backend, which shows the figures)."""
     import matplotlib.pyplot as p
 
     return p
@@ -66,8 +65,10 @@ def table(text: str, *, title: str):
     """A monospace text table as a figure (Table 1)."""
     lines = text.splitlines()
     fig = plt().figure(figsize=(0.11 * max(len(line) for line in lines) + 0.5, 0.3 * len(lines) + 0.8))
-    fig.text(0.02, 0.98, title, va="top", fontsize=10)
-    fig.text(0.02, 0.9, text, va="top", family="monospace", fontsize=8)
+    ax = fig.add_axes((0, 0, 1, 1))  # an axes of its own: viewers (IPython) skip figures without
+    ax.axis("off")
+    ax.text(0.02, 0.98, title, va="top", fontsize=10, transform=ax.transAxes)
+    ax.text(0.02, 0.9, text, va="top", family="monospace", fontsize=8, transform=ax.transAxes)
     return fig
 
 
