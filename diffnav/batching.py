@@ -17,21 +17,24 @@ from jax.sharding import Mesh, PartitionSpec
 from rendering.checks import check_int
 
 
-def sharded_map(f, *, chunk: int = 16):
+def sharded_map(f, *, chunk: int | None = 16):
     """``g(xs, *shared) == jax.vmap(f, (0,) + (None,) * len(shared))(xs, *shared)``.
 
     ``xs`` is a pytree of arrays with a common leading (batch) axis, ``shared`` any pytrees
-    passed whole to every call. With several devices (``jax.devices()``) the batch is padded
-    to a multiple of their number, split over them with ``jax.shard_map``, and each device
-    runs its share ``chunk`` items at a time (``jax.lax.map(..., batch_size=chunk)``); the
-    result has the batch's leading axis. On one device it is ``jax.vmap`` (a loop over
-    chunks would run on one thread). Works under ``jit`` and ``grad``.
+    passed whole to every call. With several devices (``jax.devices()``: GPUs, or CPU
+    devices from ``jax_num_cpu_devices``) the batch is padded to a multiple of their number,
+    split over them with ``jax.shard_map``, and each device runs its share ``chunk`` items
+    at a time (``jax.lax.map(..., batch_size=chunk)``), or all at once with ``chunk=None``
+    (``jax.vmap``: what rollouts use); the result has the batch's leading axis. On one
+    device it is ``jax.vmap`` (a loop over chunks would run on one thread). Works under
+    ``jit`` and ``grad``.
 
     Measured here (2 cores, ``jax_num_cpu_devices=2``, 1024 robots' 64x48 pinholes, chunks of
     16): 1.6x ``jax.vmap``'s throughput; 250-unit rings, whose batch fits the cache, ran
     slower (keep ``jax.vmap`` for them); see ``diffnav bench render``.
     """
-    chunk = check_int("chunk", chunk, minimum=1)
+    if chunk is not None:
+        chunk = check_int("chunk", chunk, minimum=1)
 
     def g(xs, *shared):
         leaves = jax.tree.leaves(xs)
@@ -50,10 +53,16 @@ def sharded_map(f, *, chunk: int = 16):
         mesh = Mesh(np.array(devices), ("batch",))
 
         def body(xb, *sh):
+            if chunk is None:
+                return jax.vmap(f, (0,) + (None,) * len(sh))(xb, *sh)
             return jax.lax.map(lambda x: f(x, *sh), xb, batch_size=min(chunk, (n + pad) // len(devices)))
 
         out = jax.shard_map(body, mesh=mesh, in_specs=(PartitionSpec("batch"),) + (PartitionSpec(),) * len(shared),
-                            out_specs=PartitionSpec("batch"))(xs, *shared)
+                            out_specs=PartitionSpec("batch"),
+                            # each item's computation is independent (no collectives); the
+                            # check would ask every loop carry inside f (a rollout's scan) to
+                            # be marked as varying over the devices
+                            check_vma=False)(xs, *shared)
         return jax.tree.map(lambda a: a[:n], out) if pad else out
 
     return g

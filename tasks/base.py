@@ -35,7 +35,7 @@ import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "first_crossing", "per_robot", "rng_from"]
+__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "rollouts", "first_crossing", "per_robot", "rng_from"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,20 +123,38 @@ class Result(NamedTuple):
         return "\n".join(lines)
 
 
-def _rollout_one(robot, params, scene, key, pose):
+def _shared_params(x, robot, params):
+    scene, key, pose = x
     return rb.rollout(robot, params, scene, key, pose)[1]
+
+
+def _own_params(x, robot):
+    params, scene, key, pose = x
+    return rb.rollout(robot, params, scene, key, pose)[1]
+
+
+def rollouts(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, per_robot_params: bool = False):
+    """The signals of one rollout per robot (``batched_rollout``), traceable: under ``jit``
+    or ``grad``. The robots are split over every JAX device (``diffnav.sharded_map``:
+    several GPUs, or CPU devices from ``jax_num_cpu_devices``) and batched with ``vmap``
+    on each; on one device, ``vmap``."""
+    from diffnav.batching import sharded_map
+
+    if per_robot_params:
+        return sharded_map(_own_params, chunk=None)((params, scenes, keys, poses), robot)
+    return sharded_map(_shared_params, chunk=None)((scenes, keys, poses), robot, params)
 
 
 @functools.partial(jax.jit, static_argnames=("per_robot_params",))
 def _batched(robot, params, scenes, keys, poses, per_robot_params=False):
-    axes = (None, 0 if per_robot_params else None, 0, 0, 0)
-    return jax.vmap(_rollout_one, axes)(robot, params, scenes, keys, poses)
+    return rollouts(robot, params, scenes, keys, poses, per_robot_params=per_robot_params)
 
 
 def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, per_robot_params: bool = False):
     """Signals of one rollout per row of ``poses`` (n, 3) in the stacked ``scenes`` (n, ...),
     with ``params`` shared (or, with ``per_robot_params``, one per robot along each leaf's
-    leading axis). Compiled once per robot, capacity and batch size."""
+    leading axis). Compiled once per robot, capacity and batch size; spread over the
+    devices there are (``rollouts``)."""
     return _batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32), per_robot_params=per_robot_params)
 
 

@@ -41,7 +41,10 @@ def _one(robot, params, scene, key, pose):
 
 @jax.jit
 def _batched(robot, params, scenes, keys, poses):
-    return jax.vmap(_one, (None, 0, 0, 0, 0))(robot, params, scenes, keys, poses)
+    from diffnav.batching import sharded_map
+
+    # over every device there is (one: vmap), as the other tasks' rollouts (tasks.base.rollouts)
+    return sharded_map(lambda x, r: _one(r, *x), chunk=None)((params, scenes, keys, poses), robot)
 
 
 @functools.partial(jax.jit, static_argnames=("height",))

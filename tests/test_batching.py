@@ -39,6 +39,48 @@ print("grad", float(jnp.max(jnp.abs(gg - gw)) / jnp.max(jnp.abs(gw))))
 """
 
 
+_TASK_ON_DEVICES = r"""
+import jax
+jax.config.update("jax_num_cpu_devices", 4)
+import jax.numpy as jnp, numpy as np
+import tasks
+from diffnav import robot as rb
+from diffnav.robot import params as P
+from tasks.base import _shared_params
+assert len(jax.devices()) == 4
+t = tasks.get("centring")
+setup, p = t.setup(horizon=12)
+p = P.as_arrays(p)
+key = jax.random.PRNGKey(0)
+w, s = t.batch(key, 3, setup)  # 3 robots over 4 devices: padded
+keys = jax.random.split(key, 3)
+sharded = t.simulate(setup, p, w, s, key)
+plain = jax.jit(jax.vmap(_shared_params, (0, None, None)))((w.scenes, keys, jnp.asarray(s)), setup, p)
+print("value", float(jnp.max(jnp.abs(sharded.pose - plain.pose))))
+# tuning's gradient, through the sharded rollouts, against the unsharded one
+g1 = jax.jit(jax.grad(t.objective(setup, w, s, key)))(p)
+g0 = jax.jit(jax.grad(lambda q: t.loss(rb.Bundle({**jax.vmap(_shared_params, (0, None, None))(
+    (w.scenes, keys, jnp.asarray(s)), setup, q), "world": w.info, "params": q}))))(p)
+a, b = P.flatten(g1)["centring.gain"], P.flatten(g0)["centring.gain"]
+print("grad", float(abs(a - b) / max(abs(b), 1e-12)))
+"""
+
+
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
+def test_task_rollouts_and_their_gradient_sharded_over_four_cpu_devices():
+    """Rollouts of a task and tuning's gradient, the robots split over four CPU devices,
+    equal the unsharded run to float32's round-off as a closed loop carries it (3 robots:
+    padded to 4; measured: poses 1.7e-5 m apart after 12 steps, the gain's gradient 2.2e-4
+    relative: XLA fuses one robot a device differently from three at once)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", _TASK_ON_DEVICES], capture_output=True, text=True, cwd=root,
+                         check=False)
+    assert out.returncode == 0, out.stderr[-3000:]
+    vals = dict(line.split() for line in out.stdout.strip().splitlines())
+    assert float(vals["value"]) < 1e-4
+    assert float(vals["grad"]) < 2e-3
+
+
 def test_sharded_map_on_two_cpu_devices():
     """In a fresh process with two CPU devices (JAX reads the setting once): the sharded,
     chunked map of a render equals vmap (a batch of 7 padded to 8), and so does the gradient

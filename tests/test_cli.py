@@ -64,6 +64,7 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["render", "--x", "nan"], "--x must be a finite number"),
     (["render", "--width", "0"], "--width must be an integer >= 1"),
     (["render", "--out", "v.xyz"], "--out must end in one of"),
+    (["--devices", "0", "tasks"], "--devices"),
     (["bench", "nothing"], "invalid choice"),
 ])
 def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):

@@ -117,7 +117,19 @@ def test_collisions_are_reported_and_the_goal_reached():
     assert clear.min() > 0.02
 
 
-def test_loss_gradient_is_finite_and_bad_parts_are_refused():
+def test_bad_parts_and_parameters_are_refused():
+    t = tasks.get("clutter")
+    _, p = t.setup(horizon=40)
+    with pytest.raises(ValueError, match="ObstacleMap.capacity"):
+        clutter.ObstacleMap(n_sectors=36, capacity=10)
+    with pytest.raises(ValueError, match="Segments.length"):
+        clutter.Segments(length=0.0)
+    with pytest.raises(ValueError, match=r"params.seek.temperature must be"):
+        t.run(n=1, params=P.replace(P.as_arrays(p), {"seek.temperature": 0.0}))
+
+
+@pytest.mark.slow  # 23 s of compiling: the default run's budget
+def test_loss_gradient_is_finite():
     t = tasks.get("clutter")
     setup, p = t.setup(horizon=40)
     worlds, starts = _task_batch(t, [[(0.8, 0.1, 0.1)], [(0.9, -0.3, 0.08)]], [(2.0, 0.2), (2.0, -0.2)])
@@ -127,10 +139,6 @@ def test_loss_gradient_is_finite_and_bad_parts_are_refused():
     flat = P.flatten(g)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in flat.values())
     assert abs(float(flat["seek.speed"])) > 0  # faster: nearer the goal sooner
-    with pytest.raises(ValueError, match="ObstacleMap.capacity"):
-        clutter.ObstacleMap(n_sectors=36, capacity=10)
-    with pytest.raises(ValueError, match=r"params.seek.temperature must be"):
-        t.run(n=1, params=P.replace(P.as_arrays(p), {"seek.temperature": 0.0}))
 
 
 @pytest.mark.slow

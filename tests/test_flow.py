@@ -235,6 +235,7 @@ def test_flow_field_patches_stay_in_their_trust_region(levels):
     np.testing.assert_allclose(right, -1.0, atol=0.1)
 
 
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_flow_field_is_bounded_on_a_rendered_obstacle_field():
     """A rendered peering pair (true motion <= 1.2 px) where, without the trust region, a
     patch on an occlusion edge ran off to 32 px (at 320x240: 5528 px)."""

@@ -344,6 +344,7 @@ PRISM_CAMS = [R.Pinhole(width=40, height=30, fov=math.radians(100)),
               R.lateral_pair(R.Pinhole(width=12, height=10))]
 
 
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_column_search_matches_per_ray_search():
     """The column-level prism search renders what the per-ray search does (intensity, depth
     and ids; a ray whose id differs grazes a prism's top or bottom edge, where the two
@@ -413,6 +414,7 @@ def test_column_search_pose_gradient(what, cam):
     assert np.all(np.isfinite(J))
 
 
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_render_under_shard_map():
     """Robots sharded over devices (here a one-device mesh: shard_map checks that both
     branches of the caps' lax.cond vary over the same mesh axes, as on several devices),

@@ -203,6 +203,7 @@ def test_egomotion_part_integrates_a_path():
     assert abs(true[2] - est[2]) < math.radians(1.0)
 
 
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_egomotion_refine_under_jit():
     import diffnav as dn
 

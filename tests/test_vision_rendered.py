@@ -39,6 +39,7 @@ def _photo(tmp_path):
     return path
 
 
+@pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_virtual_peering_range_on_a_photograph_with_large_motion(tmp_path):
     cam = R.Pinhole(width=160, height=120, fov=math.radians(60))
     tex = R.textures.image(_photo(tmp_path), size=(0.6, 0.6))

@@ -6,7 +6,8 @@ dynamics. ``diffnav.robot.rollout`` (jit + vmap + scan) is timed with 1, 64 and 
 robots, with its compile time; the baseline is a plain NumPy loop of the same step
 (vectorised over the ring's rays, looping over robots and steps) in the same run. Also
 the gradient of a tuning loss with respect to the centring gain through 64 rollouts: its
-compile time and its cost in units of the forward rollouts' time.
+compile time and its cost in units of the forward rollouts' time. And the scaling of a
+task's rollouts (``tasks.base.rollouts``) with the CPU split into 1, 2 and 4 JAX devices.
 """
 
 from __future__ import annotations
@@ -159,7 +160,50 @@ def run(quick: bool = False) -> dict:
     print(f"gradient wrt the centring gain, robots={n}  {gradient['robot_steps_per_s']:10.0f} robot-steps/s  "
           f"compile {grad_compile_s:5.2f} s  {gradient['cost_vs_forward']:5.1f}x the forward rollout's time",
           file=sys.stderr, flush=True)
-    return dict(rows=rows, horizon=horizon, gradient=gradient)
+    scaling = _scaling((1, 2) if quick else (1, 2, 4), robots=64 if quick else 256)
+    return dict(rows=rows, horizon=horizon, gradient=gradient, scaling=scaling)
+
+
+_SCALING = r"""
+import sys, time, jax
+jax.config.update("jax_num_cpu_devices", int(sys.argv[1]))
+import jax.numpy as jnp, tasks
+from diffnav.robot import params as P
+from tasks.base import rollouts
+n = int(sys.argv[2])
+t = tasks.get("centring", randomise=True)
+setup, p = t.setup(horizon=50)
+w, s = t.batch(jax.random.PRNGKey(0), n, setup)
+keys = jax.random.split(jax.random.PRNGKey(1), n)
+f = jax.jit(lambda p, sc, k, x: rollouts(setup, p, sc, k, x).pose)
+args = (P.as_arrays(p), w.scenes, keys, jnp.asarray(s))
+t0 = time.perf_counter(); c = f.lower(*args).compile(); comp = time.perf_counter() - t0
+jax.block_until_ready(c(*args))
+t0 = time.perf_counter()
+for _ in range(2):
+    jax.block_until_ready(c(*args))
+print(len(jax.devices()), n * 50 * 2 / (time.perf_counter() - t0), comp)
+"""
+
+
+def _scaling(devices, *, robots):
+    """Robot-steps/s of the centring task's rollouts (``tasks.base.rollouts``: the robots
+    split over the devices) with the CPU split into 1, 2, 4 JAX devices, each in a fresh
+    process (JAX reads the device count once)."""
+    import os
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    rows = []
+    for d in devices:
+        out = subprocess.run([sys.executable, "-c", _SCALING, str(d), str(robots)], capture_output=True, text=True,
+                             cwd=root, check=True)
+        got, rate, comp = out.stdout.split()
+        rows.append(dict(devices=int(got), robots=robots, robot_steps_per_s=float(rate), compile_s=float(comp)))
+        base = rows[0]["robot_steps_per_s"]
+        print(f"devices={int(got)}  robots={robots}  {float(rate):10.0f} robot-steps/s  {float(rate) / base:4.2f}x one "
+              f"device  compile {float(comp):5.2f} s", file=sys.stderr, flush=True)
+    return rows
 
 
 def main(argv=None) -> int:

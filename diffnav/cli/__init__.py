@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import Parser, UsageError, compilation_cache
+from ._common import Parser, UsageError, compilation_cache, positive_int
 
 __all__ = ["main"]
 
@@ -21,6 +21,9 @@ def _parser() -> Parser:
     ap.add_argument("--version", action="version", version=f"diffnav {diffnav.__version__}")
     ap.add_argument("--no-cache", action="store_true",
                     help="no persistent compilation cache (also: DIFFNAV_NO_CACHE=1; folder: DIFFNAV_CACHE_DIR)")
+    ap.add_argument("--devices", type=positive_int("--devices"), default=None, metavar="N",
+                    help="split the CPU into N JAX devices: rollouts and tuning spread their robots over them "
+                         "(GPUs are all used without it)")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     run.add_parser(sub)
     run.add_parser(sub, "task", "the same as 'run'")
@@ -44,6 +47,10 @@ def _tasks() -> int:
 
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
+    if a.devices is not None:
+        import jax
+
+        jax.config.update("jax_num_cpu_devices", a.devices)  # before any computation: JAX reads it once
     compilation_cache(not a.no_cache)
     try:
         if a.cmd == "tasks":
