@@ -26,10 +26,11 @@ from .base import Ref, Task, Worlds, per_robot, rng_from
 
 
 def clutter_robot(*, n_units: int = 360, n_sectors: int = 36, capacity: int = 576, horizon: int = 600,
-                  dt: float = 0.1) -> rb.Robot:
-    """The clutter robot: ring, segments, obstacle map, goal seeker, kinematic body."""
+                  dt: float = 0.1, method: str = "i2a") -> rb.Robot:
+    """The clutter robot: ring, segments, obstacle map (image motion by ``method``: "i2a"
+    or "gradient"), goal seeker, kinematic body."""
     return rb.Robot((rb.RingSensor(n_units=n_units, acceptance=2.0), clutter.Segments(),
-                     clutter.ObstacleMap(n_sectors=n_sectors, capacity=capacity), clutter.GoalSeeker()),
+                     clutter.ObstacleMap(n_sectors=n_sectors, capacity=capacity, method=method), clutter.GoalSeeker()),
                     rb.Kinematic(radius=0.05), dt=dt, horizon=horizon)
 
 
@@ -63,7 +64,7 @@ class Clutter(Task):
     tunable = ("seek.temperature", "seek.margin", "seek.danger", "seek.zigzag", "segment.length")
 
     def __init__(self, *, distance: float = 4.0, densities=(4, 16), goal_spread: float = 0.8, gap: float = 0.4,
-                 radius=(0.05, 0.12), arrive: float = 0.15):
+                 radius=(0.05, 0.12), arrive: float = 0.15, method: str = "i2a"):
         from rendering.checks import check_positive
 
         self.distance = check_positive("distance", distance)
@@ -75,6 +76,7 @@ class Clutter(Task):
         self.gap = check_positive("gap", gap)
         self.radius = (check_positive("radius[0]", radius[0]), check_positive("radius[1]", radius[1]))
         self.arrive = check_positive("arrive", arrive)
+        self.method = method
 
     def worlds(self, key, n):
         """A field of ``densities[0]`` to ``densities[1]`` cylinders per robot (seeded),
@@ -92,7 +94,7 @@ class Clutter(Task):
         return Worlds(R.stack(scenes), Bundle(goal_x=f(np.full(n, D)), goal_y=f(gy), obstacles=f(count)))
 
     def robot(self):
-        robot = clutter_robot(horizon=self.horizon)
+        robot = clutter_robot(horizon=self.horizon, method=self.method)
         return robot, robot.default_params()
 
     def per_robot_params(self, params, worlds):

@@ -24,27 +24,30 @@ def _field(cylinders):
     return b.build()
 
 
-@pytest.fixture(scope="module")
-def passing():
-    """A robot driving straight past two cylinders, its final map."""
+@pytest.fixture(scope="module", params=["i2a", "gradient"])
+def passing(request):
+    """A robot driving straight past two cylinders, its final map (each image-motion method)."""
     scene = _field([(1.0, 0.35, 0.1), (1.4, -0.5, 0.08)])
-    robot = rb.Robot((rb.RingSensor(n_units=360, acceptance=2.0), clutter.Segments(), clutter.ObstacleMap(),
+    robot = rb.Robot((rb.RingSensor(n_units=360, acceptance=2.0), clutter.Segments(),
+                      clutter.ObstacleMap(method=request.param),
                       rb.CruiseSpeed(), rb.ConstantTurn()), horizon=80)
     p = P.replace(robot.default_params(), {"cruise.speed": 0.15})
     final, sig = jax.jit(rb.rollout)(robot, p, scene, jax.random.PRNGKey(0), jnp.zeros(3))
-    return scene, final.parts["map"], sig
+    return scene, final.parts["map"], sig, request.param
 
 
 def test_map_points_lie_on_the_obstacles(passing):
-    scene, m, sig = passing
+    scene, m, sig, method = passing
     assert not bool(sig.collided[-1]) and int(sig.segment[-1]) == 5  # 1.2 m in 0.2 m segments
     conf = np.asarray(m.confidence)
     assert np.all((conf >= 0) & (conf < 1)) and np.all(np.isfinite(np.asarray(m.points)))
     good = conf > 0.3
     assert good.sum() >= 10
     gap = np.abs(np.asarray(jax.vmap(rb.clearance, (None, 0))(scene, m.points)))[good]
-    # measured: median 3.0 cm, 90 % within 8.3 cm of a surface
-    assert np.median(gap) < 0.045 and np.percentile(gap, 90) < 0.12
+    # measured: I2A median 3.0 cm, 90 % within 8.3 cm of a surface; the gradient scheme 4.9
+    # and 11.5 cm (motions of a few units a step, beyond its accurate range)
+    i2a = method == "i2a"
+    assert np.median(gap) < (0.045 if i2a else 0.07) and np.percentile(gap, 90) < (0.12 if i2a else 0.16)
     # both cylinders are in the map
     for c in ((1.0, 0.35), (1.4, -0.5)):
         near = np.hypot(*(np.asarray(m.points)[good] - np.array(c)).T) < 0.2

@@ -41,6 +41,7 @@ import numpy as np
 
 from rendering.checks import check_int, check_positive, safe_div
 
+from ..vision.gradient import gradient_ring
 from ..vision.ring import i2a_ring_local, ring_windows, shift_ring
 from .params import param, params_dataclass
 from .part import Part, part
@@ -123,7 +124,10 @@ def _sectors(n_units: int, n_sectors: int, overlap: float):
 
 @part
 class ObstacleMap(Part):
-    """A map of obstacle points from the ring's image motion (see the module docstring).
+    """A map of obstacle points from the ring's image motion (see the module docstring):
+    each sector's motion by iterated I2A (``method="i2a"``) or by the generalised gradient
+    scheme (``"gradient"``, the paper's clutter robot's, accurate for motions well under
+    the texture's half period).
     Writes ``map_points`` (capacity, 2) m (world x, y), ``map_confidence`` (capacity,) in
     [0, 1) (0: an empty slot) and ``sector_range`` (n_sectors,) m, the last segment's
     ranges by bearing (sector ``k`` centred on ``2 pi k / n_sectors`` from ahead)."""
@@ -136,6 +140,7 @@ class ObstacleMap(Part):
     max_range: float = 3.0
     min_range: float = 0.07
     detach: bool = True
+    method: str = "i2a"
 
     name = "map"
     Params = MapParams
@@ -151,6 +156,8 @@ class ObstacleMap(Part):
         check_positive("ObstacleMap.max_shift", self.max_shift)
         check_positive("ObstacleMap.max_range", self.max_range)
         check_positive("ObstacleMap.min_range", self.min_range)
+        if self.method not in ("i2a", "gradient"):
+            raise ValueError(f"ObstacleMap.method must be 'i2a' or 'gradient', got {self.method!r}")
 
     def init(self, params, bus):
         k, c = self.n_sectors, self.capacity
@@ -172,7 +179,11 @@ class ObstacleMap(Part):
         unit = 2 * math.pi / n
         # the rotation since the previous ring (known: the turn rate) is taken out first
         derotated = shift_ring(ring, turn * dt / unit)
-        est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations, max_shift=self.max_shift)
+        if self.method == "gradient":  # the generalised gradient scheme, in one step
+            est = gradient_ring(st.ring, derotated, window=windows)
+        else:  # iterated I2A (reaches further: the motions of near objects)
+            est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations,
+                                 max_shift=self.max_shift)
         delta = est.value * unit  # rad, positive counter-clockwise
         gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
         w = gate * jnp.exp(-((turn / params.turn_tolerance) ** 2))
