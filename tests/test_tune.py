@@ -55,8 +55,10 @@ def test_validation_is_the_loss_tuning_validates_on_and_val_every():
     res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=3,
                  val_every=2, seed=4, progress=False)
     val = T.validation(task, robots=2, seed=4)
-    assert val(task.robot()[1]) == pytest.approx(res.start_val_loss, rel=1e-6)
-    assert val(res.params) == pytest.approx(res.best_val_loss, rel=1e-6)
+    # the same worlds and loss; the parameters round-trip through tuning's logit coordinates
+    # (float32), and the two programs are compiled apart: equal to 1e-5 relative here
+    assert val(task.robot()[1]) == pytest.approx(res.start_val_loss, rel=1e-4)
+    assert val(res.params) == pytest.approx(res.best_val_loss, rel=1e-4)
     v = res.history["val_loss"]
     assert np.isnan(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])  # every 2nd and the last
     with pytest.raises(ValueError, match="val_every must be an integer >= 1"):

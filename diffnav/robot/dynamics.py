@@ -89,13 +89,15 @@ def check_clearance(scene: R.Scene, pose, radius: float, *, height: float = 0.3)
 
 class Body(NamedTuple):
     """The body's state: ``pose`` (3,) = (x m, y m, yaw rad), ``speed`` (m/s), ``turn``
-    (rad/s), ``travelled`` (m, ground-truth path length), ``collided`` (bool, sticky)."""
+    (rad/s), ``travelled`` (m, ground-truth path length), ``collided`` (bool, sticky),
+    ``failed`` (bool, sticky: a command or pose was not finite)."""
 
     pose: jax.Array
     speed: jax.Array
     turn: jax.Array
     travelled: jax.Array
     collided: jax.Array
+    failed: jax.Array
 
 
 @params_dataclass
@@ -112,7 +114,10 @@ class Kinematic(Part):
     turn rate, ``a = dt / (lag + dt)``; then the pose moves by one Euler step. ``radius``
     (m): the footprint, a disc; ``height`` (m): objects reaching below it can be hit.
     Writes ``pose`` (after the step), ``speed``, ``travelled``, ``collided`` and
-    ``clearance`` (m, from the footprint's edge at the start of the step)."""
+    ``clearance`` (m, from the footprint's edge at the start of the step) and ``failed``: a
+    non-finite command, start pose or state (inside ``jit`` no error can be raised) stops
+    the robot for good at its last finite pose (the origin if it never had one), flagged,
+    instead of spreading NaN through the rollout."""
 
     radius: float = 0.05
     height: float = 0.3
@@ -121,13 +126,16 @@ class Kinematic(Part):
     name = "body"
     Params = KinematicParams
     reads = ("speed_command", "turn_command", "scene", "dt")
-    writes = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command")
-    signals = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command")
+    writes = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command", "failed")
+    signals = ("pose", "speed", "travelled", "collided", "clearance", "speed_command", "turn_command", "failed")
 
     def init(self, params, bus):
         z = jnp.zeros((), jnp.float32)
         v0 = jnp.asarray(bus.get("speed_command", 0.0), jnp.float32)
-        return Body(jnp.asarray(bus["pose"], jnp.float32), v0, z, z, jnp.zeros((), bool)), {}
+        pose = jnp.asarray(bus["pose"], jnp.float32)
+        bad = ~jnp.all(jnp.isfinite(pose))
+        pose = jnp.where(jnp.isfinite(pose), pose, 0.0)
+        return Body(pose, jnp.where(bad, 0.0, v0), z, z, jnp.zeros((), bool), bad), {}
 
     def observe(self, body: Body) -> dict:
         """What the body puts on the bus at the start of a step."""
@@ -135,8 +143,9 @@ class Kinematic(Part):
 
     def step(self, params, body: Body, bus):
         dt = bus["dt"]
-        v_cmd = jnp.clip(bus["speed_command"], 0.0, params.max_speed)
-        w_cmd = jnp.clip(bus["turn_command"], -params.max_turn, params.max_turn)
+        failed = body.failed | ~(jnp.isfinite(bus["speed_command"]) & jnp.isfinite(bus["turn_command"]))
+        v_cmd = jnp.clip(jnp.where(failed, 0.0, bus["speed_command"]), 0.0, params.max_speed)
+        w_cmd = jnp.clip(jnp.where(failed, 0.0, bus["turn_command"]), -params.max_turn, params.max_turn)
         if self.noise:
             v_cmd = v_cmd * (1 + params.actuator_noise * jax.random.normal(bus["key"]))
         a = dt / (params.lag + dt)
@@ -144,10 +153,13 @@ class Kinematic(Part):
         w = body.turn + a * (w_cmd - body.turn)
         gap = clearance(bus["scene"], body.pose[:2], self.height) - self.radius
         collided = body.collided | (gap < 0)
-        v = jnp.where(collided, 0.0, v)
-        w = jnp.where(collided, 0.0, w)
+        v = jnp.where(collided | failed, 0.0, v)
+        w = jnp.where(collided | failed, 0.0, w)
         x, y, yaw = body.pose[0], body.pose[1], body.pose[2]
         pose = jnp.stack([x + v * jnp.cos(yaw) * dt, y + v * jnp.sin(yaw) * dt, yaw + w * dt])
-        new = Body(pose, v, w, body.travelled + v * dt, collided)
+        failed = failed | ~jnp.all(jnp.isfinite(pose))
+        pose = jnp.where(failed, body.pose, pose)
+        v, w = jnp.where(failed, 0.0, v), jnp.where(failed, 0.0, w)
+        new = Body(pose, v, w, body.travelled + v * dt, collided, failed)
         return new, {"pose": pose, "speed": v, "travelled": new.travelled, "collided": collided, "clearance": gap,
-                     "speed_command": v_cmd, "turn_command": w_cmd}
+                     "speed_command": v_cmd, "turn_command": w_cmd, "failed": failed}

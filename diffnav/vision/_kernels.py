@@ -23,6 +23,31 @@ class Estimate(NamedTuple):
     value: jax.Array
     confidence: jax.Array
 
+def flag_non_finite(n_images: int):
+    """Decorate an estimator whose first ``n_images`` positional arguments are images and
+    which returns a NamedTuple with a ``confidence``: if any pixel of them is not finite,
+    the estimate is computed on the images with those pixels zeroed and returned as zeros
+    with zero confidence (the flag), never NaN; on finite images it is unchanged (inside
+    ``jit`` an error cannot be raised, so this is the contract)."""
+    import functools
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapped(*args, **kwargs):
+            imgs = [jnp.asarray(a) if not hasattr(a, "dtype") else a for a in args[:n_images]]
+            if not all(jnp.issubdtype(a.dtype, jnp.floating) for a in imgs):
+                return fn(*args, **kwargs)  # the estimator's own check names the argument
+            ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in imgs]))
+            clean = [jnp.where(jnp.isfinite(a), a, 0.0) for a in imgs]
+            out = fn(*clean, *args[n_images:], **kwargs)
+            return type(out)(**{k: (v * ok if k == "confidence" else jnp.where(ok, v, jnp.zeros_like(v)))
+                                for k, v in out._asdict().items()})
+
+        return wrapped
+
+    return deco
+
+
 LANCZOS_RADIUS = 6
 
 def _lanczos_taps(m: np.ndarray, s, a: int = LANCZOS_RADIUS):

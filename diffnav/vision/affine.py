@@ -36,7 +36,7 @@ import dataclasses
 from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
 
 from . import filters
-from ._kernels import LANCZOS_RADIUS, Estimate, _interp_axis, _lanczos_taps, _ridge_solve2, bilinear, ridge_solve
+from ._kernels import LANCZOS_RADIUS, Estimate, _interp_axis, _lanczos_taps, _ridge_solve2, bilinear, ridge_solve, flag_non_finite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +154,7 @@ def _pyramid(f0, f, levels):
         pyr.append((filters.downsample_image(a), filters.downsample_image(b)))
     return pyr
 
+@flag_non_finite(2)
 def i2a(f0, f, *, deformations: Sequence = (TX, TY), steps=None, window=None, iterations: int = 1,
         levels: int = 1) -> Estimate:
     """Global k-parameter image interpolation between 2-D images ``f0`` and ``f`` (H, W).
@@ -196,6 +197,7 @@ def _resize_window(window, lvl):
         window = window[::2, ::2]
     return window
 
+@flag_non_finite(2)
 def i2a_translation(f0, f, *, window=None, iterations: int = 2, max_shift: float = 2.0,
                     radius: int = LANCZOS_RADIUS, stride: int = 1) -> Estimate:
     """Global translation (tx, ty) between 2-D images ``f0`` and ``f`` (H, W) by iterated I2A.

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 from rendering.checks import check_image, check_int, check_same_shape, safe_div
 
-from ._kernels import Estimate, _box_sums, _ridge_solve2, _tree_add, bilinear
+from ._kernels import Estimate, _box_sums, _ridge_solve2, _tree_add, bilinear, flag_non_finite
 from .affine import TX, TY, _defs, _i2a_points, _pyramid, _steps
 
 
@@ -25,6 +25,7 @@ from .affine import TX, TY, _defs, _i2a_points, _pyramid, _steps
 # an occlusion edge or see little texture can otherwise jump by thousands of pixels
 _PATCH_MAX_UPDATE = 2.0
 
+@flag_non_finite(2)
 def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
                steps=None, iterations: int = 2, levels: int = 1) -> Estimate:
     """Local motion in square patches of a 2-D image by I2A.
@@ -117,6 +118,7 @@ def _sort3(a, b, c):
 def _median3(a, b, c):
     return _max(_min(a, b), _min(_max(a, b), c))
 
+@flag_non_finite(2)
 def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels: int = 1,
                      iterations: int = 2, post: Callable | None = median3x3) -> Estimate:
     """Local translation in square patches of a 2-D image by integer-reference I2A.

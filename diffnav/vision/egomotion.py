@@ -23,7 +23,7 @@ import numpy as np
 
 from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
 
-from ._kernels import ridge_solve
+from ._kernels import ridge_solve, flag_non_finite
 from .ring import i2a_ring, ring_windows, shift_ring
 
 
@@ -77,6 +77,7 @@ def coarse_rotation(f0, f) -> jax.Array:
     return -shift * (2 * math.pi / n)
 
 
+@flag_non_finite(3)
 def egomotion(f0, f1, f, *, separation, rotation_step=math.radians(2.0), window=None,
               iterations: int = 2, refine: int = 0) -> Egomotion:
     """One egomotion step from rear/front reference rings ``f0``, ``f1`` and current ``f``.

@@ -13,10 +13,11 @@ import numpy as np
 
 from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
 
-from ._kernels import Estimate, ridge_solve
+from ._kernels import Estimate, ridge_solve, flag_non_finite
 from .ring import _ring_inputs
 
 
+@flag_non_finite(2)
 def gradient_ring(f0, f, *, window=None) -> Estimate:
     """Shift by the gradient scheme, ``u = -sum Psi f_t f_x / sum Psi f_x^2`` (units/frame).
 
@@ -41,6 +42,7 @@ def _correlate_sep(img, kx, ky):
     rows = sum(kx[i] * p[:, i:i + W] for i in range(2 * r + 1))
     return sum(ky[i] * rows[i:i + H, :] for i in range(2 * r + 1))
 
+@flag_non_finite(2)
 def gradient_flow(f0, f, *, sigma=1.5, stride: int | None = None, local: bool = False) -> Estimate:
     """Translation (u, v) px/frame by the generalised gradient scheme (Srinivasan 1990).
 

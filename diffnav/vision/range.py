@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from rendering.checks import check_image, check_positive, safe_div
 
-from ._kernels import Estimate
+from ._kernels import Estimate, flag_non_finite
 from .affine import COMPRESSION, SHEAR, TX, i2a
 from .dense import flow_field
 
@@ -57,6 +57,7 @@ def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> E
 
 
 
+@flag_non_finite(2)
 def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None = None,
                   iterations: int = 3, levels: int = 1, max_range: float = 100.0) -> RangeMap:
     """A depth map from a peering camera: local horizontal motion per patch by I2A.
@@ -74,6 +75,7 @@ def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None 
     return RangeMap(rng.value, est.confidence * rng.confidence, u)
 
 
+@flag_non_finite(1)
 def virtual_peering(views, *, baseline, focal, **kwargs) -> RangeMap:
     """Depth map from two paraxial views (2, H, W), left view first, ``baseline`` apart."""
     views = check_image("views", views, ndim=(3,))
@@ -82,6 +84,7 @@ def virtual_peering(views, *, baseline, focal, **kwargs) -> RangeMap:
     return peering_range(views[1], views[0], baseline=baseline, focal=focal, **kwargs)
 
 
+@flag_non_finite(2)
 def surface_orientation(f0, f, *, baseline, focal, iterations: int = 4, levels: int = 1,
                         window=None) -> Surface:
     """Range, slope and tilt of a plane filling the view, from the 3-parameter deformation.

@@ -18,7 +18,7 @@ import numpy as np
 from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
 
 from . import filters
-from ._kernels import LANCZOS_RADIUS, Estimate, _lanczos_taps, _sum_unrolled, _tap_corr
+from ._kernels import LANCZOS_RADIUS, Estimate, _lanczos_taps, _sum_unrolled, _tap_corr, flag_non_finite
 
 
 def shift_ring(f, s) -> jax.Array:
@@ -94,6 +94,7 @@ def _i2a_ring_step(F0, f, window, step, s0, n):
     mass = jnp.sum(window, axis=-1)
     return ds, safe_div(den, mass * (2 * step) ** 2)
 
+@flag_non_finite(2)
 def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int = 1) -> Estimate:
     """Shift of ring ``f`` relative to ``f0`` by image interpolation (units of ring units).
 
@@ -143,6 +144,7 @@ def _support(window, n):
         raise ValueError("i2a_ring_local needs windows whose non-zero weights are contiguous on the ring")
     return start, length
 
+@flag_non_finite(2)
 def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0) -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
 
