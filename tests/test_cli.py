@@ -78,6 +78,7 @@ def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):
     assert code == 2 and len(err.splitlines()) == 1 and re.search(message, err), err
 
 
+@pytest.mark.slow  # 10-12 s: the default run's 10-minute budget (a fresh clone: 9 m 21 s)
 def test_tune_writes_params_a_loss_curve_and_resumes(tmp_path, capsys):
     import json
 

@@ -346,6 +346,7 @@ def test_median_removes_an_isolated_outlier_patch():
     assert np.hypot(*(med[2, 3] - (0.6, 0.2))) < 0.05
 
 
+@pytest.mark.slow  # 10-12 s: the default run's 10-minute budget (a fresh clone: 9 m 21 s)
 def test_flow_translation_hard_input_gradient_and_batching():
     flat = jnp.full((32, 32), 0.4)
     est = dn.flow_translation(flat, flat)
