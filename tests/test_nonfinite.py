@@ -80,3 +80,11 @@ def test_a_non_finite_start_or_command_stops_the_robot_flagged():
     # outside jit, a concrete non-finite start is refused before compiling
     with pytest.raises(ValueError, match="pose"):
         rb.rollout(robot, p, scene, jax.random.PRNGKey(0), jnp.array([jnp.nan, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("name", ["i2a", "i2a_translation", "flow_translation", "flow_field", "gradient_flow",
+                                  "peering_range", "surface_orientation"])
+def test_images_smaller_than_the_method_needs_are_refused_before_compiling(name):
+    tiny = jnp.asarray(_rng.random((3, 2)), jnp.float32)
+    with pytest.raises(ValueError, match="small|exceed|larger"):
+        IMAGES[name](tiny, tiny)

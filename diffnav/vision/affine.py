@@ -172,6 +172,10 @@ def i2a(f0, f, *, deformations: Sequence = (TX, TY), steps=None, window=None, it
     iterations = check_int("iterations", iterations, minimum=1)
     levels = check_int("levels", levels, minimum=1)
     H, W = f0.shape
+    need = 4 * 2 ** (levels - 1)  # the coarsest level's derivatives and warps need neighbours
+    if H < need or W < need:
+        raise ValueError(f"f0 and f of shape {(H, W)} are too small for i2a with levels={levels}: each side must "
+                         f"be at least {need} px")
     st = _steps(defs, steps, (H, W))
     if window is not None:
         window = jnp.asarray(window, jnp.float32)
