@@ -4,9 +4,10 @@ from image motion, and a smooth choice of a safe direction toward a goal.
 - ``Segments``: the path in straight segments of ``params.length`` m; writes
   ``new_segment`` (bool, true on the step a segment ends and at the start) and
   ``segment`` (int32, the index of the current segment).
-- ``ObstacleMap``: during a segment, each sector of the ring (``n_sectors`` equal
-  sectors) measures its image motion by I2A against the previous ring with the robot's
-  known rotation removed; moving ``d`` m straight, an object at bearing ``theta`` and range
+- ``ObstacleMap``: during a segment, each sector of the ring (``n_sectors`` Hann windows,
+  ``overlap`` times their spacing wide) measures its image motion against the previous ring
+  with the robot's known rotation removed (iterated I2A, or the generalised gradient
+  scheme: ``method``); moving ``d`` m straight, an object at bearing ``theta`` and range
   ``r`` moves ``d sin(theta) / r`` rad in the image, so the inverse range of each sector
   is the least-squares slope of its image motions on the baselines ``d sin(theta)``
   (weighted by texture, the last ``memory`` steps counting most). When the segment ends,
@@ -14,7 +15,9 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   centroid of texture energy; ``capacity`` points, the oldest overwritten) with a
   confidence in [0, 1): ``P / (P + baseline^2)`` for the position's precision
   ``P = B (0.5 / r)^4`` (``B``: the fused squared baseline, m^2; range ``r`` m), times
-  smooth gates that are 0 beyond ``max_range`` and nearer than ``min_range``.
+  smooth gates that are 0 beyond ``max_range`` and nearer than ``min_range``. With
+  ``detach`` (default) the map carries no pathwise derivative through what was seen, only
+  through its parameters (through 1/range the derivative explodes along a closed loop).
 - ``GoalSeeker``: at each new segment, scores ``n_directions`` directions by their angle
   from the goal (alternately offset by ``+-zigzag``: the zig-zag that widens the view),
   the map's confidence-weighted points inside a corridor of half-width ``margin`` along
