@@ -62,7 +62,7 @@ def test_quick_run_passes_its_reference(name):
     from diffnav.cli import plots
 
     fig = tasks.get(name).figure(r) or plots.metrics_figure(r)
-    assert fig.axes or fig.texts  # Table 1 is text
+    assert fig.axes  # Table 1 too: its text sits in an axes of its own
     plots._plt().close(fig)
 
 
