@@ -144,6 +144,33 @@ def image(source: str | os.PathLike | np.ndarray, *, size: tuple[float, float] =
                        (float(size[0]), float(size[1])), src)
 
 
+#: photographs of surfaces shipped inside scikit-image's wheel (512 x 512, grey): no download
+PHOTOGRAPHS = ("brick", "grass", "gravel")
+
+
+def photograph(name: str, *, size: float | tuple[float, float] = 0.5, contrast: float = 1.0, mean: float = 0.5,
+               velocity: float = 0.0) -> TextureSpec:
+    """A real photograph of a surface (``PHOTOGRAPHS``: ``"brick"``, ``"grass"``,
+    ``"gravel"``) as an ``image`` texture, one copy per ``size`` metres (a number: square).
+
+    The photographs come with scikit-image (``pip install "diffnav[photos]"``), which ships
+    them in its wheel. Their RMS contrast on a corridor robot's ring is 0.03-0.07 (0.5-1 m
+    tiles), against 0.1-0.3 for the procedural textures: what they test is texture of low
+    contrast and natural (1/f) spectrum. A scene using one needs ``Capacity(images=...)``.
+    """
+    if name not in PHOTOGRAPHS:
+        raise ValueError(f"photograph name must be one of {list(PHOTOGRAPHS)}, got {name!r}")
+    du, dv = (size, size) if np.ndim(size) == 0 else size
+    check_positive("photograph size", du)
+    check_positive("photograph size", dv)
+    try:
+        import skimage.data
+    except ImportError:  # pragma: no cover - depends on the installation
+        raise ImportError('photograph textures need scikit-image: pip install "diffnav[photos]"') from None
+    arr = getattr(skimage.data, name)().astype(np.float32) / 255.0
+    return image(arr, size=(float(du), float(dv)), contrast=contrast, mean=mean, velocity=velocity)
+
+
 @pytree_dataclass
 class Textures:
     """The texture table of a scene (capacity ``T`` rows, ``K`` sinusoids each).

@@ -21,16 +21,25 @@ TEXTURE_PAIRS = {
     "grating_vs_noise": (R.textures.square_grating(0.05), R.textures.noise(0.03, seed=1)),
     "noise_vs_noise": (R.textures.noise(0.04, seed=2), R.textures.noise(0.02, seed=3)),
 }
+#: real photographs on the walls (``rendering.textures.photograph``; needs scikit-image)
+PHOTO_PAIRS = {"brick_vs_grass": ("brick", "grass"), "grass_vs_gravel": ("grass", "gravel"),
+               "gravel_vs_brick": ("gravel", "brick")}
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
+PHOTO_CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3, images=2)
 
 
-def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0, pairs=None) -> R.Scene:
-    """A corridor with the texture pair ``pair`` of ``pairs`` (default ``TEXTURE_PAIRS``)."""
+def world(pair: str = "grating_vs_noise", *, width: float = 0.6, length: float = 8.0, pairs=None,
+          photo_size: float = 0.5, capacity: R.Capacity | None = None) -> R.Scene:
+    """A corridor with the texture pair ``pair`` of ``pairs`` (default ``TEXTURE_PAIRS``), or
+    with the photographs of ``PHOTO_PAIRS`` (one copy per ``photo_size`` m)."""
     pairs = TEXTURE_PAIRS if pairs is None else pairs
+    if pair in PHOTO_PAIRS and pair not in pairs:
+        left, right = (R.textures.photograph(n, size=photo_size) for n in PHOTO_PAIRS[pair])
+        return R.worlds.corridor(length, width, left=left, right=right, capacity=capacity or PHOTO_CAPACITY)
     if pair not in pairs:
-        raise ValueError(f"pair must be one of {sorted(pairs)}, got {pair!r}")
+        raise ValueError(f"pair must be one of {sorted(pairs) + sorted(PHOTO_PAIRS)}, got {pair!r}")
     left, right = pairs[pair]
-    return R.worlds.corridor(length, width, left=left, right=right, capacity=CAPACITY)
+    return R.worlds.corridor(length, width, left=left, right=right, capacity=capacity or CAPACITY)
 
 
 class Centring(Task):
@@ -44,9 +53,18 @@ class Centring(Task):
     settle = 50  # steps averaged for the final position
 
     def __init__(self, *, pairs=tuple(TEXTURE_PAIRS), widths=(0.6,), offset: float = 0.25, randomise: bool = False,
-                 width_range=(0.4, 0.9), offset_range=(0.05, 0.3)):
+                 width_range=(0.4, 0.9), offset_range=(0.05, 0.3), photographs: bool = False, photo_size: float = 0.5):
+        """``photographs``: real photographs on the walls (``PHOTO_PAIRS``, tiles of
+        ``photo_size`` m) instead of ``pairs``."""
+        if photographs:
+            pairs = tuple(PHOTO_PAIRS)
+        unknown = [p for p in pairs if p not in TEXTURE_PAIRS and p not in PHOTO_PAIRS]
+        if unknown:
+            raise ValueError(f"pairs must be among {sorted(TEXTURE_PAIRS) + sorted(PHOTO_PAIRS)}, got {unknown}")
         self.pairs, self.widths, self.offset = tuple(pairs), tuple(widths), offset
         self.randomise, self.width_range, self.offset_range = randomise, tuple(width_range), tuple(offset_range)
+        self.photo_size = float(photo_size)
+        self.capacity = PHOTO_CAPACITY if any(p in PHOTO_PAIRS for p in self.pairs) else CAPACITY
 
     def worlds(self, key, n):
         """World i: texture pair ``pairs[(i // 2) % len(pairs)]``, width ``widths[i % len]``
@@ -59,7 +77,8 @@ class Centring(Task):
         else:
             pair = [self.pairs[(i // 2) % len(self.pairs)] for i in range(n)]
             width = [self.widths[i % len(self.widths)] for i in range(n)]
-        return Worlds(R.stack([world(p, width=w) for p, w in zip(pair, width)]),
+        return Worlds(R.stack([world(p, width=w, photo_size=self.photo_size, capacity=self.capacity)
+                               for p, w in zip(pair, width)]),
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 
     def robot(self):

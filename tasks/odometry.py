@@ -9,6 +9,8 @@ the distances travelled are summarised as in Table 1.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -28,8 +30,12 @@ CONDITIONS = {"started centred": (0.0, 0.12), "started off-centre": (1.0, 0.12),
 
 
 def world(width=0.6, length=6.0, texture=None):
+    """The odometry corridor: both walls carry ``texture`` (default: noise of 4 cm)."""
     t = texture or R.textures.noise(0.04, seed=4)
-    return R.worlds.corridor(length, width, left=t, right=t, capacity=_corridor.lean())
+    cap = _corridor.lean()
+    if t.kind == "image":
+        cap = dataclasses.replace(cap, images=1)
+    return R.worlds.corridor(length, width, left=t, right=t, capacity=cap)
 
 
 def _key(name):
@@ -48,8 +54,14 @@ class Odometry(Task):
     horizon = 480  # the slower runs' 300 steps at 0.12 m/s
     runs = 8
 
-    def __init__(self, *, target: float = 2.0, width: float = 0.6, offset: float = 0.18, centring_gain: float = 0.7):
+    def __init__(self, *, target: float = 2.0, width: float = 0.6, offset: float = 0.18, centring_gain: float = 0.7,
+                 photograph: str | None = None, photo_size: float = 0.5):
+        """``photograph``: a real photograph on both walls (``rendering.textures.PHOTOGRAPHS``,
+        one copy per ``photo_size`` m; needs scikit-image) instead of procedural noise."""
+        if photograph is not None and photograph not in R.textures.PHOTOGRAPHS:
+            raise ValueError(f"photograph must be one of {list(R.textures.PHOTOGRAPHS)} or None, got {photograph!r}")
         self.target, self.width, self.offset, self.centring_gain = target, width, offset, centring_gain
+        self.photograph, self.photo_size = photograph, float(photo_size)
 
     @property
     def n_default(self):
@@ -59,12 +71,17 @@ class Odometry(Task):
         """One corridor for all; ``info``: each robot's condition (-1: calibration), speed."""
         cond = np.array([-1] + [i % 3 for i in range(n - 1)])
         speed = np.array([0.12] + [CONDITIONS[list(CONDITIONS)[c]][1] for c in cond[1:]], np.float32)
-        return Worlds(R.stack([world(self.width)] * n), Bundle(condition=jnp.asarray(cond), speed=jnp.asarray(speed)))
+        tex = None if self.photograph is None else R.textures.photograph(self.photograph, size=self.photo_size)
+        return Worlds(R.stack([world(self.width, texture=tex)] * n), Bundle(condition=jnp.asarray(cond), speed=jnp.asarray(speed)))
 
     def robot(self):
         robot = rb.corridor_robot(noise=True)
         p = robot.default_params()
-        p = p.replace(ring=p.ring.replace(image_noise=0.005), body=p.body.replace(actuator_noise=0.05),
+        # photographs (most of their contrast at fine scales, RMS 0.035 on the ring) need a
+        # finer ring filter under image noise: measured (gravel, 24 noisy runs): blur 1.5
+        # (the default) 5 collisions and Distance2 SD 2.8 % started centred; 1.0: none, 0.08 %
+        ring = p.ring.replace(image_noise=0.005, **({} if self.photograph is None else {"blur": 1.0}))
+        p = p.replace(ring=ring, body=p.body.replace(actuator_noise=0.05),
                       centring=p.centring.replace(gain=self.centring_gain))
         return robot, p
 

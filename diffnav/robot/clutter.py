@@ -45,7 +45,7 @@ import numpy as np
 from rendering.checks import check_int, check_positive, safe_div
 
 from ..vision.gradient import gradient_ring
-from ..vision.ring import i2a_ring_local, ring_windows, shift_ring
+from ..vision.ring import i2a_ring_local, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -104,8 +104,9 @@ class MapState(NamedTuple):
 
 @params_dataclass
 class MapParams:
-    min_texture: float = param(1e-5, low=0.0, high=1.0, low_open=True,
-                               doc="texture energy below which a sector's motion is gated out")
+    min_texture: float = param(1e-2, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
+                               doc="texture energy relative to the rings' contrast (vision.relative_texture) "
+                                   "below which a sector's motion is gated out")
     turn_tolerance: float = param(0.5, low=0.0, high=10.0, low_open=True, unit="rad/s",
                                   doc="motions measured while turning faster count less: weight exp(-(turn/tol)^2)")
     baseline: float = param(0.02, low=0.0, high=1.0, low_open=True, unit="m",
@@ -188,7 +189,7 @@ class ObstacleMap(Part):
             est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations,
                                  max_shift=self.max_shift)
         delta = est.value * unit  # rad, positive counter-clockwise
-        gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
+        gate = texture_gate(est.confidence, st.ring, derotated, params.min_texture)
         w = gate * jnp.exp(-((turn / params.turn_tolerance) ** 2))
         b = speed * dt * jnp.sin(centres)  # m: each sector's baseline this step
         keep = jnp.exp(-1.0 / params.memory)

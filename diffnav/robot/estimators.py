@@ -21,7 +21,7 @@ from rendering.checks import safe_div
 
 from ..vision import egomotion as ego
 from ..vision.range import virtual_peering
-from ..vision.ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring
+from ..vision.ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -41,8 +41,9 @@ def _lateral_windows(n: int, window_deg: float, shape: str = "box"):
 @params_dataclass
 class LateralParams:
     ref_step: float = param(1.0, low=0.0, high=2.0, low_open=True, unit="ring units", doc="I2A reference step")
-    min_texture: float = param(1e-5, low=0.0, high=1.0, low_open=True,
-                               doc="texture energy below which a side's image speed is gated out")
+    min_texture: float = param(3e-4, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
+                               doc="texture energy relative to the rings' contrast (vision.relative_texture) "
+                                   "below which a side's image speed is gated out")
 
 
 @part
@@ -98,8 +99,11 @@ class LateralSpeeds(Part):
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
                            levels=self.levels)
         value = est.value
-        # a side without texture (or motion) gives no information: gated out smoothly
-        gate = est.confidence**2 / (est.confidence**2 + params.min_texture**2)
+        # a side without texture gives no information: gated out smoothly. The gate reads the
+        # texture energy relative to the rings' contrast: with an absolute threshold (1e-5)
+        # photographs (RMS contrast 0.035) were gated on the nearer wall, whose pattern looks
+        # coarser (energy 4e-6 there), read 0.15-0.5 of its speed and turned the robot into it
+        gate = texture_gate(est.confidence, prev, derotated, params.min_texture)
         s = value * gate  # (2,) units this step
         out = {"omega_left": s[0] * unit / dt / sin2, "omega_right": -s[1] * unit / dt / sin2,
                "texture": est.confidence}

@@ -21,13 +21,13 @@ from .egomotion import Egomotion, coarse_rotation, egomotion as egomotion_step, 
 from .filters import blur_image, blur_ring, gaussian_kernel
 from .gradient import gradient_flow, gradient_ring
 from .range import RangeMap, Surface, peering_range, range_from_motion, surface_orientation, virtual_peering
-from .ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring
+from .ring import i2a_ring, i2a_ring_local, relative_texture, ring_windows, shift_ring, texture_gate
 
 __all__ = [
     "COMPRESSION", "DEFORMATIONS", "Deformation", "EXPANSION", "Egomotion", "Estimate", "LANCZOS_RADIUS", "ROTATION",
     "RangeMap", "SHEAR", "Surface", "TX", "TY", "affine", "blur_image", "blur_ring", "coarse_rotation", "dense",
     "egomotion", "egomotion_step", "filters", "flow_field", "flow_translation", "gaussian_kernel", "gradient",
     "gradient_flow", "gradient_ring", "i2a", "i2a_ring", "i2a_ring_local", "i2a_translation", "median3x3",
-    "patch_centers", "patch_origins", "peering_range", "range", "range_from_motion", "ring", "ring_windows",
-    "rotate_ring", "shift_ring", "surface_orientation", "virtual_peering", "warp_ring",
+    "patch_centers", "patch_origins", "peering_range", "range", "range_from_motion", "relative_texture", "ring", "ring_windows",
+    "rotate_ring", "shift_ring", "surface_orientation", "texture_gate", "virtual_peering", "warp_ring",
 ]

@@ -21,6 +21,35 @@ from . import filters
 from ._kernels import LANCZOS_RADIUS, Estimate, _lanczos_taps, _sum_unrolled, _tap_corr, flag_non_finite
 
 
+#: rings' variance below which a ring counts as blank (RMS contrast 0.1 %): keeps the
+#: relative texture energy finite, and zero, on a featureless view
+CONTRAST_FLOOR = 1e-6
+
+
+def relative_texture(energy, f0, f) -> jax.Array:
+    """Texture energy relative to the rings' contrast: ``energy / (var + CONTRAST_FLOOR)``.
+
+    ``energy`` (...,): an estimate's confidence (mean squared derivative of the reference
+    in the window, intensity^2 per unit^2); ``f0``, ``f`` (..., N): the two rings it came
+    from, whose variance over the whole ring (averaged) normalises it. The result (per
+    unit^2) does not change when the scene's contrast does: a photograph of RMS contrast
+    0.035 and a procedural texture of 0.3 give the same value for the same pattern, so a
+    gate on it passes weak but real texture and still shuts a blank side (measured on
+    corridor walls: textured sides 7e-3 to 10 at any lateral position, blank sides 1e-12).
+    """
+    var = 0.5 * (jnp.var(f0, axis=-1) + jnp.var(f, axis=-1))
+    var = jnp.reshape(var, jnp.shape(var) + (1,) * (jnp.ndim(energy) - jnp.ndim(var)))
+    return energy / (var + CONTRAST_FLOOR)
+
+
+def texture_gate(energy, f0, f, min_texture) -> jax.Array:
+    """A smooth gate in [0, 1): ``r^2 / (r^2 + min_texture^2)`` of the relative texture
+    energy ``r = relative_texture(energy, f0, f)``: near one where there is texture of any
+    contrast, zero on a blank view (a side that gives no information)."""
+    r = relative_texture(energy, f0, f)
+    return r * r / (r * r + jnp.asarray(min_texture, jnp.float32) ** 2)
+
+
 def shift_ring(f, s) -> jax.Array:
     """Circularly shift ring ``f`` (..., N) by ``s`` units (fractional; band-limited, by FFT).
 
@@ -144,6 +173,14 @@ def _support(window, n):
         raise ValueError("i2a_ring_local needs windows whose non-zero weights are contiguous on the ring")
     return start, length
 
+def _unit_taps(taps, r):
+    """Lanczos taps normalised to sum to one: the raw kernel's sum ripples by ~1 % with the
+    fractional shift, which leaked the ring's mean into I2A's residual (an estimate that
+    changed by 2.5 % when the contrast about a mean of 0.5 fell ten-fold)."""
+    k = _lanczos_taps(taps, r)
+    return k / jnp.sum(k, axis=-1, keepdims=True)
+
+
 @flag_non_finite(2)
 def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0) -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
@@ -200,8 +237,8 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     energy = jnp.zeros_like(s)
     for _ in range(iterations):
         r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
-        k_ref = _lanczos_taps(taps, r)  # (W, T)
-        k_d = _lanczos_taps(taps, r + step) - _lanczos_taps(taps, r - step)
+        k_ref = _unit_taps(taps, r)  # (W, T)
+        k_d = _unit_taps(taps, r + step) - _unit_taps(taps, r - step)
         ref = _tap_corr(k_ref, seg)
         d = _tap_corr(k_d, seg)
         num = _sum_unrolled(ww * (fw - ref) * d)
