@@ -159,7 +159,10 @@ def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) ->
 
 
 def _save(path: str, state: dict) -> None:
-    """Atomically: write a temporary file beside ``path``, then rename it over."""
+    """Atomically: write a temporary file beside ``path``, then rename it over (with
+    several processes, process 0 alone: the state is the same in every one)."""
+    if jax.process_index() != 0:
+        return
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".checkpoint-", suffix=".tmp")

@@ -115,9 +115,12 @@ def _cylinder_interval(q, cx, cy, dx, dy):
     mx, my, r = q[0], q[1], q[2]
     fx, fy = cx - mx, cy - my
     bb = dx * fx + dy * fy
-    qq = fx * fx + fy * fy - r * r
-    disc = bb * bb - qq
-    ok = disc > 0  # qq <= 0: the camera inside the footprint (over or under the cylinder)
+    # disc = bb^2 - (|f|^2 - r^2), computed as r^2 - |f - bb d|^2 (the squared distance of the
+    # ray's closest approach): the plain form cancels |f|^2 against bb^2 and loses (D / r)^2
+    # in precision at grazing incidence (0.06 mm at 89 deg, 4 m; now float32's limit)
+    lx, ly = fx - bb * dx, fy - bb * dy
+    disc = r * r - (lx * lx + ly * ly)
+    ok = disc > 0  # the camera inside the footprint (over or under the cylinder) is caught below
     sq = safe_sqrt(jnp.where(ok, disc, 0.0))
     rin, rout = -bb - sq, -bb + sq
     return rin, rout, ok & (rout > _NEAR)

@@ -13,6 +13,16 @@ Images are smooth functions of pose, camera and texture parameters away from occ
 edges: the texture under each ray is filtered by the ray's footprint (see
 ``textures.py``). At an occlusion edge the hit object switches and the image jumps; use
 ``Ring(samples=...)`` to spread rays over the acceptance function there.
+
+Precision (float32; measured against float64 geometry and ``mujoco.mj_multiRay``,
+``tests/test_mjcf.py``): depths agree with MuJoCo's to 1e-4 m on random scenes; by
+incidence angle on a 0.2 m sphere or cylinder at 1 and 4 m, within 2e-6 of the range up to
+60 deg, 0.014 mm up to 89.5 deg and 0.05 mm at 89.9 deg. Near grazing the depth changes
+by ``range^2 / sqrt(disc)`` per radian of the ray's direction, so what remains there is the
+float32 rounding of the direction itself; a ray passing within about a micrometre of a
+silhouette may miss it. Discriminants are computed from the closest approach
+(``r^2 - |l|^2``), not as ``b^2 - a c``, which lost ``(range / radius)^2`` in precision
+(0.06 mm at 89 deg and 4 m; a miss at 89.9 deg).
 """
 
 from __future__ import annotations
@@ -269,7 +279,11 @@ def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     a = Dx * Dx + Dy * Dy + Dz * Dz
     b = Dx * f[0] + Dy * f[1] + Dz * f[2]  # (C, R, S)
     q = f[0] ** 2 + f[1] ** 2 + f[2] ** 2 - sp.radius[None, None] ** 2
-    disc = b * b - a * q
+    # b^2 - a q as a (r^2 - |l|^2), l = f - (b / a) D the closest approach (no cancellation of
+    # |f|^2 against b^2 / a: the plain form lost (distance / radius)^2 at grazing incidence)
+    t = b / a
+    l2 = (f[0] - t * Dx) ** 2 + (f[1] - t * Dy) ** 2 + (f[2] - t * Dz) ** 2
+    disc = a * (sp.radius[None, None] ** 2 - l2)
     ok = sp.mask[None, None] & (q > 0) & (disc > 0)
     r = (-b - safe_sqrt(jnp.where(ok, disc, 0.0))) / a
     ok = ok & (r > _NEAR)

@@ -14,6 +14,7 @@ from .clutter import Clutter
 from .cruise import Cruise
 from .egomotion import EgomotionSteps
 from .frontal import Frontal
+from .locust import Locust
 from .moving_grating import MovingGrating
 from .obstacle import Obstacle
 from .odometry import Odometry
@@ -22,7 +23,7 @@ from .peering import Peering
 from .speed import Speed
 from .surface import Surface
 
-_TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Cruise, Frontal, Clutter, Odometry, BeeTunnel, Peering, Surface,
+_TASKS = {t.name: t for t in (Centring, MovingGrating, Obstacle, Speed, Cruise, Frontal, Clutter, Odometry, BeeTunnel, Peering, Locust, Surface,
                               EgomotionSteps, PathIntegration)}
 
 

@@ -155,7 +155,11 @@ def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, pe
     with ``params`` shared (or, with ``per_robot_params``, one per robot along each leaf's
     leading axis). Compiled once per robot, capacity and batch size; spread over the
     devices there are (``rollouts``)."""
-    return _batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32), per_robot_params=per_robot_params)
+    from diffnav.distributed import gather
+
+    # several processes (jax.distributed): each computed its share; every one gets the whole
+    return gather(_batched(robot, params, scenes, keys, jnp.asarray(poses, jnp.float32),
+                           per_robot_params=per_robot_params))
 
 
 def per_robot(params, n: int):

@@ -26,13 +26,15 @@ CAPACITY = R.Capacity(walls=0, boxes=1, cylinders=0, planes=0, spheres=0, quads=
 
 @dataclasses.dataclass(frozen=True)
 class PeeringRangefinder:
-    """The open-loop setup: a level pinhole and the patch I2A's ``patch`` and ``iterations``."""
+    """The open-loop setup: a level pinhole and the patch I2A's ``patch``, ``iterations``
+    and low-pass ``blur`` (px, ``peering_range``'s prefilter)."""
 
     width: int = 64
     height: int = 48
     fov_deg: float = 70.0
     patch: int = 8
     iterations: int = 3
+    blur: float = 1.5
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
@@ -55,7 +57,8 @@ def _map(setup, params, scene):
     f0 = R.render(scene, cam, jnp.zeros(3)).intensity
     f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
-    rm = peering_range(f0, f1, baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations)
+    rm = peering_range(f0, f1, baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations,
+                       blur=setup.blur)
     return rm.depth, rm.confidence, true
 
 

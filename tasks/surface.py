@@ -31,12 +31,17 @@ class PeeringParams:
 @dataclasses.dataclass(frozen=True)
 class PeeringCamera:
     """The open-loop setup: a level pinhole (``width`` x ``height`` px, ``fov_deg``) and the
-    I2A ``iterations``."""
+    I2A ``iterations`` and pyramid ``levels``. Measured (14 cases, slopes and tilts -70 to 70
+    deg at 40 cm, noise textures of 1, 2, 5 cm): one level: worst slope error 132 / 3.7 / 0.7
+    deg, range 58 / 7.1 / 1.9 %; two levels: 1.3 / 1.8 / 0.6 deg, range 17 / 1.4 / 0.7 %
+    (the 1 cm noise, 1.4 px a period, still reads 17 % far: a low-pass of 0.7-1 px brings
+    the flat plane to 1-2 % but spoils steep slopes, 4-5 deg)."""
 
     width: int = 64
     height: int = 48
     fov_deg: float = 60.0
     iterations: int = 5
+    levels: int = 2
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
@@ -50,7 +55,7 @@ def _estimate(setup: PeeringCamera, params, scene):
     b = params.peering.baseline
     f0 = R.render(scene, cam, jnp.zeros(3)).intensity
     f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity  # the camera moved to its left (+y)
-    return surface_orientation(f0, f1, baseline=b, focal=cam.focal, iterations=setup.iterations)
+    return surface_orientation(f0, f1, baseline=b, focal=cam.focal, iterations=setup.iterations, levels=setup.levels)
 
 
 @jax.jit

@@ -44,8 +44,8 @@ def test_map_points_lie_on_the_obstacles(passing):
     good = conf > 0.3
     assert good.sum() >= 10
     gap = np.abs(np.asarray(jax.vmap(rb.clearance, (None, 0))(scene, m.points)))[good]
-    # measured: I2A median 3.0 cm, 90 % within 8.3 cm of a surface; the gradient scheme 4.9
-    # and 11.5 cm (motions of a few units a step, beyond its accurate range)
+    # measured (the relative texture gate, 3e-3): I2A median 3.7 cm, 90 % within 11.3 cm of a
+    # surface (3.0 and 8.3 with the absolute gate before); the gradient scheme 4.5 and 12.6 cm (motions of a few units a step, beyond its accurate range)
     i2a = method == "i2a"
     assert np.median(gap) < (0.045 if i2a else 0.07) and np.percentile(gap, 90) < (0.12 if i2a else 0.16)
     # both cylinders are in the map

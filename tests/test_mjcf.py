@@ -2,6 +2,7 @@
 
 import math
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -229,3 +230,30 @@ def test_bad_source_and_texture_attribute():
            '<custom><text name="diffnav_texture:s" data="kind=sine colour=red"/></custom></mujoco>')
     with pytest.raises(ValueError, match="unknown texture attribute"):
         mjcf.load(xml)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "cylinder"])
+def test_grazing_rays_are_as_precise_as_float32_allows(kind):
+    """Depths at incidence angles up to 89.9 deg against float64 geometry (and MuJoCo's).
+    Measured before the closest-approach form of the discriminant: 0.06 mm off at 89 deg
+    and 4 m, a miss at 89.9 deg; now within 0.014 mm to 89.5 deg, 0.05 mm at 89.9 deg (the
+    rest is the float32 ray direction: at grazing the depth changes by D^2 / sqrt(disc)
+    per radian of direction)."""
+    r = 0.2
+    for dist in (1.0, 4.0):
+        b = R.SceneBuilder(R.Capacity(walls=0, boxes=0, cylinders=1, planes=0, spheres=1, quads=0, textures=1))
+        if kind == "sphere":
+            b.add_sphere((dist, 0.0, 0.15), r, texture=tx.constant(0.5))
+        else:
+            b.add_cylinder((dist, 0.0), r, z=(0.0, 0.5), texture=tx.constant(0.5))
+        scene = b.build()
+        ring = R.Ring(n_units=4, height=0.15)
+        depth = jax.jit(jax.vmap(lambda yaw: R.render_depth(scene, ring, jnp.stack([0.0, 0.0, yaw])).depth[0]))
+        inc = np.array([0.0, 30.0, 60.0, 80.0, 85.0, 88.0, 89.0, 89.5, 89.9])
+        yaw = np.asarray(jnp.asarray(np.arcsin(r * np.sin(np.radians(inc)) / dist), jnp.float32), np.float64)
+        ours = np.asarray(depth(jnp.asarray(yaw, jnp.float32)), np.float64)
+        exact = dist * np.cos(yaw) - np.sqrt(r * r - (dist * np.sin(yaw)) ** 2)
+        err = np.abs(ours - exact)
+        assert np.all(err[inc <= 60] <= 2e-6 * exact[inc <= 60]), err
+        assert np.all(err[inc <= 89.5] < 2e-5), err
+        assert np.all(err < 1e-4), err

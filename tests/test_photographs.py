@@ -102,8 +102,8 @@ def test_centring_on_photographs():
     assert float(res.metrics["max_final_offset_over_width"]) < 0.02
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=() if n == "brick" else pytest.mark.slow)
-                                  for n in R.textures.PHOTOGRAPHS])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", R.textures.PHOTOGRAPHS)
 def test_odometry_on_photographs(name):
     """Both walls one photograph, image and actuator noise: the odometers' stop distances
     spread under 0.5 % of the mean started centred, as on procedural noise (0.02 %), and

@@ -10,6 +10,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import rendering as R
@@ -83,9 +84,11 @@ def test_ring_values_and_gradients_are_finite_anywhere(world, pose, t, acceptanc
     v, out, g = _ring(scene, jnp.asarray(pose, jnp.float32), jnp.asarray([acceptance, band, height], jnp.float32), t)
     assert _finite((v, out.intensity, out.depth, g)), (world, pose, acceptance, band, height)
     assert bool(jnp.all((out.depth > 0) & (out.depth <= R.MAX_RANGE)))
-    assert bool(jnp.all((out.intensity >= -1e-3) & (out.intensity <= 1 + 1e-3)))
+    # within [0, 1] but for the Gibbs overshoot of truncated square waves (at most 9 % of the contrast)
+    assert bool(jnp.all((out.intensity >= -0.1) & (out.intensity <= 1.1)))
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(world=worlds, pose=poses, t=times,
        fov=st.floats(0.05, 3.0), mount=st.floats(0.0, 1.5), blur=st.floats(0.05, 3.0))

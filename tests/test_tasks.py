@@ -14,13 +14,13 @@ CLOSED = [n for n in ALL if tasks.get(n).closed_loop]
 # the default run keeps a few of each (compilation dominates: 10-25 s a quick run, 20-30 s
 # a gradient; frontal's virtual peering in the loop: 70 s and two minutes); the rest run
 # under -m slow
-FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion"}
+FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion", "locust"}
 FAST_GRADIENTS = {"centring"}
 
 
 def test_registry():
     assert ALL == ["centring", "moving_grating", "obstacle", "speed", "cruise", "frontal", "clutter", "odometry", "bee_tunnel",
-                   "peering", "surface", "egomotion", "path_integration"]
+                   "peering", "locust", "surface", "egomotion", "path_integration"]
     assert isinstance(tasks.get("speed"), tasks.Task)
     assert tasks.get("centring", widths=(0.4, 0.8)).widths == (0.4, 0.8)
     with pytest.raises(ValueError, match="task name must be one of"):
@@ -103,8 +103,6 @@ def test_first_crossing_interpolates_and_extrapolates():
 
 
 def _full(name):
-    if name == "peering":  # measured: the 1.2 m wall reads 11 % short (motion 0.6 px; issue 14)
-        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason="peering range at sub-pixel motion"))
     if name == "path_integration":
         return pytest.param(name, marks=_PATH_INTEGRATION)
     return name

@@ -24,6 +24,11 @@ def _parser() -> Parser:
     ap.add_argument("--devices", type=positive_int("--devices"), default=None, metavar="N",
                     help="split the CPU into N JAX devices: rollouts and tuning spread their robots over them "
                          "(GPUs are all used without it)")
+    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="run as one of several processes (jax.distributed; hosts or local): process 0 listens "
+                         "here; every process passes the same, with --num-processes and its own --process-id")
+    ap.add_argument("--num-processes", type=positive_int("--num-processes"), default=None, metavar="N")
+    ap.add_argument("--process-id", type=int, default=None, metavar="I", help="0 .. N-1; process 0 prints and writes")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     run.add_parser(sub)
     run.add_parser(sub, "task", "the same as 'run'")
@@ -45,6 +50,36 @@ def _tasks() -> int:
     return 0
 
 
+def _processes(a) -> None:
+    """Join a multi-process run (``--coordinator``); the processes other than 0 compute
+    their share of every batch and write nothing (their stdout is discarded)."""
+    if a.coordinator is None:
+        if a.num_processes is not None or a.process_id is not None:
+            raise UsageError("--num-processes and --process-id need --coordinator HOST:PORT")
+        return
+    if a.num_processes is None or a.process_id is None:
+        raise UsageError("--coordinator needs --num-processes N and --process-id I")
+    import os
+    import tempfile
+
+    from diffnav import distributed
+
+    distributed.initialize(a.coordinator, a.num_processes, a.process_id)
+    # the collectives' library prints to the C-level stdout ("[Gloo] Rank 0 is connected
+    # ..."): that goes to stderr, so that stdout keeps exactly what the command prints
+    sys.stdout.flush()
+    real = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(real, "w", buffering=1) if distributed.is_main() else open(os.devnull, "w")  # noqa: SIM115
+    if not distributed.is_main():
+        if hasattr(a, "no_files"):
+            a.no_files = True
+        if a.cmd == "tune" and not a.resume:
+            a.out = tempfile.mkdtemp(prefix="diffnav-process-")
+        if hasattr(a, "no_progress"):
+            a.no_progress = True
+
+
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     if a.devices is not None:
@@ -53,6 +88,7 @@ def main(argv=None) -> int:
         jax.config.update("jax_num_cpu_devices", a.devices)  # before any computation: JAX reads it once
     compilation_cache(not a.no_cache)
     try:
+        _processes(a)
         if a.cmd == "tasks":
             return _tasks()
         if a.cmd in ("run", "task"):

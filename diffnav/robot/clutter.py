@@ -104,7 +104,7 @@ class MapState(NamedTuple):
 
 @params_dataclass
 class MapParams:
-    min_texture: float = param(1e-2, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
+    min_texture: float = param(3e-3, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
                                doc="texture energy relative to the rings' contrast (vision.relative_texture) "
                                    "below which a sector's motion is gated out")
     turn_tolerance: float = param(0.5, low=0.0, high=10.0, low_open=True, unit="rad/s",

@@ -22,6 +22,7 @@ from rendering.checks import check_image, check_positive, safe_div
 from ._kernels import Estimate, flag_non_finite
 from .affine import COMPRESSION, SHEAR, TX, i2a
 from .dense import flow_field
+from .filters import blur_image
 
 
 class RangeMap(NamedTuple):
@@ -59,20 +60,35 @@ def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> E
 
 @flag_non_finite(2)
 def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None = None,
-                  iterations: int = 3, levels: int = 1, max_range: float = 100.0) -> RangeMap:
+                  iterations: int = 3, levels: int = 1, max_range: float = 100.0, blur=0.0) -> RangeMap:
     """A depth map from a peering camera: local horizontal motion per patch by I2A.
 
     ``levels`` > 1 goes coarse to fine for motions of many pixels (a photograph seen
-    with a long baseline). Confidence is the patch's texture energy, zero where the
-    motion gives no valid depth.
+    with a long baseline). ``blur`` (px, may be traced; 0: none) low-passes both images
+    first with a Gaussian of that standard deviation: texture of a few pixels a period
+    under motions below a pixel biases I2A (measured in the locust test, a box's noise
+    texture of 2.7 px a period moving 0.46 px: its range 17 % short unfiltered, 2 % with
+    ``blur=1.5``). Confidence is the patch's texture energy, zero where the motion gives
+    no valid depth.
     """
     f0 = check_image("f0", f0, ndim=(2,))
     f = check_image("f", f, ndim=(2,))
+    f0, f = _prefilter(f0, f, blur)
     est = flow_field(f0, f, patch=patch, stride=stride, deformations=(TX,),
                           iterations=iterations, levels=levels)
     u = est.value[..., 0]
     rng = range_from_motion(u, baseline=baseline, focal=focal, max_range=max_range)
     return RangeMap(rng.value, est.confidence * rng.confidence, u)
+
+
+def _prefilter(f0, f, blur):
+    """Both images low-passed by a Gaussian of ``blur`` px (0: unchanged; traced: at least 0.1)."""
+    if isinstance(blur, (int, float)):
+        if not (0.0 <= blur <= 8.0):
+            raise ValueError(f"blur must be in [0, 8] px, got {blur!r}")
+        return (blur_image(f0, blur), blur_image(f, blur)) if blur > 0 else (f0, f)
+    sigma = jnp.maximum(jnp.asarray(blur, jnp.float32), 0.1)  # traced: always filtered
+    return blur_image(f0, sigma, radius=8), blur_image(f, sigma, radius=8)
 
 
 @flag_non_finite(1)
@@ -86,15 +102,19 @@ def virtual_peering(views, *, baseline, focal, **kwargs) -> RangeMap:
 
 @flag_non_finite(2)
 def surface_orientation(f0, f, *, baseline, focal, iterations: int = 4, levels: int = 1,
-                        window=None) -> Surface:
+                        window=None, blur=0.0) -> Surface:
     """Range, slope and tilt of a plane filling the view, from the 3-parameter deformation.
 
     I2A with translation, compression (du/dx) and shear (du/dy) between ``f0`` and ``f``
     gives ``u0, C, S``; then ``Z0 = focal * baseline / u0``, ``tan(slope) = -focal C / u0``
-    and ``tan(tilt) = focal S / u0`` (see the module docstring for the frames).
+    and ``tan(tilt) = focal S / u0`` (see the module docstring for the frames). ``blur``
+    (px; 0: none) low-passes both images first, as in ``peering_range``.
     """
     check_positive("baseline", baseline)
     check_positive("focal", focal)
+    f0 = check_image("f0", f0, ndim=(2,))
+    f = check_image("f", f, ndim=(2,))
+    f0, f = _prefilter(f0, f, blur)
     est = i2a(f0, f, deformations=(TX, COMPRESSION, SHEAR), iterations=iterations,
                    levels=levels, window=window)
     u0, C, S = est.value[0], est.value[1], est.value[2]

@@ -1,0 +1,124 @@
+"""The locust test of the peering rangefinder (Section 2; Sobel 1990, Wallace 1959).
+
+A locust peers before it jumps and reads a target's range from the target's image motion
+during the peer. Moved by the experimenter in phase with the peer (the same way, by a
+fraction ``m`` of the peer's amplitude), the target moves less on the retina and is judged
+farther, by ``1 / (1 - m)``; moved out of phase (``m < 0``), nearer. Here a camera peers
+``baseline`` m to its left before the peering task's box and wall while the box moves
+``m * baseline`` to the left too; each world's measured box range, divided by the same
+world's range measured with a still box, is compared with ``1 / (1 - m)``. Open loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import rendering as R
+from diffnav.robot import Bundle
+from diffnav.vision import peering_range
+
+from . import peering
+from .base import OpenLoopTask, Ref, Worlds
+from .surface import PeeringParams
+
+MOTIONS = (-0.5, -0.25, 0.25, 0.5)  # the target's motion in units of the peer: + in phase
+
+
+def _moved(scene: R.Scene, dy) -> R.Scene:
+    """``scene`` with its box (box 0) moved ``dy`` m to the left (traced, differentiable)."""
+    boxes = scene.boxes
+    return dataclasses.replace(scene, boxes=dataclasses.replace(boxes, center=boxes.center.at[0, 1].add(dy)))
+
+
+def _ranges(setup, params, scene, m):
+    """Box-range maps with the box still and moving ``m`` peers, and the true depth."""
+    cam = setup.camera()
+    b = params.peering.baseline
+    f0 = R.render(scene, cam, jnp.zeros(3)).intensity
+    pose1 = jnp.stack([0.0, b, 0.0])
+    still = R.render(scene, cam, pose1).intensity
+    moving = R.render(_moved(scene, m * b), cam, pose1).intensity
+    kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, blur=setup.blur)
+    true = R.render_depth(scene, cam, jnp.zeros(3)).depth
+    return peering_range(f0, still, **kw).depth, peering_range(f0, moving, **kw).depth, true
+
+
+@jax.jit
+def _batch(setup, params, scenes, m):
+    return jax.vmap(_ranges, (None, None, 0, 0))(setup, params, scenes, m)
+
+
+class Locust(OpenLoopTask):
+    name = "locust"
+    description = "The locust test (Section 2): a target moved with the peer reads farther, against it nearer"
+    reference = {"max_factor_error": Ref.at_most(0.05, "Section 2: range from the target's image motion, "
+                                                      "factor 1 / (1 - m) (Sobel 1990)")}
+    n_default, n_quick = 8, 4
+
+    def __init__(self, *, motions=MOTIONS, box: float = 0.5, wall: float = 1.0):
+        motions = tuple(float(m) for m in motions)
+        if not motions or any(not (-0.8 <= m <= 0.8) for m in motions):
+            raise ValueError(f"motions must be non-empty, each in [-0.8, 0.8] peers, got {motions}")
+        self.motions, self.box, self.wall = motions, float(box), float(wall)
+
+    def worlds(self, key, n):
+        """World i: the box ``box`` m (every other world 1.2x that) ahead, moving
+        ``motions[i % len]`` peers."""
+        box = [self.box * (1.0 if (i // len(self.motions)) % 2 == 0 else 1.2) for i in range(n)]
+        m = [self.motions[i % len(self.motions)] for i in range(n)]
+        return Worlds(R.stack([peering.world(self.wall, b) for b in box]),
+                      Bundle(box=jnp.asarray(box, jnp.float32), motion=jnp.asarray(m, jnp.float32)))
+
+    def robot(self):
+        """The peering rangefinder with images low-passed 1.5 px (the box's texture is 2.7 px a
+        period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m))."""
+        return peering.PeeringRangefinder(iterations=8), Bundle(peering=PeeringParams())
+
+    def simulate(self, setup, params, worlds, starts, key):
+        still, moving, true = _batch(setup, params, worlds.scenes, worlds.info.motion)
+        # the patches whose centre sees the box's face (the true depth at the patch centre)
+        cx, cy = peering.patch_centers(setup.height, setup.width, setup.patch)
+        ix, iy = np.round(cx).astype(int), np.round(cy).astype(int)
+        on = jnp.abs(true[:, iy][:, :, ix] - worlds.info.box[:, None, None]) < 0.05 * worlds.info.box[:, None, None]
+        return Bundle(still=still, moving=moving, on_box=on, world=worlds.info, params=params)
+
+    def factors(self, signals):
+        """(n,): each world's median box range moving over its median range still."""
+        def med(d):
+            return jnp.nanmedian(jnp.where(signals.on_box, d, jnp.nan).reshape(d.shape[0], -1), axis=1)
+
+        return med(signals.moving) / med(signals.still)
+
+    def predicted(self, signals):
+        return 1.0 / (1.0 - signals.world.motion)
+
+    def loss(self, signals):
+        return jnp.mean((self.factors(signals) / self.predicted(signals) - 1.0) ** 2)
+
+    def figure(self, result):
+        """Judged range over the still target's against the target's motion, with 1 / (1 - m)."""
+        from . import _figures
+
+        s = result.signals
+        m, f = np.asarray(s.world.motion), np.asarray(self.factors(s))
+        fig, ax = _figures.plt().subplots(figsize=(5, 3.6))
+        grid = np.linspace(min(m.min(), 0) - 0.05, max(m.max(), 0) + 0.05, 100)
+        ax.plot(grid, 1 / (1 - grid), "k-", lw=1, label="1 / (1 - m): the changed image motion")
+        ax.plot(m, f, "o", label="measured (median over the box's patches)")
+        ax.axhline(1, color="0.7", lw=0.5)
+        ax.set_xlabel("target motion m (peers; + in phase, - out of phase)")
+        ax.set_ylabel("judged range / range of a still target")
+        ax.set_title("The locust test", fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        return fig
+
+    def metrics(self, signals):
+        f, p = self.factors(signals), self.predicted(signals)
+        inphase = signals.world.motion > 0
+        return {"max_factor_error": jnp.max(jnp.abs(f / p - 1.0)),
+                "in_phase_reads_farther": jnp.all(jnp.where(inphase, f > 1.0, f < 1.0)).astype(jnp.float32)}
