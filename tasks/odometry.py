@@ -78,9 +78,10 @@ class Odometry(Task):
         robot = rb.corridor_robot(noise=True)
         p = robot.default_params()
         # photographs (most of their contrast at fine scales, RMS 0.035 on the ring) need a
-        # finer ring filter under image noise: measured (gravel, 24 noisy runs): blur 1.5
-        # (the default) 5 collisions and Distance2 SD 2.8 % started centred; 1.0: none, 0.08 %
-        ring = p.ring.replace(image_noise=0.005, **({} if self.photograph is None else {"blur": 1.0}))
+        # finer ring filter under image noise: measured (gravel, 24 noisy runs, seed 0): blur
+        # 1.5 (the default) 5 collisions and Distance2 SD 2.8 % started centred; 1.0: one
+        # collision; 0.8: none, 0.06 % (brick, grass: none, 0.05 and 0.12 %)
+        ring = p.ring.replace(image_noise=0.005, **({} if self.photograph is None else {"blur": 0.8}))
         p = p.replace(ring=ring, body=p.body.replace(actuator_noise=0.05),
                       centring=p.centring.replace(gain=self.centring_gain))
         return robot, p

@@ -70,8 +70,11 @@ class Surface(OpenLoopTask):
                  "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
     n_default, n_quick = 4, 2
 
-    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.05):
-        self.cases, self.distance, self.period = tuple(cases), distance, texture_period
+    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.05, levels: int = 2):
+        """``levels``: the I2A pyramid's (``PeeringCamera.levels``; 1 tunes in about 60 % of
+        the time, measured on the README's tuning example, and holds for textures of 5 cm
+        and coarser)."""
+        self.cases, self.distance, self.period, self.levels = tuple(cases), distance, texture_period, int(levels)
 
     def worlds(self, key, n):
         c = [self.cases[i % len(self.cases)] for i in range(n)]
@@ -82,7 +85,7 @@ class Surface(OpenLoopTask):
                                               depth=jnp.full((n,), self.distance, jnp.float32)))
 
     def robot(self):
-        return PeeringCamera(), Bundle(peering=PeeringParams())
+        return PeeringCamera(levels=self.levels), Bundle(peering=PeeringParams())
 
     def simulate(self, setup, params, worlds, starts, key):
         s = _batch(setup, params, worlds.scenes)

@@ -108,8 +108,9 @@ def test_odometry_on_photographs(name):
     """Both walls one photograph, image and actuator noise: the odometers' stop distances
     spread under 0.5 % of the mean started centred, as on procedural noise (0.02 %), and
     Distance2 stays the more consistent off-centre (Table 1). Measured (seed 0, 24 runs,
-    SD %, Distance1 / Distance2): brick 0.05 / 0.06, grass 0.14 / 0.14, gravel 0.06 / 0.08
-    centred; off-centre Distance2 0.29-0.50 (procedural 0.25)."""
+    ring blur 0.8, SD %, Distance1 / Distance2): brick 0.04 / 0.05, grass 0.13 / 0.12,
+    gravel 0.08 / 0.06 centred; off-centre Distance2 0.29-0.42 (procedural 0.25); none
+    touches a wall (with the default blur 1.5, gravel: 5 of 24 did)."""
     res = tasks.get("odometry", photograph=name).run(seed=0)
     m = {k: float(v) for k, v in res.metrics.items()}
     assert res.passed, res.summary()
