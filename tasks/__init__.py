@@ -33,10 +33,19 @@ def list_tasks() -> list[str]:
 
 
 def get(name: str, **options) -> Task:
-    """The task ``name`` (options: its constructor's keywords, e.g. ``widths=(0.4, 0.8)``)."""
+    """The task ``name`` (options: its constructor's keywords, e.g. ``widths=(0.4, 0.8)``,
+    and ``dynamics``: ``"kinematic"`` (default) or ``"mjx"``, the robot's body simulated by
+    MuJoCo MJX, ``diffnav.robot.mjx_body.MJXDrive``)."""
     if name not in _TASKS:
         raise ValueError(f"task name must be one of {list(_TASKS)}, got {name!r}")
-    return _TASKS[name](**options)
+    dynamics = options.pop("dynamics", "kinematic")
+    task = _TASKS[name](**options)
+    if dynamics not in ("kinematic", "mjx"):
+        raise ValueError(f"dynamics must be 'kinematic' or 'mjx', got {dynamics!r}")
+    if dynamics == "mjx" and not task.closed_loop:
+        raise ValueError(f"dynamics='mjx': {name} is an open-loop experiment (no body moves)")
+    task.dynamics = dynamics
+    return task
 
 
 __all__ = ["Check", "Ref", "Result", "Task", "Worlds", "get", "list_tasks"]

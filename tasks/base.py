@@ -162,6 +162,17 @@ def batched_rollout(robot: rb.Robot, params, scenes: R.Scene, keys, poses, *, pe
                            per_robot_params=per_robot_params))
 
 
+def _with_mjx(robot: rb.Robot, params):
+    """``robot`` with an MJX body in place of its kinematic one (footprint, noise and the
+    command limits carried over)."""
+    from diffnav.robot.mjx_body import MJXDrive
+
+    old, kp = robot.body, params["body"]
+    body = MJXDrive(radius=getattr(old, "radius", 0.05), noise=getattr(old, "noise", False))
+    bp = body.Params(**{f: getattr(kp, f) for f in ("max_speed", "max_turn", "actuator_noise") if hasattr(kp, f)})
+    return robot.replace(body=body), params.replace(body=bp)
+
+
 def per_robot(params, n: int):
     """``params`` with every leaf repeated along a new leading axis of ``n`` robots (for a
     task's ``per_robot_params`` to replace some of them)."""
@@ -269,6 +280,8 @@ class Task:
         if isinstance(setup, rb.Robot):
             h = horizon or (self.horizon_quick if quick and self.horizon_quick else self.horizon)
             setup = setup.replace(horizon=h)
+            if getattr(self, "dynamics", "kinematic") == "mjx":
+                setup, params = _with_mjx(setup, params)
         return setup, params
 
     def batch(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:

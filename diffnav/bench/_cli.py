@@ -6,16 +6,20 @@ import argparse
 import json
 
 
-def bench_main(name: str, doc: str, run, argv=None, *, summary=None) -> int:
+def bench_main(name: str, doc: str, run, argv=None, *, summary=None, options=None) -> int:
     """Parse ``--json``/``--quick``, call ``run(quick=...)``, print JSON or ``summary(res)``.
 
     Progress lines go to stderr as each benchmark runs; with ``--json`` stdout is JSON only.
+    ``options``: more arguments, ``{"--flag": add_argument keywords}``, passed to ``run``.
     """
     ap = argparse.ArgumentParser(prog=f"diffnav bench {name}", description=doc.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter timing")
+    for flag, kw in (options or {}).items():
+        ap.add_argument(flag, **kw)
     a = ap.parse_args(argv)
-    res = run(quick=a.quick)
+    extra = {flag.lstrip("-").replace("-", "_"): getattr(a, flag.lstrip("-").replace("-", "_")) for flag in options or {}}
+    res = run(quick=a.quick, **extra)
     if a.json:
         print(json.dumps(res, indent=2))
     elif summary is not None:

@@ -91,7 +91,7 @@ def _numpy_step_factory(scene, n_units=250, dt=0.1, blur=1.5, gain=2.0, damping=
     return reset, step
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, dynamics: str = "kinematic") -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -161,7 +161,43 @@ def run(quick: bool = False) -> dict:
           f"compile {grad_compile_s:5.2f} s  {gradient['cost_vs_forward']:5.1f}x the forward rollout's time",
           file=sys.stderr, flush=True)
     scaling = _scaling((1, 2) if quick else (1, 2, 4), robots=64 if quick else 256)
-    return dict(rows=rows, horizon=horizon, gradient=gradient, scaling=scaling)
+    out = dict(rows=rows, horizon=horizon, gradient=gradient, scaling=scaling)
+    if dynamics == "mjx":
+        out["mjx"] = _mjx_rows(scene, params, fn, (1, 16) if quick else (1, 16, 64), horizon)
+    return out
+
+
+def _mjx_rows(scene, params, kinematic_fn, sizes, horizon):
+    """The same rollouts with the MJX body, against the kinematic body's in this run."""
+    import jax
+    import jax.numpy as jnp
+
+    from diffnav import robot as rb
+    from diffnav.robot.mjx_body import MJXDrive
+    from tasks.base import _with_mjx
+
+    robot, p = _with_mjx(rb.corridor_robot(horizon=horizon), params)
+    fn = jax.jit(jax.vmap(lambda p, s, k, x: rb.rollout(robot, p, s, k, x)[0].pose, (None, None, 0, 0)))
+    rows = []
+    for n in sizes:
+        poses = jnp.stack([jnp.full(n, 0.5), jnp.linspace(-0.1, 0.1, n), jnp.zeros(n)], 1)
+        keys = jax.random.split(jax.random.PRNGKey(0), n)
+        rates = []
+        for f, q in ((fn, p), (kinematic_fn, params)):
+            t0 = time.perf_counter()
+            c = f.lower(q, scene, keys, poses).compile()
+            comp = time.perf_counter() - t0
+            jax.block_until_ready(c(q, scene, keys, poses))
+            t0 = time.perf_counter()
+            jax.block_until_ready(c(q, scene, keys, poses))
+            rates.append((n * horizon / (time.perf_counter() - t0), comp))
+        (mjx_rate, mjx_comp), (kin_rate, _) = rates
+        rows.append(dict(robots=n, mjx_robot_steps_per_s=mjx_rate, kinematic_robot_steps_per_s=kin_rate,
+                         cost_vs_kinematic=kin_rate / mjx_rate, mjx_compile_s=mjx_comp,
+                         substeps=MJXDrive().substeps))
+        print(f"MJX body, robots={n:4d}  {mjx_rate:9.0f} robot-steps/s  compile {mjx_comp:5.1f} s  kinematic "
+              f"{kin_rate:9.0f}: MJX costs {kin_rate / mjx_rate:6.1f}x", file=sys.stderr, flush=True)
+    return rows
 
 
 _SCALING = r"""
@@ -209,7 +245,10 @@ def _scaling(devices, *, robots):
 def main(argv=None) -> int:
     from ._cli import bench_main
 
-    return bench_main("rollout", __doc__, run, argv)
+    return bench_main("rollout", __doc__, run, argv,
+                      options={"--dynamics": dict(choices=["kinematic", "mjx"], default="kinematic",
+                                                  help="mjx: also the MJX body's rollouts against the kinematic "
+                                                       "body's, in the same run")})
 
 
 if __name__ == "__main__":
