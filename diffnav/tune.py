@@ -240,6 +240,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     if not (isinstance(learning_rate, (int, float)) and math.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
     setup, default = task.setup(quick=quick, horizon=horizon)
+    if type(getattr(setup, "body", None)).__name__ == "MJXDrive":
+        raise ValueError("task: tuning descends reverse-mode gradients, which MJX's constraint solver (a while_loop) "
+                         "does not give; tune with the kinematic body (dynamics='kinematic') and check with MJX")
     base = P.as_arrays(default if params is None else params)
     P.check(base)
     names = _subset(base, names)

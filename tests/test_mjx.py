@@ -88,6 +88,10 @@ def test_bad_mjx_options_and_dynamics():
         tasks.get("centring", dynamics="bullet")
     with pytest.raises(ValueError, match="open-loop"):
         tasks.get("peering", dynamics="mjx")
+    from diffnav import tune
+
+    with pytest.raises(ValueError, match="reverse-mode gradients"):
+        tune.tune(tasks.get("centring", dynamics="mjx"), names=("centring.gain",), iterations=1, progress=False)
 
 
 def test_the_command_line_refuses_mjx_for_an_open_loop_task(capsys):

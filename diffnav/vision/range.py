@@ -67,7 +67,7 @@ def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None 
     with a long baseline). ``blur`` (px, may be traced; 0: none) low-passes both images
     first with a Gaussian of that standard deviation: texture of a few pixels a period
     under motions below a pixel biases I2A (measured in the locust test, a box's noise
-    texture of 2.7 px a period moving 0.46 px: its range 17 % short unfiltered, 2 % with
+    texture of 2.7 px a period moving 0.46 px: its range 17 % short unfiltered, 3 % with
     ``blur=1.5``). Confidence is the patch's texture energy, zero where the motion gives
     no valid depth.
     """
