@@ -52,6 +52,7 @@ def test_mjx_agrees_with_cpu_mujoco_through_a_wall_contact():
     assert np.max(np.abs(ours[:, 2] - poses[:, 2])) < 2e-2
 
 
+@pytest.mark.slow
 def test_mjx_and_kinematic_centring_side_by_side():
     """The centring task (quick: two robots a quarter width off the midline) with either
     body: both settle on the midline within the reference, their paths within 3 cm."""

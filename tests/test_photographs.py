@@ -47,6 +47,7 @@ def _ring_pair(texture, y):
     return look(pose, 0.0), look(pose + jnp.array([0.012, 0.0, 0.0]), 0.1)
 
 
+@pytest.mark.slow
 def test_relative_texture_does_not_change_with_contrast_and_shuts_a_blank_view():
     f0, f = _ring_pair(R.textures.photograph("gravel"), 0.0)
     w = V.ring_windows(250, (math.pi / 2, -math.pi / 2), math.radians(40), shape="hann")
@@ -69,7 +70,8 @@ def test_relative_texture_does_not_change_with_contrast_and_shuts_a_blank_view()
     assert np.isfinite(float(grad))
 
 
-@pytest.mark.parametrize("name", R.textures.PHOTOGRAPHS)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=() if n == "brick" else pytest.mark.slow)
+                                  for n in R.textures.PHOTOGRAPHS])
 def test_lateral_speeds_on_photographs_near_a_wall(name):
     """A robot 13 cm from the left wall (0.47 m from the right), 0.12 m/s: each side's
     speed over 31 places along the corridor within 2 % in the median and 10 % at the

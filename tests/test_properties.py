@@ -1,7 +1,9 @@
 """Property-based checks (hypothesis) over random worlds, poses, cameras and parameters:
 every rendered value and every gradient is finite, wherever the camera stands (inside
 objects, against walls, above the tallest object, under the floor's level) and with every
-camera parameter drawn anywhere in its declared range."""
+camera parameter drawn anywhere in its declared range. Under -m slow: compiling the
+render's gradient for the strategies' capacity takes 20-40 s (CI's default run is kept
+under ten minutes)."""
 
 from __future__ import annotations
 
@@ -76,6 +78,7 @@ poses = st.tuples(st.floats(-1.5, 5.5), st.floats(-2.5, 2.5), st.floats(-7.0, 7.
 times = st.floats(0.0, 100.0)
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(world=worlds, pose=poses, t=times,
        acceptance=st.floats(1e-3, 0.5), band=st.floats(1e-3, 0.5), height=st.floats(0.0, 1.5))
@@ -99,6 +102,7 @@ def test_pinhole_values_and_gradients_are_finite_anywhere(world, pose, t, fov, m
     assert bool(jnp.all((out.depth > 0) & (out.depth <= R.MAX_RANGE)))
 
 
+@pytest.mark.slow
 def test_the_property_checks_compile_once():
     """Every world of the strategy shares one capacity: the checks above compile once."""
     before = _ring._cache_size()

@@ -14,7 +14,7 @@ CLOSED = [n for n in ALL if tasks.get(n).closed_loop]
 # the default run keeps a few of each (compilation dominates: 10-25 s a quick run, 20-30 s
 # a gradient; frontal's virtual peering in the loop: 70 s and two minutes); the rest run
 # under -m slow
-FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion", "locust"}
+FAST_QUICK_RUNS = {"centring", "moving_grating", "surface", "egomotion"}
 FAST_GRADIENTS = {"centring"}
 
 

@@ -71,6 +71,7 @@ def test_peering_range_map_separates_near_and_far():
     assert d[2:5, 1:3].min() < 0.6  # the box on the left (+y) is near
 
 
+@pytest.mark.slow
 def test_peering_prefilter_is_traceable_differentiable_and_checked():
     """``blur`` low-passes both images: concrete or traced (jit, grad), one clear error out
     of range; with it the far plane's median range is within 5 % (measured 3 %)."""
