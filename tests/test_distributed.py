@@ -40,6 +40,7 @@ def _diffnav(*args, processes: int = 1, timeout: float = 600):
     return [(o, e, p.returncode) for (o, e), p in zip(outs, procs)]
 
 
+@pytest.mark.slow
 def test_a_task_run_by_two_processes_equals_one():
     """centring, quick (2 robots: one a process), 250 steps: the same metrics; process 0
     prints exactly one JSON object (the collectives' own messages go to stderr), process 1

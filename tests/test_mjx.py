@@ -23,6 +23,7 @@ def _circle(turn=0.5, horizon=40):
     return robot, P.replace(robot.default_params(), {"turn.rate": turn})
 
 
+@pytest.mark.slow
 def test_mjx_agrees_with_cpu_mujoco_through_a_wall_contact():
     """A robot turning left at 0.5 rad/s from the corridor's midline meets the left wall
     (after about 2.5 s) and pushes along it: the MJX poses against ``mujoco.mj_step`` on

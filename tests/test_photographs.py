@@ -94,6 +94,7 @@ def test_lateral_speeds_on_photographs_near_a_wall(name):
     assert np.all(np.percentile(ratio, 5, axis=0) > 0.9), np.percentile(ratio, 5, axis=0)
 
 
+@pytest.mark.slow
 def test_centring_on_photographs():
     """Three photograph pairs (brick / grass / gravel), robots started a quarter width off
     the midline either side: settled within 2 % of the width, no wall touched (measured:
