@@ -116,30 +116,34 @@ def _quat_z(yaw):
     return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
 
 
+def _vertical(z):
+    """Centre heights and half heights (at least 1 mm) of (K, 2) vertical extents."""
+    return (z[:, 0] + z[:, 1]) / 2, jnp.maximum((z[:, 1] - z[:, 0]) / 2, 1e-3)
+
+
 def world_geometry(scene):
-    """(pos (G, 3), size (G, 3), quat (G, 4)) of the world slots (geoms 1.., after the floor)."""
-    pos, size, quat = [], [], []
+    """(pos (G, 3), size (G, 3), quat (G, 4)) of the world slots (geoms 1.., after the
+    floor), or None for a scene without walls, boxes or cylinders; unused slots far away."""
+    pos, size, quat, mask = [], [], [], []
     w = scene.walls
     if w.mask.shape[0]:
         e = w.p1 - w.p0
         length = jnp.sqrt(jnp.sum(e * e, -1) + 1e-12)
-        zc, hz = (w.z[:, 0] + w.z[:, 1]) / 2, jnp.maximum((w.z[:, 1] - w.z[:, 0]) / 2, 1e-3)
+        zc, hz = _vertical(w.z)
         pos.append(jnp.concatenate([(w.p0 + w.p1) / 2, zc[:, None]], -1))
         size.append(jnp.stack([length / 2, jnp.full_like(length, _WALL), hz], -1))
         quat.append(_quat_z(jnp.arctan2(e[:, 1], e[:, 0])))
-        mask = [w.mask]
-    else:
-        mask = []
+        mask.append(w.mask)
     b = scene.boxes
     if b.mask.shape[0]:
-        zc, hz = (b.z[:, 0] + b.z[:, 1]) / 2, jnp.maximum((b.z[:, 1] - b.z[:, 0]) / 2, 1e-3)
+        zc, hz = _vertical(b.z)
         pos.append(jnp.concatenate([b.center, zc[:, None]], -1))
         size.append(jnp.concatenate([b.half, hz[:, None]], -1))
         quat.append(_quat_z(b.yaw))
         mask.append(b.mask)
     c = scene.cylinders
     if c.mask.shape[0]:
-        zc, hz = (c.z[:, 0] + c.z[:, 1]) / 2, jnp.maximum((c.z[:, 1] - c.z[:, 0]) / 2, 1e-3)
+        zc, hz = _vertical(c.z)
         pos.append(jnp.concatenate([c.center, zc[:, None]], -1))
         size.append(jnp.stack([c.radius, hz, jnp.zeros_like(hz)], -1))
         quat.append(_quat_z(jnp.zeros_like(hz)))
@@ -149,9 +153,7 @@ def world_geometry(scene):
     pos, size, quat, mask = (jnp.concatenate(x) for x in (pos, size, quat, mask))
     n = pos.shape[0]
     away = jnp.stack([_AWAY + 10.0 * jnp.arange(n), jnp.full(n, _AWAY), jnp.full(n, 5.0)], -1)
-    pos = jnp.where(mask[:, None], pos, away)
-    size = jnp.where(mask[:, None], size, 0.01)
-    return pos, size, quat
+    return jnp.where(mask[:, None], pos, away), jnp.where(mask[:, None], size, 0.01), quat
 
 
 class MJXState(NamedTuple):
