@@ -15,6 +15,8 @@ reaches the same result, bit for bit, as an uninterrupted run.
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import functools
 import hashlib
 import json
@@ -36,6 +38,7 @@ __all__ = ["OPTIMIZERS", "TuneResult", "from_unconstrained", "to_unconstrained",
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
+TRACES = collections.Counter()  # how often each compiled function was traced (tests count them)
 
 
 def to_unconstrained(x, rng: P.Range):
@@ -99,6 +102,8 @@ def _params(base, z, names, ranges):
 def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setup, opt, names, ranges):
     from tasks.base import Worlds
 
+    TRACES["step"] += 1
+
     def f(zz):
         p = _params(base, zz, names, dict(ranges))
         return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
@@ -125,6 +130,7 @@ def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setu
 def _val(z, base, scenes, info, starts, key, *, task, setup, names, ranges):
     from tasks.base import Worlds
 
+    TRACES["val"] += 1
     p = _params(base, z, names, dict(ranges))
     return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
 
@@ -258,9 +264,6 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     z = {n: to_unconstrained(flat[n], dict(ranges)[n]) for n in names}
     opt_state = opt.init(z)
     statics = dict(task=task, setup=setup, names=names, ranges=ranges)
-    vkey = _validation_key(seed)
-    vw, vs = task.batch(vkey, val_robots, setup)
-    val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
     history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": [],
                "params": []}
     start = 0
@@ -273,9 +276,26 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             z, opt_state, history, start = st["z"], st["opt_state"], st["history"], st["iteration"]
             best = (st["best_val"], st["best_z"])
             start_val = st["start_val"]
-    if start == 0:
-        start_val = val(z)
-        best = (start_val, z)
+    batch = lambda it: (lambda key: (key, *task.batch(key, robots, setup)))(  # noqa: E731
+        jax.random.fold_in(jax.random.PRNGKey(seed), it))
+    vkey = _validation_key(seed)
+    step, first = None, None
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        if start < iterations:
+            # the step is traced here and compiled in the background while the validation
+            # worlds are built and their forward rollout compiled and run: XLA's compiler
+            # leaves the interpreter free (measured, cruise: 41 -> 29 s for 40 iterations)
+            first = batch(start)
+            key0, w0, s0 = first
+            lowered = _step.trace(z, opt_state, base, w0.scenes, w0.info, s0, key0, jnp.float32(0), opt=opt,
+                                  **statics).lower()
+            step = pool.submit(lowered.compile)
+        vw, vs = task.batch(vkey, val_robots, setup)
+        val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
+        if start == 0:
+            start_val = val(z)
+            best = (start_val, z)
+        step = step.result() if step is not None else None
     def snapshot(z, opt_state, n, best):
         return {"format": 1, "fingerprint": fp, "z": jax.device_get(z), "opt_state": jax.device_get(opt_state),
                 "history": {k: list(v[:n]) for k, v in history.items()}, "iteration": n, "best_val": best[0],
@@ -290,13 +310,12 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     try:
         for it in range(start, iterations):
             t0 = time.perf_counter()
-            key = jax.random.fold_in(jax.random.PRNGKey(seed), it)
-            w, s = task.batch(key, robots, setup)
+            key, w, s = first if it == start else batch(it)
             recent = [g for g, sk, rs in zip(history["grad_norm"], history["skipped"], history["rescaled"])
                       if not (sk or rs)][-20:]
             max_norm = outlier * float(np.median(recent)) if len(recent) >= 2 else np.inf
-            z, opt_state, loss, gnorm, ok, big = _step(z, opt_state, base, w.scenes, w.info, s, key,
-                                                  jnp.float32(max_norm), opt=opt, **statics)
+            z, opt_state, loss, gnorm, ok, big = step(z, opt_state, base, w.scenes, w.info, s, key,
+                                                      jnp.float32(max_norm))
             v = val(z) if ((it + 1) % val_every == 0 or it + 1 == iterations) else math.nan
             if v < best[0]:
                 best = (v, z)

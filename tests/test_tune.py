@@ -35,9 +35,10 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     task = _surface()
     kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False)
     start = tasks.get("surface").robot()[1]
-    before = T._step._cache_size()  # other tests in this process compiled other steps
+    before = dict(T.TRACES)  # other tests in this process traced other steps
     full = T.tune(task, iterations=4, checkpoint=str(tmp_path / "a"), every=2, **kw)
-    assert T._step._cache_size() == before + 1  # four iterations, one compiled step
+    # four iterations, one traced step and one traced validation
+    assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
     assert len(full.history["loss"]) == 4 and all(np.isfinite(full.history["grad_norm"]))
     assert full.best_val_loss <= full.start_val_loss
     assert float(full.params.peering.baseline) != float(start.peering.baseline)
@@ -150,7 +151,7 @@ def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss()
     # measured: gain 0.2 -> 3.77, validation loss 0.0354 -> 0.0173, no step skipped
     assert float(res.params.centring.gain) > 1.0
     assert res.best_val_loss < 0.6 * res.start_val_loss
-    assert T._step._cache_size() >= 1 and all(np.isfinite(res.history["loss"]))
+    assert all(np.isfinite(res.history["loss"]))
 
 
 def test_randomised_worlds_differ_by_key():
