@@ -30,17 +30,17 @@ STEPS = ((0.04, 1.0), (0.03, -5.0), (0.04, 10.0))  # (distance m, turn deg)
 
 @dataclasses.dataclass(frozen=True)
 class RingPairRig:
-    """Two rings ``separation`` m apart (250 units, acceptance 2 units, 4 rays a unit: nearly
-    free of aliasing) and ``iterations`` of the interpolation; the rings' low-pass
-    (``params.ring.blur``, default 1 unit) is a parameter."""
+    """Two rings (250 units, acceptance 2 units, 4 rays a unit: nearly free of aliasing)
+    and ``iterations`` of the interpolation; the rings' low-pass (``params.ring.blur``,
+    default 1 unit) and their separation (``params.ring.separation``, default 4 cm: the
+    translation reference step) are parameters."""
 
-    separation: float = 0.04
     n_units: int = 250
     iterations: int = 4
 
-    def rig(self):
-        return R.ring_pair(self.separation, R.Ring(n_units=self.n_units, samples=4,
-                                                   acceptance=2 * (2 * math.pi / self.n_units)))
+    def rig(self, separation):
+        return R.ring_pair(separation, R.Ring(n_units=self.n_units, samples=4,
+                                              acceptance=2 * (2 * math.pi / self.n_units)))
 
 
 jax.tree_util.register_static(RingPairRig)
@@ -49,17 +49,20 @@ jax.tree_util.register_static(RingPairRig)
 @params_dataclass
 class RigParams:
     blur: float = param(1.0, low=0.25, high=6.0, unit="ring units", doc="Gaussian low-pass of both rings")
+    separation: float = param(0.04, low=0.01, high=0.1, unit="m",
+                              doc="distance between the rings: the reference step in translation")
 
 
+_MAX_SEPARATION = 0.1  # m: the separation's upper bound (starts are checked for any)
 _BLUR_RADIUS = 18  # ring units: 3 x the largest blur
 
 
 def _step(setup, params, scene, p0, p1):
-    rig = setup.rig()
+    rig = setup.rig(params.ring.separation)
     blur = params.ring.blur
     refs = blur_ring(R.render(scene, rig, p0).intensity, blur, radius=_BLUR_RADIUS)
     cur = blur_ring(R.render(scene, rig, p1).intensity[0], blur, radius=_BLUR_RADIUS)
-    return ego.egomotion(refs[0], refs[1], cur, separation=setup.separation,
+    return ego.egomotion(refs[0], refs[1], cur, separation=params.ring.separation,
                          rotation_step=params.egomotion.rotation_step, iterations=setup.iterations)
 
 
@@ -117,7 +120,7 @@ class EgomotionSteps(OpenLoopTask):
     def check_start(self, scene, pose, setup):
         from diffnav.robot import check_clearance
 
-        check_clearance(scene, pose, setup.separation)
+        check_clearance(scene, pose, _MAX_SEPARATION)
 
     def simulate(self, setup, params, worlds, starts, key):
         p0 = jnp.asarray(starts, jnp.float32)

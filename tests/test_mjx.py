@@ -81,6 +81,22 @@ def test_mjx_rollout_derivative_in_forward_mode_matches_finite_differences():
     assert np.isfinite(float(g)) and float(g) == pytest.approx(fd, rel=0.05) and 1.5 < fd < 2.2, (float(g), fd)
 
 
+@pytest.mark.slow
+def test_tuning_with_the_mjx_body_by_forward_mode():
+    """``gradient="auto"`` takes forward mode with the MJX body (reverse mode cannot pass its
+    solver); measured: gain 0.2 -> 2.2 in six iterations, validation 0.0344 -> 0.0176."""
+    from diffnav import tune
+
+    task = tasks.get("centring", dynamics="mjx")
+    _, p = task.setup(quick=True)
+    poor = p.replace(centring=p.centring.replace(gain=0.2))
+    res = tune.tune(task, names=("centring.gain",), params=poor, learning_rate=0.5, iterations=6, robots=4,
+                    val_robots=4, horizon=60, progress=False)
+    assert float(res.params.centring.gain) > 1.0
+    assert res.best_val_loss < 0.7 * res.start_val_loss
+    assert not any(res.history["skipped"])
+
+
 def test_bad_mjx_options_and_dynamics():
     with pytest.raises(ValueError, match="MJXDrive.substeps"):
         MJXDrive(substeps=0)
@@ -92,8 +108,11 @@ def test_bad_mjx_options_and_dynamics():
         tasks.get("peering", dynamics="mjx")
     from diffnav import tune
 
-    with pytest.raises(ValueError, match="reverse-mode gradients"):
-        tune.tune(tasks.get("centring", dynamics="mjx"), names=("centring.gain",), iterations=1, progress=False)
+    with pytest.raises(ValueError, match="reverse mode does not pass MJX"):
+        tune.tune(tasks.get("centring", dynamics="mjx"), names=("centring.gain",), iterations=1, progress=False,
+                  gradient="reverse")
+    with pytest.raises(ValueError, match="gradient must be one of"):
+        tune.tune(tasks.get("centring"), names=("centring.gain",), iterations=1, progress=False, gradient="fd")
 
 
 def test_the_command_line_refuses_mjx_for_an_open_loop_task(capsys):

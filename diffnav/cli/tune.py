@@ -23,7 +23,7 @@ from ._common import (
 
 __all__ = ["add_parser", "command", "default_names"]
 _RESUMABLE = ("name", "params", "iters", "optimizer", "lr", "robots", "val_robots", "steps", "seed", "quick", "set",
-              "params_file", "every")
+              "params_file", "every", "gradient", "dynamics")
 
 
 def add_parser(sub):
@@ -47,6 +47,10 @@ def add_parser(sub):
     p.add_argument("--every", type=positive_int("--every"), default=5, help="checkpoint every N iterations")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/tune-TASK-<time>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
+    p.add_argument("--gradient", choices=["auto", "forward", "reverse"], default="auto",
+                   help="forward or reverse mode (auto: forward for up to 8 tuned numbers or with MJX)")
+    p.add_argument("--dynamics", choices=["kinematic", "mjx"], default="kinematic",
+                   help="the robot's body: kinematic (default) or MuJoCo MJX (tuned by forward mode)")
     p.add_argument("--quick", action="store_true", help="few robots and iterations: about a minute")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout (progress on stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -90,7 +94,7 @@ def command(a) -> int:
     from .run import load_params
 
     cfg = _settings(a)
-    task = get_task(cfg["name"])
+    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic")
     quick = bool(cfg["quick"])
     setup, default = task.setup(quick=quick, horizon=cfg["steps"])
     start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
@@ -113,7 +117,7 @@ def command(a) -> int:
         res = T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"], iterations=iters,
                      robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"], seed=cfg["seed"],
                      checkpoint=out, every=cfg["every"], resume=bool(a.resume), progress=not a.no_progress,
-                     quick=quick, val_every=1 if quick else 5)
+                     quick=quick, val_every=1 if quick else 5, gradient=cfg.get("gradient") or "auto")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
