@@ -291,8 +291,9 @@ class Task:
         starts = np.asarray(self.starts(ks, n, worlds), np.float32)
         if starts.shape != (n, 3):
             raise ValueError(f"{self.name}: starts must have shape ({n}, 3), got {starts.shape}")
-        for i in range(n):
-            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], worlds.scenes)
+        host = jax.device_get(worlds.scenes)  # sliced on the host: 42 leaves x n robots of jnp
+        for i in range(n):                    # slicing cost 2.7 s of 128 rooms' 5.4 s
+            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], host)
             self.check_start(scene, starts[i], setup)
         return worlds, starts
 

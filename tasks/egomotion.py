@@ -60,8 +60,12 @@ _BLUR_RADIUS = 18  # ring units: 3 x the largest blur
 def _step(setup, params, scene, p0, p1):
     rig = setup.rig(params.ring.separation)
     blur = params.ring.blur
-    refs = blur_ring(R.render(scene, rig, p0).intensity, blur, radius=_BLUR_RADIUS)
-    cur = blur_ring(R.render(scene, rig, p1).intensity[0], blur, radius=_BLUR_RADIUS)
+    # both poses in one render (its rear ring at p1 is the current view; p1's front ring is
+    # unused): one copy of the ray caster in the compiled code, not two (forward-mode
+    # gradient by the separation, 8 robots: compile 38 -> NN s)
+    views = jax.vmap(lambda p: R.render(scene, rig, p).intensity)(jnp.stack([p0, p1]))
+    views = blur_ring(views, blur, radius=_BLUR_RADIUS)
+    refs, cur = views[0], views[1, 0]
     return ego.egomotion(refs[0], refs[1], cur, separation=params.ring.separation,
                          rotation_step=params.egomotion.rotation_step, iterations=setup.iterations)
 
@@ -77,7 +81,7 @@ class EgomotionSteps(OpenLoopTask):
     reference = {"max_distance_error": Ref.at_most(0.035, "Section 5: distance of each step"),
                  "max_rotation_error_deg": Ref.at_most(0.5, "Section 5: rotation of each step")}
     n_default, n_quick = 3, 2
-    tunable = ("ring.blur", "egomotion.rotation_step")
+    tunable = ("ring.blur", "egomotion.rotation_step", "ring.separation")
 
     def __init__(self, *, steps=STEPS, room_seeds=(1,), randomise: bool = False, distance_range=(0.02, 0.04),
                  turn_range_deg=(-10.0, 10.0)):

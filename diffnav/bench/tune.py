@@ -7,9 +7,11 @@ Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
   point halved), ``diffnav.tune`` tunes those three parameters; a grid search evaluates
   8 values of each (512 points) on the same validation worlds.
 - ``egomotion`` (``tasks.get("egomotion", randomise=True)``: random rooms, poses and
-  steps): the rings' blur and the software rotation step, from half the default blur and
-  three times the default step (from five times, the gradient leads to the range's end:
-  the loss has a local minimum there), against an 8 x 8 grid.
+  steps): the rings' blur, the software rotation step and the rings' separation (the
+  translation reference step), from half the default blur, three times the default step
+  and 0.3 times the default separation, against an 8 x 8 x 8 grid. (With the blur and
+  step alone the landscape has two basins and a grid of 64 costs 12 s: less than the
+  tuning step's compilation.)
 - ``many`` (the cruise task, 8 parameters at once: gains, set point, blur, reference
   step, texture gate, initial speed), where a grid is out of reach: tuning against random
   search given the same wall time, both in this run.
@@ -141,10 +143,12 @@ def run(quick: bool = False) -> dict:
     _, e0 = ego.setup()
     e0 = P.as_arrays(e0)
     ed = P.flatten(e0)
-    epoor = P.replace(e0, {"ring.blur": ed["ring.blur"] / 2, "egomotion.rotation_step": ed["egomotion.rotation_step"] * 3})
-    eaxes = {"ring.blur": np.geomspace(0.3, 6.0, k), "egomotion.rotation_step": np.geomspace(0.005, 0.2, k)}
-    out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=20 if quick else 40, robots=8,
-                                  val_robots=32 if quick else 128, lr=0.1, seed=seed)
+    epoor = P.replace(e0, {"ring.blur": ed["ring.blur"] / 2, "egomotion.rotation_step": ed["egomotion.rotation_step"] * 3,
+                           "ring.separation": ed["ring.separation"] * 0.3})
+    eaxes = {"ring.blur": np.geomspace(0.3, 6.0, k), "egomotion.rotation_step": np.geomspace(0.005, 0.2, k),
+             "ring.separation": np.geomspace(0.01, 0.1, k)}
+    out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=20 if quick else 40,
+                                  robots=8 if quick else 16, val_robots=32 if quick else 256, lr=0.1, seed=seed)
 
     many = ("centring.gain", "centring.damping", "speed.setpoint", "speed.gain", "speed.initial", "ring.blur",
             "lateral.ref_step", "lateral.min_texture")
