@@ -62,7 +62,7 @@ def _step(setup, params, scene, p0, p1):
     blur = params.ring.blur
     # both poses in one render (its rear ring at p1 is the current view; p1's front ring is
     # unused): one copy of the ray caster in the compiled code, not two (forward-mode
-    # gradient by the separation, 8 robots: compile 38 -> NN s)
+    # gradient by the separation, 8 robots: compile 38 -> 18 s)
     views = jax.vmap(lambda p: R.render(scene, rig, p).intensity)(jnp.stack([p0, p1]))
     views = blur_ring(views, blur, radius=_BLUR_RADIUS)
     refs, cur = views[0], views[1, 0]
