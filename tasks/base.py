@@ -284,10 +284,15 @@ class Task:
                 setup, params = _with_mjx(setup, params)
         return setup, params
 
+    def worlds_for(self, key, n: int, setup) -> Worlds:
+        """The worlds ``batch`` draws for ``setup`` (its horizon, say): by default
+        ``worlds(key, n)``."""
+        return self.worlds(key, n)
+
     def batch(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:
         """Worlds and checked starts for ``n`` robots."""
         kw, ks = jax.random.split(key)
-        worlds = self.worlds(kw, n)
+        worlds = self.worlds_for(kw, n, setup)
         starts = np.asarray(self.starts(ks, n, worlds), np.float32)
         if starts.shape != (n, 3):
             raise ValueError(f"{self.name}: starts must have shape ({n}, 3), got {starts.shape}")

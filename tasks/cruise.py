@@ -59,11 +59,20 @@ class Cruise(Task):
         self.length = check_positive("length", length)
         self.scale_textures = bool(scale_textures)
 
-    def worlds(self, key, n):
+    def worlds_for(self, key, n, setup):
+        """``worlds`` with corridors long enough for ``setup``'s horizon: ``length``, or
+        more where the robot could run past its end at the body's speed limit (1000 steps
+        at 0.3 m/s: 30 m; in a shorter corridor robots leave it, the loss jumps and its
+        gradient bursts: measured 4.6e6 in the 8 m default)."""
+        limit = float(np.max(np.asarray(setup.default_params().body.max_speed)))
+        return self.worlds(key, n, length=max(self.length, 2.0 + limit * setup.horizon * setup.dt))
+
+    def worlds(self, key, n, *, length: float | None = None):
         """A random texture pair and a width uniform in ``width_range`` per world; with
         ``scale_textures`` (default) the pair's periods are in proportion to the width
         (as given for a 0.6 m corridor), so that the walls look alike from the midline of
-        every corridor."""
+        every corridor. ``length``: the corridors' length (default: the task's)."""
+        length = self.length if length is None else length
         rng = rng_from(key)
         pair = [self.pairs[k] for k in rng.integers(0, len(self.pairs), n)]
         width = rng.uniform(*self.width_range, n)
@@ -71,7 +80,7 @@ class Cruise(Task):
         for p, w in zip(pair, width):
             f = float(w) / REFERENCE_WIDTH if self.scale_textures else 1.0
             pairs = {p: tuple(dataclasses.replace(t, period=t.period * f) for t in TEXTURE_PAIRS[p])}
-            scenes.append(world(p, width=float(w), length=self.length, pairs=pairs))
+            scenes.append(world(p, width=float(w), length=length, pairs=pairs))
         return Worlds(R.stack(scenes),
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 

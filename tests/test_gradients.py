@@ -24,6 +24,20 @@ def test_centring_gain_sweep_matches_finite_differences():
         assert p.error < 0.05, p
 
 
+def test_sweep_averages_the_gradient_over_the_difference_interval():
+    """``samples=K``: the gradient averaged over the midpoints of K equal parts of the
+    central difference's interval; the point gradient is kept beside it. On a smooth loss
+    (the surface experiment's peering baseline) both agree with the difference."""
+    task = tasks.get("surface", cases=((-60.0, 0.0),), levels=1)
+    pts = gradcheck.sweep(task, "peering.baseline", [0.01, 0.03], robots=1, samples=3)
+    for p in pts:
+        assert p.error < 0.05, p
+        assert abs(p.gradient - p.point) <= 0.05 * abs(p.point), p
+        assert p.gradient != p.point  # averaged over other points than the value itself
+    with pytest.raises(ValueError, match="samples must be an integer >= 1"):
+        gradcheck.sweep(task, "peering.baseline", [0.01], robots=1, samples=0)
+
+
 def test_sweep_refuses_values_outside_the_range():
     with pytest.raises(ValueError, match=r"centring.gain = 25.0 is outside its range \[0, 20\]"):
         gradcheck.sweep(tasks.get("centring"), "centring.gain", [25.0], robots=2, horizon=4)

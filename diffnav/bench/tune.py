@@ -20,7 +20,10 @@ Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
 ``random_val_loss``), ``loss_ratio`` (tuned / grid), ``time_ratio`` (tuning / grid wall
 time, compilation included on both sides) and the parameters found. ``gradient_check``:
 the largest relative error of the cruise task's gradient against central differences
-over sweeps of the three parameters.
+(1 % steps, errors relative to max(|fd|, 1e-4)) over sweeps of the three parameters:
+``max_relative_error`` for the gradient averaged over 8 points of the difference's
+interval (``gradcheck.sweep(samples=8)``), ``max_point_error`` for the gradient at each
+value alone.
 """
 
 from __future__ import annotations
@@ -105,16 +108,18 @@ def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, se
                 time_ratio=t_tune / t_grid, tuned=tuned, grid_best=g_best, robots=robots, val_robots=val_robots)
 
 
-def _gradient_check(task, base, names, values, *, robots, seed):
+def _gradient_check(task, base, names, values, *, robots, seed, samples):
     from diffnav.gradcheck import sweep
 
     worst, rows = 0.0, {}
     for nm in names:
-        pts = sweep(task, nm, values[nm], robots=robots, seed=seed, params=base, floor=1e-4)
-        rows[nm] = [dict(value=p.value, gradient=p.gradient, fd=p.fd, error=p.error) for p in pts]
+        pts = sweep(task, nm, values[nm], robots=robots, seed=seed, params=base, floor=1e-4, samples=samples)
+        rows[nm] = [dict(value=p.value, gradient=p.gradient, point_gradient=p.point, fd=p.fd, error=p.error,
+                         point_error=abs(p.point - p.fd) / max(abs(p.fd), 1e-4)) for p in pts]
         worst = max(worst, max(p.error for p in pts))
         _log(f"gradient check {nm}: worst relative error {max(p.error for p in pts):.3g}")
-    return dict(max_relative_error=worst, robots=robots, floor=1e-4, sweeps=rows)
+    return dict(max_relative_error=worst, max_point_error=max(r["point_error"] for v in rows.values() for r in v),
+                robots=robots, floor=1e-4, samples=samples, sweeps=rows)
 
 
 def run(quick: bool = False) -> dict:
@@ -167,7 +172,8 @@ def run(quick: bool = False) -> dict:
               "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
     if quick:
         sweeps = {n: v[::2] for n, v in sweeps.items()}
-    out["gradient_check"] = _gradient_check(cruise, p0, tuple(sweeps), sweeps, robots=8, seed=seed)
+    out["gradient_check"] = _gradient_check(cruise, p0, tuple(sweeps), sweeps, robots=8, seed=seed,
+                                            samples=2 if quick else 8)
     return out
 
 
@@ -181,7 +187,9 @@ def _summary(res: dict) -> str:
     m = res["many"]
     lines.append(f"{'many':10s} start {m['start_val_loss']:.4g}  tuned {m['tuned_val_loss']:.4g}  random "
                  f"{m['random_val_loss']:.4g} ({m['random_points']} points, same time)  ratio {m['loss_ratio']:.3f}")
-    lines.append(f"gradient check: largest relative error {res['gradient_check']['max_relative_error']:.3g}")
+    gc = res["gradient_check"]
+    lines.append(f"gradient check: largest relative error {gc['max_relative_error']:.3g} (averaged over "
+                 f"{gc['samples']} points of each 1 % interval; at the points alone {gc['max_point_error']:.3g})")
     return "\n".join(lines)
 
 
