@@ -26,14 +26,19 @@ def test_centring_gain_sweep_matches_finite_differences():
 
 def test_sweep_averages_the_gradient_over_the_difference_interval():
     """``samples=K``: the gradient averaged over the midpoints of K equal parts of the
-    central difference's interval; the point gradient is kept beside it. On a smooth loss
-    (the surface experiment's peering baseline) both agree with the difference."""
+    central difference's interval (the point gradient kept beside it). Measured on the
+    surface experiment's peering baseline at 1 cm: point gradient -0.01476, averaged over
+    three points -0.01375, central difference -0.01384 (6.6 % and 0.7 % off)."""
+    import numpy as np
+
     task = tasks.get("surface", cases=((-60.0, 0.0),), levels=1)
-    pts = gradcheck.sweep(task, "peering.baseline", [0.01, 0.03], robots=1, samples=3)
-    for p in pts:
-        assert p.error < 0.05, p
-        assert abs(p.gradient - p.point) <= 0.05 * abs(p.point), p
-        assert p.gradient != p.point  # averaged over other points than the value itself
+    (p,) = gradcheck.sweep(task, "peering.baseline", [0.01], robots=1, samples=3)
+    assert p.error < 0.05, p
+    lo, hi = np.float32(0.01 - 1e-4), np.float32(0.01 + 1e-4)
+    mids = float(lo) + (np.arange(3) + 0.5) * (float(hi) - float(lo)) / 3
+    singles = gradcheck.sweep(task, "peering.baseline", list(mids), robots=1)
+    assert p.gradient == pytest.approx(np.mean([q.point for q in singles]), rel=1e-5)
+    assert p.point == singles[1].point or abs(p.point - singles[1].point) < 1e-4 * abs(p.point)  # the middle one
     with pytest.raises(ValueError, match="samples must be an integer >= 1"):
         gradcheck.sweep(task, "peering.baseline", [0.01], robots=1, samples=0)
 
