@@ -40,8 +40,10 @@ def test_protocol_is_complete(name):
     assert P.flatten(params)  # every task has tunable numbers
 
 
-# measured (seed 0, 6 robots, no collision): median 5.8 % of the path, 3.1 deg; 3 of 6 within 5 % / 5 deg
-# (a straight path beside a cylinder reads as a 90 deg turn; an S-curve 46 deg; refine=2: 3.7 %, 1.0 deg): issue 14
+# measured (seed 0, no collision): quick (6 robots, 30 steps) median 2.6 % of the path, 0.40 deg, 5 of 6
+# within 5 % / 5 deg; full (50 robots, 40 steps) 1.94 %, 0.13 deg, 47 of 50 (target 95 %): issue 14.
+# Before the joint rotation-translation start (``coarse_motion``), the 3 cm rings and the tuned
+# blur and step: 5.8 %, 3.1 deg, 3 of 6 (a straight path beside a cylinder read as a 90 deg turn)
 _PATH_INTEGRATION = pytest.mark.xfail(strict=True, reason="path integration near objects and on S-curves (issue 14)")
 
 

@@ -77,6 +77,32 @@ def coarse_rotation(f0, f) -> jax.Array:
     return -shift * (2 * math.pi / n)
 
 
+def coarse_motion(f0, f1, f) -> jax.Array:
+    """Rotation (rad, CCW) that best explains ``f`` as the references turned and moved:
+    for every whole-unit turn k, the least-squares translation ``a_k`` of the model
+    ``f = R(k) f0 + a (R(k) f1 - R(k) f0)`` and its residual, all k at once by two FFT
+    correlations (turning both references keeps their inner products); the smallest
+    residual, refined by a parabola. ``coarse_rotation`` (the correlation of ``f`` with
+    ``f0`` alone) reads a near object's parallax as rotation: measured, 0.15-0.23 m from a
+    large cylinder 3 deg turns read 10-14 deg. Used to start the interpolation; no gradient."""
+    n = f0.shape[-1]
+    a0, a1, b = (jax.lax.stop_gradient(x - jnp.mean(x)) for x in (f0, f1, f))
+    d = a1 - a0
+    fb = jnp.fft.rfft(b)
+    corr = lambda u: jnp.fft.irfft(jnp.conj(jnp.fft.rfft(u)) * fb, n=n)  # noqa: E731  [k]: <f, u moved by k>
+    c0, cd = corr(a0), corr(d)
+    dd = jnp.sum(d * d)
+    proj = cd - jnp.sum(a0 * d)  # <f - R(k) f0, R(k) d>
+    explained = 2 * c0 + proj * proj / jnp.where(dd > 1e-12, dd, 1.0) * (dd > 1e-12)
+    # residual_k = |f|^2 + |f0|^2 - explained_k: the largest explained part wins
+    k = jnp.argmax(explained)
+    e0, em, ep = explained[k], explained[(k - 1) % n], explained[(k + 1) % n]
+    den = em - 2 * e0 + ep
+    frac = jnp.where(jnp.abs(den) > 1e-12, 0.5 * (em - ep) / jnp.where(jnp.abs(den) > 1e-12, den, 1.0), 0.0)
+    shift = jnp.mod(k + jnp.clip(frac, -0.5, 0.5) + n / 2, n) - n / 2
+    return -shift * (2 * math.pi / n)
+
+
 @flag_non_finite(3)
 def egomotion(f0, f1, f, *, separation, rotation_step=math.radians(2.0), window=None,
               iterations: int = 2, refine: int = 0) -> Egomotion:
@@ -108,7 +134,7 @@ def egomotion(f0, f1, f, *, separation, rotation_step=math.radians(2.0), window=
     if w.shape != f0.shape:
         raise ValueError(f"window must have shape {f0.shape}, got {w.shape}")
     D = jnp.asarray(rotation_step, jnp.float32)
-    r = coarse_rotation(f0, f)
+    r = coarse_motion(f0, f1, f)
     a = jnp.zeros((), jnp.float32)
     A = jnp.zeros((2, 2), jnp.float32)
     for _ in range(iterations):
