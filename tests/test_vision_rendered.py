@@ -2,6 +2,8 @@
 
 import math
 
+import jax
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -116,6 +118,40 @@ def test_egomotion_on_rendered_rings(step, turn):
     e = dn.egomotion.egomotion(blur(refs[0]), blur(refs[1]), blur(cur), separation=L, iterations=4)
     assert abs(float(e.distance) - step) < 0.035 * step
     assert abs(math.degrees(float(e.rotation)) - turn) < 0.5
+
+
+def test_coarse_motion_is_not_misled_by_a_near_object():
+    """The interpolation's starting turn, 18 cm from each cylinder of a room (3 cm steps
+    along the tangent, 3 deg turns): the correlation with the rear reference alone
+    (``coarse_rotation``) reads the cylinder's parallax as turns of -5 to +181 deg
+    (measured: 7 of 9 poses more than 1 deg off); the turn that best explains the view as
+    the references turned and moved (``coarse_motion``) is within 0.1 deg at every pose,
+    and the step's estimate within 0.2 deg and 2 %."""
+    from diffnav.robot import check_clearance
+    from diffnav.vision.egomotion import coarse_motion, coarse_rotation
+
+    L, turn = 0.03, math.radians(3.0)
+    rig = R.ring_pair(L, R.Ring(n_units=250, samples=4, acceptance=2 * (2 * math.pi / 250)))
+    sc = R.worlds.textured_room(n_objects=6, seed=1)
+    cyl = sc.cylinders
+    view = jax.jit(lambda p: dn.blur_ring(R.render(sc, rig, p).intensity, 2.0))
+    poses, wrong = 0, 0
+    for j in np.flatnonzero(np.asarray(cyl.mask)):
+        c, rad = np.asarray(cyl.center)[j], float(np.asarray(cyl.radius)[j])
+        for ang in (0.0, 1.5, 3.0, 4.5):
+            p0 = np.array([c[0] + (rad + 0.18) * math.cos(ang), c[1] + (rad + 0.18) * math.sin(ang), ang + math.pi / 2])
+            try:
+                check_clearance(sc, p0, 0.1)
+            except ValueError:
+                continue
+            p1 = np.array([p0[0] + L * math.cos(p0[2]), p0[1] + L * math.sin(p0[2]), p0[2] + turn])
+            refs, cur = view(jnp.asarray(p0, jnp.float32)), view(jnp.asarray(p1, jnp.float32))[0]
+            poses += 1
+            wrong += abs(float(coarse_rotation(refs[0], cur)) - turn) > math.radians(1.0)
+            assert abs(float(coarse_motion(refs[0], refs[1], cur)) - turn) < math.radians(0.1), (j, ang)
+            e = dn.egomotion.egomotion(refs[0], refs[1], cur, separation=L, rotation_step=0.044)
+            assert abs(float(e.rotation) - turn) < math.radians(0.2) and abs(float(e.distance) - L) < 0.02 * L
+    assert poses >= 8 and wrong >= poses // 2  # the case is one where the correlation alone fails
 
 
 def _plane_pair(slope_deg=-30.0):

@@ -17,7 +17,7 @@ from ._kernels import LANCZOS_RADIUS, Estimate
 from .affine import (COMPRESSION, DEFORMATIONS, EXPANSION, ROTATION, SHEAR, TX, TY, Deformation, i2a,
                      i2a_translation)
 from .dense import flow_field, flow_translation, median3x3, patch_centers, patch_origins
-from .egomotion import Egomotion, coarse_rotation, egomotion as egomotion_step, rotate_ring, warp_ring
+from .egomotion import Egomotion, coarse_motion, coarse_rotation, egomotion as egomotion_step, rotate_ring, warp_ring
 from .filters import blur_image, blur_ring, gaussian_kernel
 from .gradient import gradient_flow, gradient_ring
 from .range import RangeMap, Surface, peering_range, range_from_motion, surface_orientation, virtual_peering
@@ -25,7 +25,8 @@ from .ring import i2a_ring, i2a_ring_local, relative_texture, ring_windows, shif
 
 __all__ = [
     "COMPRESSION", "DEFORMATIONS", "Deformation", "EXPANSION", "Egomotion", "Estimate", "LANCZOS_RADIUS", "ROTATION",
-    "RangeMap", "SHEAR", "Surface", "TX", "TY", "affine", "blur_image", "blur_ring", "coarse_rotation", "dense",
+    "RangeMap", "SHEAR", "Surface", "TX", "TY", "affine", "blur_image", "blur_ring", "coarse_motion", "coarse_rotation",
+    "dense",
     "egomotion", "egomotion_step", "filters", "flow_field", "flow_translation", "gaussian_kernel", "gradient",
     "gradient_flow", "gradient_ring", "i2a", "i2a_ring", "i2a_ring_local", "i2a_translation", "median3x3",
     "patch_centers", "patch_origins", "peering_range", "range", "range_from_motion", "relative_texture", "ring", "ring_windows",
