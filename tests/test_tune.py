@@ -77,6 +77,7 @@ def test_randomised_egomotion_rooms_and_steps():
     assert np.all(np.hypot(sa[:, 0], sa[:, 1]) <= 0.3)
 
 
+@pytest.mark.slow  # 52 s warm: its interrupted task is a new static, compiled again (CI time)
 def test_ctrl_c_leaves_a_checkpoint_that_resumes(tmp_path):
     surface = type(_surface())
     kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False, every=100)
