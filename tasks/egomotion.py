@@ -19,6 +19,7 @@ import numpy as np
 import rendering as R
 from diffnav.robot import Bundle
 from diffnav.robot.estimators import EgomotionParams
+from diffnav.robot import params as P
 from diffnav.robot.params import param, params_dataclass
 from diffnav.vision import blur_ring
 from diffnav.vision import egomotion as ego
@@ -53,7 +54,7 @@ class RigParams:
                               doc="distance between the rings: the reference step in translation")
 
 
-_MAX_SEPARATION = 0.1  # m: the separation's upper bound (starts are checked for any)
+_MAX_SEPARATION = P.ranges(RigParams())["separation"].high  # m: starts are checked for any separation
 _BLUR_RADIUS = 18  # ring units: 3 x the largest blur
 
 

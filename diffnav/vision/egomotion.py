@@ -69,8 +69,16 @@ def coarse_rotation(f0, f) -> jax.Array:
     n = f0.shape[-1]
     a, b = jax.lax.stop_gradient(f0 - jnp.mean(f0)), jax.lax.stop_gradient(f - jnp.mean(f))
     corr = jnp.fft.irfft(jnp.conj(jnp.fft.rfft(a)) * jnp.fft.rfft(b), n=n)  # corr[k] ~ f0 moved by k
-    k = jnp.argmax(corr)
-    c0, cm, cp = corr[k], corr[(k - 1) % n], corr[(k + 1) % n]
+    return _peak_rotation(corr)
+
+
+def _peak_rotation(score) -> jax.Array:
+    """The rotation (rad, CCW) of the best whole-unit shift k of a circular ``score`` (N,)
+    (``score[k]``: the pattern moved by +k units), refined by a parabola through its
+    neighbours."""
+    n = score.shape[-1]
+    k = jnp.argmax(score)
+    c0, cm, cp = score[k], score[(k - 1) % n], score[(k + 1) % n]
     den = cm - 2 * c0 + cp
     frac = jnp.where(jnp.abs(den) > 1e-12, 0.5 * (cm - cp) / jnp.where(jnp.abs(den) > 1e-12, den, 1.0), 0.0)
     shift = jnp.mod(k + jnp.clip(frac, -0.5, 0.5) + n / 2, n) - n / 2  # units, pattern moved +shift
@@ -95,12 +103,7 @@ def coarse_motion(f0, f1, f) -> jax.Array:
     proj = cd - jnp.sum(a0 * d)  # <f - R(k) f0, R(k) d>
     explained = 2 * c0 + proj * proj / jnp.where(dd > 1e-12, dd, 1.0) * (dd > 1e-12)
     # residual_k = |f|^2 + |f0|^2 - explained_k: the largest explained part wins
-    k = jnp.argmax(explained)
-    e0, em, ep = explained[k], explained[(k - 1) % n], explained[(k + 1) % n]
-    den = em - 2 * e0 + ep
-    frac = jnp.where(jnp.abs(den) > 1e-12, 0.5 * (em - ep) / jnp.where(jnp.abs(den) > 1e-12, den, 1.0), 0.0)
-    shift = jnp.mod(k + jnp.clip(frac, -0.5, 0.5) + n / 2, n) - n / 2
-    return -shift * (2 * math.pi / n)
+    return _peak_rotation(explained)
 
 
 @flag_non_finite(3)
