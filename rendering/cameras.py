@@ -56,7 +56,7 @@ def _sample_spread(s: int) -> tuple[np.ndarray, float, float]:
     return np.linspace(-1.5, 1.5, s), sw, r * sw
 
 
-@pytree_dataclass(static=("n_units", "samples"))
+@pytree_dataclass(static=("n_units", "samples", "soft_edges"))
 class Ring:
     """A panoramic ring of ``n_units`` photoreceptors around the horizon.
 
@@ -66,7 +66,11 @@ class Ring:
     elevation band of ``elevation_band`` (rad) about the horizon. ``samples`` rays per
     unit spread across the acceptance function smooth occlusion edges (1: a single ray
     whose texture lookup is filtered by the acceptance function). ``height`` (m) is the
-    ring's height above z = 0. Renders to shape ``(n_units,)``.
+    ring's height above z = 0. ``soft_edges``: each ray sees the nearest vertical edge
+    (silhouettes, box corners, wall ends) as its footprint covers it, so the image is
+    continuous in the camera's pose and the scene's geometry and gradients by them include
+    what crossing an edge changes (about twice the render's cost); otherwise an edge
+    crossing a ray is a jump. Renders to shape ``(n_units,)``.
     """
 
     n_units: int = 250
@@ -74,10 +78,13 @@ class Ring:
     acceptance: float = 2 * math.pi / 250
     elevation_band: float = math.radians(1.0)
     height: float = 0.15
+    soft_edges: bool = False
 
     def __post_init__(self):
         check_int("n_units", self.n_units, minimum=1)
         check_int("samples", self.samples, minimum=1)
+        if not isinstance(self.soft_edges, bool):
+            raise ValueError(f"soft_edges must be True or False, got {self.soft_edges!r}")
         if _is_number(self.acceptance):
             check_positive("acceptance", self.acceptance)
             check_positive("elevation_band", self.elevation_band)

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _edges
 from . import textures as tx
 from ._cpu import _BIG, _argmin_last, _pack_key, _search_min, _stored, atan2, cos_sin, take
 from ._prisms import (_NEAR, _PRISMS, _Hit, _Rays, _dot3, _foot_general, _foot_horizontal, _foot_vertical,
@@ -129,7 +130,7 @@ def _render_view(scene, cam, pose, mount, t):
     if t is None:
         depth, oid = cast_depth(scene, grid, xy, h, heading)
         return Range(cam.combine(depth.T), cam.combine_ids(oid.T))
-    inten, depth, oid = cast(scene, grid, xy, h, heading, t)
+    inten, depth, oid = cast(scene, grid, xy, h, heading, t, soft=getattr(cam, "soft_edges", False))
     return Render(cam.combine(inten.T), cam.combine(depth.T), cam.combine_ids(oid.T))
 
 def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
@@ -143,23 +144,31 @@ def _vertical_hit(rin, rout, ok, zlo, zhi, caps: bool, h, tau):
     cap = ok & ~side & (jnp.abs(tau) > 1e-9) & (rc >= rin) & (rc <= rout) & (rc > _NEAR)
     return jnp.where(side, rin, jnp.where(cap, rc, _BIG)), side
 
+def _bk(x):
+    """A per-ray origin coordinate (R, C) broadcast against a kind's objects (R, C, 1)."""
+    return x[..., None] if jnp.ndim(x) == 2 else x
+
 def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
+    """The nearest prism of ``kind`` along every ray, by a search per ray; ``o`` the origin
+    (x, y, z), x and y scalars or per ray (R, C)."""
     interval, surface = _PRISMS[kind]
     q, z, caps, tex, mask = _prism_table(scene, kind)
     h = o[2]
+    off = scene.capacity.offsets()[kind]
     dx, dy = jnp.broadcast_to(cosp[None, :], tau.shape), jnp.broadcast_to(sinp[None, :], tau.shape)
     # search: rays (R, C, 1) against prisms (1, 1, K), one fused min-reduction (a running
     # minimum over the prisms, elementwise, measured slower even for K = 2)
     dx3, dy3 = cosp[None, :, None], sinp[None, :, None]
     q3 = [a[None, None, :] for a in q]
-    rin, rout, ok = interval(q3, o[0], o[1], dx3, dy3)
-    rhit, _ = _vertical_hit(rin, rout, ok & mask[None, None, :], z[0][None, None, :], z[1][None, None, :],
-                            caps, h, tau[:, :, None])
+    rin, rout, ok = interval(q3, _bk(o[0]), _bk(o[1]), dx3, dy3)
+    ok = ok & mask[None, None, :]
+    rhit, _ = _vertical_hit(rin, rout, ok, z[0][None, None, :], z[1][None, None, :], caps, h, tau[:, :, None])
     k = _argmin_last(rhit)  # (R, C)
     # rebuild the winner's hit per ray
     qk = [take(a, k) for a in q]
     rin, rout, ok = interval(qk, o[0], o[1], dx, dy)
-    rho, side = _vertical_hit(rin, rout, ok & take(mask, k), take(z[0], k), take(z[1], k), caps, h, tau)
+    ok = ok & take(mask, k)
+    rho, side = _vertical_hit(rin, rout, ok, take(z[0], k), take(z[1], k), caps, h, tau)
     valid = rho < _BIG
     px, py = o[0] + rho * dx, o[1] + rho * dy
     u_s, n2x, n2y, e2x, e2y = surface(qk, px, py)
@@ -168,7 +177,7 @@ def _prism_kind_hit(scene: Scene, kind: str, o, cosp, sinp, tau, ry: _Rays) -> _
     if caps:
         cov = _pick3(side, cov, _foot_horizontal(rho, ry, jnp.where(tau < 0, 1.0, -1.0)))
         u, v = jnp.where(side, u_s, px), jnp.where(side, v, py)
-    oid = jnp.where(valid, scene.capacity.offsets()[kind] + k, -1).astype(jnp.int32)
+    oid = jnp.where(valid, off + k, -1).astype(jnp.int32)
     return _Hit(rho, oid, take(tex, k), u, v, cov)
 
 def _caps_in_view(z, h):
@@ -274,7 +283,7 @@ def _plane_hit(scene, o, cosp, sinp, tau, ry: _Rays) -> _Hit:
 def _sphere_hit(scene, o, D, ry: _Rays) -> _Hit:
     """D: ray direction per unit horizontal distance, 3 arrays (R, C)."""
     sp = scene.spheres
-    f = tuple(o[i] - sp.center[None, None, :, i] for i in range(3))  # (1, 1, S) each
+    f = tuple(_bk(o[i]) - sp.center[None, None, :, i] for i in range(3))  # (1, 1, S) each
     Dx, Dy, Dz = (d[..., None] for d in D)
     a = Dx * Dx + Dy * Dy + Dz * Dz
     b = Dx * f[0] + Dy * f[1] + Dz * f[2]  # (C, R, S)
@@ -309,7 +318,7 @@ def _quad_hit(scene, o, D, ry: _Rays) -> _Hit:
     col = lambda a: tuple(a[None, None, :, i] for i in range(3))  # noqa: E731
     nq, uq, vq = col(n), col(qd.axis_u), col(qd.axis_v)
     den = _dot3(Dq, nq)  # (C, R, Q)
-    rel = tuple(o[i] - qd.center[None, None, :, i] for i in range(3))
+    rel = tuple(_bk(o[i]) - qd.center[None, None, :, i] for i in range(3))
     r = safe_div(-_dot3(nq, rel), den, eps=1e-9, saturate=True)
     lu = _dot3(rel, uq) + r * _dot3(Dq, uq)
     lv = _dot3(rel, vq) + r * _dot3(Dq, vq)
@@ -331,12 +340,35 @@ def _nearest(hits: list[_Hit]) -> _Hit:
         best = jax.tree_util.tree_map(lambda a, b: jnp.where(closer, a, b), hh, best)
     return best
 
-def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
+def cast(scene: Scene, grid: RayGrid, xy, height, heading, t, *, soft: bool = False):
     """Cast a camera's ray grid from ``(xy, height)`` facing ``heading`` (rad) at time ``t``.
 
     Returns intensity, depth (m) and object id, each (R, C): the grid's transpose.
+    ``soft``: vertical edges as the rays' footprints cover them (``_edges``; single-row
+    grids: rings).
     """
     hit, ry = _nearest_hit(scene, grid, xy, height, heading, "branch")
+    if soft:
+        if _column_search(grid):
+            raise ValueError("soft edges are for single-row cameras (rings), not pinholes")
+        hits, ws = [hit], []
+        for edge in _edges.nearest_edges(scene, (xy[0], xy[1], height), ry, hit):
+            w, shift = _edges.weights(ry, edge)
+            # a ray moved sideways (along the left normal) just past the edge
+            origin = (xy[0] - shift * ry.s, xy[1] + shift * ry.c)
+            hits.append(_nearest_hit(scene, grid, xy, height, heading, False, origin=origin)[0])
+            ws.append(w)
+        three = _shade(scene, jax.tree_util.tree_map(lambda *a: jnp.stack(a), *hits), t)
+        inten = (1.0 - ws[0] - ws[1]) * three[0] + ws[0] * three[1] + ws[1] * three[2]
+        return jax.lax.optimization_barrier((inten, _depth(hit, ry), hit.oid))
+    inten = _shade(scene, hit, t)
+    depth = _depth(hit, ry)
+    # materialise the image: consumers that read it at several offsets (filters) would
+    # otherwise have the whole shading fused, and recomputed, into them
+    return jax.lax.optimization_barrier((inten, depth, hit.oid))
+
+def _shade(scene: Scene, hit: _Hit, t):
+    """The intensity of every hit (the background on a miss)."""
     cap = scene.capacity
     valid = hit.rho < _BIG
     u, v = jnp.where(valid, hit.u, 0.0), jnp.where(valid, hit.v, 0.0)
@@ -348,11 +380,7 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t):
     tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, hit.cov))
     inten = tx.shade(scene.textures, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
-    inten = jnp.where(valid, inten, scene.background)
-    depth = _depth(hit, ry)
-    # materialise the image: consumers that read it at several offsets (filters) would
-    # otherwise have the whole shading fused, and recomputed, into them
-    return jax.lax.optimization_barrier((inten, depth, hit.oid))
+    return jnp.where(valid, inten, scene.background)
 
 def cast_depth(scene: Scene, grid: RayGrid, xy, height, heading):
     """``cast`` without shading: depth (m) and object id, each (R, C)."""
@@ -389,8 +417,10 @@ def _depth(hit: _Hit, ry: _Rays):
     valid = hit.rho < _BIG
     return jnp.where(valid, jnp.where(valid, hit.rho, 1.0) / ry.inv, MAX_RANGE)
 
-def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view):
-    """The nearest hit of every ray of the grid, and the rays' shared quantities."""
+def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view, origin=None):
+    """The nearest hit of every ray of the grid, and the rays' shared quantities.
+    ``origin``: per-ray origins ``(x, y)``, each (R, C), in place of ``xy`` (the search per
+    ray only)."""
     cap = scene.capacity
     # ray directions: the camera's azimuths turned by the heading. Static azimuths have
     # constant cos/sin, and the rotation is a few operations a column. Traced ones go
@@ -414,7 +444,7 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view):
     # operations of each pair's search)
     one = 1.0 + 0.0 * height
     xy, cosp, sinp = _stored(xy, one), _stored(cosp, one), _stored(sinp, one)
-    o = (xy[0], xy[1], height)
+    o = (xy[0], xy[1], height) if origin is None else (origin[0], origin[1], height)
     shape = tau.shape
     b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
     ry = _Rays(b(cosp[None, :]), b(sinp[None, :]), tau, jax.lax.rsqrt(1.0 + tau * tau),

@@ -38,10 +38,12 @@ class RingPairRig:
 
     n_units: int = 250
     iterations: int = 4
+    soft_edges: bool = True
 
     def rig(self, separation):
         return R.ring_pair(separation, R.Ring(n_units=self.n_units, samples=4,
-                                              acceptance=2 * (2 * math.pi / self.n_units)))
+                                              acceptance=2 * (2 * math.pi / self.n_units),
+                                              soft_edges=self.soft_edges))
 
 
 jax.tree_util.register_static(RingPairRig)
