@@ -53,7 +53,9 @@ def _value_and_grad(x, base, scenes, info, starts, key, *, task, setup, name):
     def f(v):
         return task.loss(task.simulate(setup, P.replace(base, {name: v}), Worlds(scenes, info), starts, key))
 
-    return jax.value_and_grad(f)(x)
+    # one number: forward mode (a jvp) costs about one more forward pass and keeps no tape
+    # (egomotion through the ray caster: 0.015 s against 0.61 s by reverse mode)
+    return jax.jvp(f, (x,), (jnp.ones_like(x),))
 
 
 def sweep(task, name: str, values: Sequence[float], *, rel_step: float = 0.01, robots: int | None = None,

@@ -12,19 +12,22 @@ was mostly jumps, and its gradient was off by 330 %.
 With soft edges each ray finds, on either side, the vertical edge nearest to it in angle
 that changes what it sees: an end of the wall it hits (a silhouette or a corner), a
 silhouette, the visible corner or the texture's seam of the box or cylinder it hits, or
-the silhouette of an object in front that it just misses. With ``s`` an edge's lateral
-offset from the ray (m) and ``w = d sigma_h`` the footprint's horizontal standard
-deviation at the edge's depth ``d``, the share of the footprint beyond the edge is ``1 -
-Phi(|s| / w)`` (a Gaussian over a half-plane), and what lies there is what a ray moved
-sideways just past the edge sees (a cast from a shifted origin, one a side):
+the silhouette of an object in front that it just misses. The share of the ray's
+Gaussian footprint (horizontal standard deviation ``sigma_h``) beyond an edge at angle
+``a`` is ``1 - Phi(a / sigma_h)``, and what lies there is what a ray moved sideways just
+past the edge sees (a cast from a shifted origin); that ray's own nearest edge on the same
+side cuts off the next strip (two levels):
 
-    I = (1 - c_l - c_r) I_ray + c_l I_left + c_r I_right
+    I = (1 - c_l1 - c_r1) I_ray + (c_l1 - c_l2) I_l1 + c_l2 I_l2 + (same on the right)
 
-At ``s = 0`` both sides of an edge give the mean of its two surfaces: the image is
-continuous in the camera's pose and the scene's geometry, but for the share of a
-footprint beyond a second edge on the same side (jumps of ``1 - Phi`` of the edges'
-separation over ``w``). Depth and object ids stay those of the ray itself; tops and
+At ``a = 0`` both sides of an edge give the mean of its two surfaces: the image is
+continuous in the camera's pose and the scene's geometry, but for the share beyond a
+third edge on one side. Depth and object ids stay those of the ray itself; tops and
 bottoms of prisms stay hard (a level ring at the horizon sees their sides, not caps).
+
+Cost (64 rings of 250 units x 4 rays in textured rooms, this 2-core CPU): 2.6 us a ray
+against 0.32 us with hard edges (five casts and shadings, and the edge search); compile
+23 s against 6 s.
 """
 
 from __future__ import annotations
@@ -78,23 +81,31 @@ def _edges(kind, q, o, dx, dy, nx, ny):
     return smin, smax, dmin, dmax, sc
 
 
-def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit):
-    """Per ray (R, C), on either side (left: ``s >= 0``, right: ``s < 0``), the edge nearest
-    in angle (``|s|`` over its depth) that changes what the ray sees: ``((s_left,
-    d_left), (s_right, d_right))``, ``s`` the signed lateral offset (m, along the ray's
-    left normal; ``+-_BIG`` where there is none) and ``d`` its depth along the ray (m)."""
-    best = {side: [jnp.full(hit.rho.shape, sgn * _BIG), jnp.ones_like(hit.rho), jnp.full(hit.rho.shape, _BIG)]
-            for side, sgn in (("left", 1.0), ("right", -1.0))}
+def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")):
+    """Per ray (R, C) from ``o`` (x and y scalars or per ray (R, C), z), on either side
+    (left: ``s >= 0``, right: ``s < 0``), the edge nearest in angle (``|s|`` over its
+    depth) that changes what the ray sees: ``((s_left, a_left), (s_right, a_right))``,
+    ``s`` the signed lateral offset (m, along the ray's left normal; ``+-_BIG`` where there
+    is none) and ``a = |s| / depth`` its angle from the ray (rad; ``_BIG`` where none);
+    ``sides``: those of ``("left", "right")`` to find, in that order.
+
+    The prisms of a kind as a last axis (R, C, K). (Measured, one prism at a time with
+    every array (R, C) and a running minimum: 0.35 against 1.3 us a ray alone, but 5-10x
+    slower once the shifted rays' searches consumed it: XLA copied the chains of selects
+    into them.)"""
+    best = {side: [jnp.full(hit.rho.shape, sgn * _BIG), jnp.full(hit.rho.shape, _BIG)]
+            for side, sgn in (("left", 1.0), ("right", -1.0)) if side in sides}
     dx, dy = ry.c[..., None], ry.s[..., None]
     tau = ry.tau[..., None]
     rho1 = hit.rho[..., None]
+    o = tuple(a[..., None] if jnp.ndim(a) == 2 else a for a in o[:2]) + (o[2],)  # per-ray origins
+    d_hit = jnp.maximum(rho1, _NEAR)
     for kind in KINDS:
         if not getattr(scene.capacity, kind):
             continue
         q, z, _, _, mask = _prism_table(scene, kind)
         K = mask.shape[0]
-        q3 = [a[None, None, :] for a in q]
-        smin, smax, dmin, dmax, inner_edge = _edges(kind, q3, o, dx, dy, -dy, dx)
+        smin, smax, dmin, dmax, inner_edge = _edges(kind, [a[None, None, :] for a in q], o, dx, dy, -dy, dx)
         ids = scene.capacity.offsets()[kind] + jnp.arange(K, dtype=jnp.int32)
         mine = hit.oid[..., None] == ids[None, None, :]
         # a prism in front that the ray misses: its nearer end
@@ -104,39 +115,81 @@ def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit):
         front = (~mine & (right | (smax < 0)) & mask[None, None, :] & (d_miss > _NEAR) & (d_miss < rho1)
                  & (z_at >= z[0][None, None, :]) & (z_at <= z[1][None, None, :]))
         d_front = jnp.maximum(d_miss, _NEAR)
-        d_hit = jnp.maximum(rho1, _NEAR)
         # the prism the ray hits: both ends of its extent, and an inner edge (a box's
         # visible corner, a cylinder's seam) on the side where it lies
-        has_inner = inner_edge is not None
-        inner = ((inner_edge > smin + 1e-6) & (inner_edge < smax - 1e-6)) if has_inner else None
-        for side in ("left", "right"):
+        inner = None if inner_edge is None else (inner_edge > smin + 1e-6) & (inner_edge < smax - 1e-6)
+        for side in sides:
             if side == "left":
-                e_hit = smax if not has_inner else jnp.where(inner & (inner_edge >= 0), inner_edge, smax)
+                e_hit = smax if inner is None else jnp.where(inner & (inner_edge >= 0), inner_edge, smax)
                 ok_hit, ok_front = mine & (smax >= 0), front & (e_miss >= 0)
             else:
-                e_hit = smin if not has_inner else jnp.where(inner & (inner_edge < 0), inner_edge, smin)
+                e_hit = smin if inner is None else jnp.where(inner & (inner_edge < 0), inner_edge, smin)
                 ok_hit, ok_front = mine & (smin < 0), front & (e_miss < 0)
             cand = jnp.where(ok_hit, e_hit, jnp.where(ok_front, e_miss, 0.0))
-            dcand = jnp.where(ok_hit, d_hit, d_front)
-            ang = jnp.where(ok_hit | ok_front, jnp.abs(cand) / dcand, _BIG)  # nearest in angle
+            ang = jnp.where(ok_hit | ok_front, jnp.abs(cand) / jnp.where(ok_hit, d_hit, d_front), _BIG)
             k = jnp.argmin(ang, -1)
-            pick = lambda a: jnp.take_along_axis(a, k[..., None], -1)[..., 0]  # noqa: E731
-            s_k, d_k, a_k = pick(cand), pick(dcand), pick(ang)
+            s_k = jnp.take_along_axis(cand, k[..., None], -1)[..., 0]
+            a_k = jnp.min(ang, -1)
             b = best[side]
-            better = a_k < b[2]
-            b[0], b[1], b[2] = jnp.where(better, s_k, b[0]), jnp.where(better, d_k, b[1]), jnp.minimum(a_k, b[2])
-    return (best["left"][0], best["left"][1]), (best["right"][0], best["right"][1])
+            better = a_k < b[1]
+            b[0], b[1] = jnp.where(better, s_k, b[0]), jnp.minimum(a_k, b[1])
+    return tuple((best[side][0], best[side][1]) for side in sides)
 
 
-def weights(ry: _Rays, edge):
-    """``(weight, shift)`` of one side's edge ``(s, d)``: the share of the footprint beyond
-    it, ``1 - Phi(|s| / w)``, and the lateral shift (m) of a ray just past it (0 where
-    there is no edge)."""
-    s, depth = edge
-    has = jnp.abs(s) < _BIG
-    w = jnp.maximum(jnp.where(has, depth, 1.0), _NEAR) * jnp.sqrt(ry.sh2)
-    a = jnp.where(has, jnp.abs(s), 0.0)
-    beyond = jnp.where(has, 0.5 * (1.0 - jax.lax.erf(a / (w * math.sqrt(2.0)))), 0.0)
+def weights(ry: _Rays, s, angle):
+    """``(share, shift)`` of an edge at lateral offset ``s`` (m) and ``angle`` (rad) from a
+    ray: the share of the ray's footprint beyond it, ``1 - Phi(angle / sigma_h)``, and the
+    lateral shift (m) of a ray just past it (0 where there is no edge)."""
+    has = angle < _BIG
+    a = jnp.where(has, angle, 0.0)
+    beyond = jnp.where(has, 0.5 * (1.0 - jax.lax.erf(a / (jnp.sqrt(ry.sh2) * math.sqrt(2.0)))), 0.0)
+    # the shift from ``s`` alone: made to depend on the angle too (the running minimum's
+    # other output), XLA copied the whole search into the shifted ray's (1.2 against 0.35
+    # us a ray)
     sign = jnp.where(s < 0, -1.0, 1.0)
-    shift = jnp.where(has, s + sign * (1e-3 * w + 1e-6), 0.0)
+    shift = jnp.where(jnp.abs(s) < _BIG, s + sign * (2e-5 + 1e-4 * jnp.abs(s)), 0.0)  # 20 um past (footprints: mm-cm)
     return beyond, shift
+
+
+def soft_intensity(scene: Scene, o, ry: _Rays, hit: _Hit, cast_from, shade, *, levels: int = 2):
+    """The intensity of every ray (R, C) with soft edges: ``levels`` edges a side, each
+    seen by a ray shifted just past it. ``cast_from((x, y))``: the nearest hits of rays
+    from per-ray origins; ``shade(hit)``: intensities of a stacked hit (V, R, C).
+
+    The footprint is cut at the edges into strips; the strip beyond the k-th edge of a
+    side (its share ``1 - Phi(angle_k / sigma_h)``, less the share beyond the next edge) is seen
+    by the ray just past the k-th edge, whose own nearest edge on that side is the next
+    one. Two levels: a box seen almost edge-on has its silhouette and its corner within a
+    footprint (a thin grazing face), and the strip beyond both is the far face.
+    """
+    hits, shares = [hit], []
+    first = nearest_edges(scene, o, ry, hit)
+    for side, side_name in enumerate(("left", "right")):
+        cur, shift0, a0, prev = hit, 0.0, 0.0, None
+        side_shares = []
+        for level in range(levels):
+            if level == 0:
+                s, a = first[side]
+            else:
+                origin = (o[0] - shift0 * ry.s, o[1] + shift0 * ry.c)
+                (s, a), = nearest_edges(scene, (origin[0], origin[1], o[2]), ry, cur, sides=(side_name,))
+                # the edge's offset and angle from the unshifted ray (the angles of the two
+                # edges add up; exact as the first edge reaches the ray); none stays none
+                s, a = jnp.where(jnp.abs(s) < _BIG, s + shift0, s), jnp.where(a < _BIG, a + a0, a)
+            share, shift = weights(ry, s, a)
+            if prev is not None:
+                share = jnp.minimum(share, prev)
+            cur = cast_from((o[0] - shift * ry.s, o[1] + shift * ry.c))
+            hits.append(cur)
+            side_shares.append(share)
+            shift0, a0, prev = shift, jnp.where(a < _BIG, a, 0.0), share
+        shares.append(side_shares)
+    vals = shade(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *hits))
+    out = (1.0 - shares[0][0] - shares[1][0]) * vals[0]
+    i = 1
+    for side_shares in shares:
+        for k, share in enumerate(side_shares):
+            nxt = side_shares[k + 1] if k + 1 < len(side_shares) else 0.0
+            out = out + (share - nxt) * vals[i]
+            i += 1
+    return out

@@ -136,13 +136,10 @@ def _box_surface(q, px, py):
     rx, ry = px - bx, py - by
     lx, ly = cs * rx + sn * ry, -sn * rx + cs * ry
     xface = jnp.abs(lx) * hy > jnp.abs(ly) * hx
-    # u runs counter-clockwise round the perimeter from the corner (+hx, -hy): continuous
-    # over three of the four vertical edges (one seam, as a cylinder's at its back)
-    sx, sy = jnp.where(lx < 0, -1.0, 1.0), jnp.where(ly < 0, -1.0, 1.0)
-    u = jnp.where(xface, jnp.where(lx < 0, 3.0 * hy + 2.0 * hx - ly, ly + hy),
-                  jnp.where(ly < 0, 4.0 * hy + 3.0 * hx + lx, 2.0 * hy + hx - lx))
-    nlx, nly = jnp.where(xface, sx, 0.0), jnp.where(xface, 0.0, sy)
-    tlx, tly = jnp.where(xface, 0.0, -sy), jnp.where(xface, sx, 0.0)
+    u = jnp.where(xface, ly + hy, lx + hx)
+    nlx = jnp.where(xface, jnp.where(lx < 0, -1.0, 1.0), 0.0)
+    nly = jnp.where(xface, 0.0, jnp.where(ly < 0, -1.0, 1.0))
+    tlx, tly = jnp.where(xface, 0.0, 1.0), jnp.where(xface, 1.0, 0.0)
     return u, cs * nlx - sn * nly, sn * nlx + cs * nly, cs * tlx - sn * tly, sn * tlx + cs * tly
 
 def _cylinder_surface(q, px, py):

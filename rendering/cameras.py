@@ -69,8 +69,8 @@ class Ring:
     ring's height above z = 0. ``soft_edges``: each ray sees the nearest vertical edge
     (silhouettes, box corners, wall ends) as its footprint covers it, so the image is
     continuous in the camera's pose and the scene's geometry and gradients by them include
-    what crossing an edge changes (about twice the render's cost); otherwise an edge
-    crossing a ray is a jump. Renders to shape ``(n_units,)``.
+    what crossing an edge changes (about 8x the render's cost: ``rendering/_edges.py``);
+    otherwise an edge crossing a ray is a jump. Renders to shape ``(n_units,)``.
     """
 
     n_units: int = 250

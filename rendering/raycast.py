@@ -351,15 +351,10 @@ def cast(scene: Scene, grid: RayGrid, xy, height, heading, t, *, soft: bool = Fa
     if soft:
         if _column_search(grid):
             raise ValueError("soft edges are for single-row cameras (rings), not pinholes")
-        hits, ws = [hit], []
-        for edge in _edges.nearest_edges(scene, (xy[0], xy[1], height), ry, hit):
-            w, shift = _edges.weights(ry, edge)
-            # a ray moved sideways (along the left normal) just past the edge
-            origin = (xy[0] - shift * ry.s, xy[1] + shift * ry.c)
-            hits.append(_nearest_hit(scene, grid, xy, height, heading, False, origin=origin)[0])
-            ws.append(w)
-        three = _shade(scene, jax.tree_util.tree_map(lambda *a: jnp.stack(a), *hits), t)
-        inten = (1.0 - ws[0] - ws[1]) * three[0] + ws[0] * three[1] + ws[1] * three[2]
+        inten = _edges.soft_intensity(
+            scene, (xy[0], xy[1], height), ry, hit,
+            lambda origin: _nearest_hit(scene, grid, xy, height, heading, False, origin=origin)[0],
+            lambda hits: _shade(scene, hits, t))
         return jax.lax.optimization_barrier((inten, _depth(hit, ry), hit.oid))
     inten = _shade(scene, hit, t)
     depth = _depth(hit, ry)

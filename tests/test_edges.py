@@ -3,8 +3,9 @@
 Measured before: crossing a cylinder's silhouette, a box's corner between faces, the
 corner of two walls or a cylinder's texture seam, one sample of a ring jumped by up to
 0.035 in intensity, and the egomotion task's gradient by the rings' separation was off
-by 330 % (the loss was mostly jumps)."""
+by up to 205 % (the loss was mostly jumps)."""
 
+import functools
 import math
 
 import jax
@@ -15,7 +16,11 @@ import pytest
 import rendering as R
 from rendering import textures as tx
 
+# 41 positions 0.5 mm apart sideways: every test here shares one compiled program a ring
+YS = np.linspace(-0.01, 0.01, 41)
 
+
+@functools.lru_cache(maxsize=None)
 def _scene():
     """Two walls meeting at a corner (different textures), a cylinder and a box."""
     b = R.SceneBuilder(R.Capacity(walls=2, boxes=1, cylinders=1, planes=0, spheres=0, quads=0, textures=4))
@@ -30,64 +35,60 @@ def _ring(soft):
     return R.Ring(n_units=120, samples=4, acceptance=2 * (2 * math.pi / 120), soft_edges=soft)
 
 
-def _profile(scene, ring, ys, yaw=0.0):
-    f = jax.jit(jax.vmap(lambda y: R.render(scene, ring, jnp.stack([0.0, y, yaw])).intensity))
-    return np.asarray(f(jnp.asarray(ys, jnp.float32)))
+@functools.lru_cache(maxsize=None)
+def _sweep(soft):
+    """At each of ``YS`` (camera at (0, y) facing +x): the loss sum(sin(6 I)), its
+    gradient by y, and the render (intensity, depth, ids)."""
+    sc, ring = _scene(), _ring(soft)
+
+    def loss(y):
+        out = R.render(sc, ring, jnp.stack([0.0, y, 0.0]))
+        return jnp.sum(jnp.sin(6.0 * out.intensity)), out
+
+    (v, out), g = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))(jnp.asarray(YS, jnp.float32))
+    return np.asarray(v, np.float64), np.asarray(g, np.float64), jax.tree_util.tree_map(np.asarray, out)
 
 
 def test_soft_edges_make_the_image_continuous_in_the_pose():
-    """Moving 4 mm sideways in 0.05 mm steps: hard edges jump, soft ones do not."""
-    sc = _scene()
-    ys = np.linspace(0.0, 0.004, 81)
-    hard = np.abs(np.diff(_profile(sc, _ring(False), ys), axis=0)).max()
-    soft = np.abs(np.diff(_profile(sc, _ring(True), ys), axis=0)).max()
-    assert hard > 5e-3  # the scene has edges that cross rays over this path
-    assert soft < 5e-4 and soft < hard / 20
+    """Moving 2 cm sideways in 0.5 mm steps: hard edges jump, soft ones change smoothly
+    (the largest step of a unit is what its slope gives, not a jump)."""
+    hard = np.abs(np.diff(_sweep(False)[2].intensity, axis=0))
+    soft = np.abs(np.diff(_sweep(True)[2].intensity, axis=0))
+    assert hard.max() > 0.02  # the scene has edges that cross rays over this path
+    assert soft.max() < hard.max() / 4
+    # the second difference: a jump stands out of a smooth profile
+    d2 = lambda x: np.abs(np.diff(x, 2, axis=0)).max()  # noqa: E731
+    assert d2(_sweep(True)[2].intensity) < d2(_sweep(False)[2].intensity) / 10
 
 
 def test_soft_edges_gradient_matches_differences_across_edges():
-    """The mean pathwise gradient over an interval equals the difference across it
-    (within 2 %) with soft edges, where hard ones miss what the crossings change."""
-    sc = _scene()
-    ys = np.linspace(-0.01, 0.01, 17)
+    """The pathwise gradient integrated over the path (trapezoid) equals the loss's change
+    along it within 2 % with soft edges; hard ones miss what the crossings change."""
     errs = {}
     for soft in (False, True):
-        ring = _ring(soft)
-
-        def loss(y):
-            img = R.render(sc, ring, jnp.stack([0.0, y, 0.0])).intensity
-            return jnp.sum(jnp.sin(6.0 * img))
-
-        mids = jnp.asarray(0.5 * (ys[1:] + ys[:-1]), jnp.float32)
-        g = np.asarray(jax.jit(jax.vmap(jax.grad(loss)))(mids), np.float64)
-        v = np.asarray(jax.jit(jax.vmap(loss))(jnp.asarray(ys, jnp.float32)), np.float64)
-        fd = (v[-1] - v[0]) / (ys[-1] - ys[0])
-        errs[soft] = abs(g.mean() - fd) / abs(fd)
-    assert errs[True] < 0.02
-    assert errs[False] > 3 * errs[True]
+        v, g, _ = _sweep(soft)
+        change = v[-1] - v[0]
+        integral = np.sum(0.5 * (g[1:] + g[:-1]) * np.diff(YS))  # trapezoid (numpy 1.26 has no np.trapezoid)
+        errs[soft] = abs(integral - change) / abs(change)
+    assert errs[True] < 0.02, errs
+    assert errs[False] > 3 * errs[True], errs
 
 
 def test_soft_edges_change_only_what_is_near_an_edge():
-    sc = R.worlds.textured_room(n_objects=4, seed=1)
-    pose = jnp.array([0.1, -0.2, 0.3])
-    hard, soft = (R.render(sc, _ring(s), pose) for s in (False, True))
-    np.testing.assert_array_equal(np.asarray(hard.depth), np.asarray(soft.depth))
-    np.testing.assert_array_equal(np.asarray(hard.object_id), np.asarray(soft.object_id))
-    d = np.abs(np.asarray(hard.intensity) - np.asarray(soft.intensity))
+    hard, soft = _sweep(False)[2], _sweep(True)[2]
+    np.testing.assert_array_equal(hard.depth, soft.depth)
+    np.testing.assert_array_equal(hard.object_id, soft.object_id)
+    d = np.abs(hard.intensity - soft.intensity)
     assert np.mean(d < 1e-5) > 0.5 and d.max() < 0.2
 
 
-def test_soft_edges_work_batched_and_under_grad():
-    sc = _scene()
-    ring = _ring(True)
-    poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.05, 0.3]])
-    out = jax.vmap(lambda p: R.render(sc, ring, p).intensity)(poses)
-    one = R.render(sc, ring, poses[1]).intensity
-    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(one), atol=1e-6)
-    g = jax.grad(lambda p: jnp.sum(R.render(sc, ring, p).intensity))(poses[1])
-    assert np.all(np.isfinite(np.asarray(g)))
-    rig = R.ring_pair(0.04, ring)
-    assert R.render(sc, rig, poses[0]).intensity.shape == (2, 120)
+def test_soft_edges_work_batched_and_in_rigs():
+    v, g, out = _sweep(True)
+    assert np.all(np.isfinite(g)) and out.intensity.shape == (41, 120)
+    # a rig's front ring (mounted 2 cm ahead) from 2 cm behind is the ring at y = 0 (YS[20])
+    pair = jax.jit(lambda p: R.render(_scene(), R.ring_pair(0.04, _ring(True)), p).intensity)(jnp.array([-0.02, 0.0, 0.0]))
+    assert pair.shape == (2, 120)
+    np.testing.assert_allclose(np.asarray(pair[1]), out.intensity[20], atol=1e-5)
 
 
 def test_soft_edges_must_be_a_bool():

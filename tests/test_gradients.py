@@ -43,6 +43,22 @@ def test_sweep_averages_the_gradient_over_the_difference_interval():
         gradcheck.sweep(task, "peering.baseline", [0.01], robots=1, samples=0)
 
 
+@pytest.mark.slow  # about 4 minutes: 16 robots, 11 values, each 11 forward-mode passes through the ray caster
+def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
+    """The egomotion task (random rooms, poses and steps) by each tuned parameter, the
+    rings' separation moving the cameras: within 5 % of central differences (gradient
+    averaged over the 1 % interval). Measured: separation 0.015-0.08 within 0.2 %, blur
+    0.5-4 and rotation step 0.01-0.1 within 1 %. Before soft edges (``Ring(soft_edges=True)``): separation 20, 205,
+    7 and 119 % off at 0.015, 0.03, 0.05, 0.08 (silhouettes, box corners, wall corners and
+    texture seams crossing rays made the loss jump)."""
+    task = tasks.get("egomotion", randomise=True)
+    sweeps = {"ring.separation": [0.015, 0.03, 0.05, 0.08], "ring.blur": [0.5, 1.0, 2.0, 4.0],
+              "egomotion.rotation_step": [0.01, 0.03, 0.1]}
+    for name, values in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, robots=16, floor=1e-4, samples=8):
+            assert p.error < 0.05, (name, p)
+
+
 def test_sweep_refuses_values_outside_the_range():
     with pytest.raises(ValueError, match=r"centring.gain = 25.0 is outside its range \[0, 20\]"):
         gradcheck.sweep(tasks.get("centring"), "centring.gain", [25.0], robots=2, horizon=4)

@@ -19,8 +19,9 @@ Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
 Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
 ``random_val_loss``), ``loss_ratio`` (tuned / grid), ``time_ratio`` (tuning / grid wall
 time, compilation included on both sides) and the parameters found. ``gradient_check``:
-the largest relative error of the cruise task's gradient against central differences
-(1 % steps, errors relative to max(|fd|, 1e-4)) over sweeps of the three parameters:
+the largest relative error of the tasks' gradients against central differences (1 %
+steps, errors relative to max(|fd|, 1e-4)) over sweeps of each tuned parameter of both
+tasks (``sweeps``, keyed ``task/parameter``; cruise 8 robots, egomotion 16):
 ``max_relative_error`` for the gradient averaged over 8 points of the difference's
 interval (``gradcheck.sweep(samples=8)``), ``max_point_error`` for the gradient at each
 value alone.
@@ -108,18 +109,22 @@ def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, se
                 time_ratio=t_tune / t_grid, tuned=tuned, grid_best=g_best, robots=robots, val_robots=val_robots)
 
 
-def _gradient_check(task, base, names, values, *, robots, seed, samples):
+def _gradient_check(cases, *, samples):
+    """``cases``: (task name, task, params, {parameter: values}, robots). The sweeps of
+    each, keyed ``task/parameter``."""
     from diffnav.gradcheck import sweep
 
     worst, rows = 0.0, {}
-    for nm in names:
-        pts = sweep(task, nm, values[nm], robots=robots, seed=seed, params=base, floor=1e-4, samples=samples)
-        rows[nm] = [dict(value=p.value, gradient=p.gradient, point_gradient=p.point, fd=p.fd, error=p.error,
-                         point_error=abs(p.point - p.fd) / max(abs(p.fd), 1e-4)) for p in pts]
-        worst = max(worst, max(p.error for p in pts))
-        _log(f"gradient check {nm}: worst relative error {max(p.error for p in pts):.3g}")
+    for tname, task, base, values, robots in cases:
+        for nm, vals in values.items():
+            pts = sweep(task, nm, vals, robots=robots, seed=0, params=base, floor=1e-4, samples=samples)
+            rows[f"{tname}/{nm}"] = [dict(value=p.value, gradient=p.gradient, point_gradient=p.point, fd=p.fd,
+                                          error=p.error, point_error=abs(p.point - p.fd) / max(abs(p.fd), 1e-4))
+                                     for p in pts]
+            worst = max(worst, max(p.error for p in pts))
+            _log(f"gradient check {tname} {nm}: worst relative error {max(p.error for p in pts):.3g}")
     return dict(max_relative_error=worst, max_point_error=max(r["point_error"] for v in rows.values() for r in v),
-                robots=robots, floor=1e-4, samples=samples, sweeps=rows)
+                robots={c[0]: c[4] for c in cases}, floor=1e-4, samples=samples, sweeps=rows)
 
 
 def run(quick: bool = False) -> dict:
@@ -172,7 +177,11 @@ def run(quick: bool = False) -> dict:
               "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
     if quick:
         sweeps = {n: v[::2] for n, v in sweeps.items()}
-    out["gradient_check"] = _gradient_check(cruise, p0, tuple(sweeps), sweeps, robots=8, seed=seed,
+    esweeps = {"ring.separation": [0.015, 0.03, 0.05, 0.08], "ring.blur": [0.5, 1.0, 2.0, 4.0],
+               "egomotion.rotation_step": [0.01, 0.03, 0.1]}
+    if quick:
+        esweeps = {n: v[::2] for n, v in esweeps.items()}
+    out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 8), ("egomotion", ego, e0, esweeps, 16)],
                                             samples=2 if quick else 8)
     return out
 

@@ -54,14 +54,16 @@ class _Camera(Part):
 @part
 class RingSensor(_Camera):
     """A level panoramic ring of ``n_units`` photoreceptors at ``height`` m, each with an
-    acceptance of ``acceptance`` units (FWHM) sampled by ``samples`` rays. Writes ``ring`` (n_units,) low-pass filtered by ``params.blur`` and
-    ``min_depth`` (m, the nearest object the ring sees; a signal)."""
+    acceptance of ``acceptance`` units (FWHM) sampled by ``samples`` rays (``soft_edges``:
+    see ``rendering.Ring``). Writes ``ring`` (n_units,) low-pass filtered by ``params.blur``
+    and ``min_depth`` (m, the nearest object the ring sees; a signal)."""
 
     n_units: int = 250
     height: float = 0.15
     acceptance: float = 1.0
     samples: int = 1
     noise: bool = False
+    soft_edges: bool = False
 
     name = "ring"
     Params = RingParams
@@ -71,7 +73,7 @@ class RingSensor(_Camera):
 
     def camera(self) -> R.Ring:
         return R.Ring(n_units=self.n_units, acceptance=self.acceptance * 2 * math.pi / self.n_units, height=self.height,
-                      samples=self.samples)
+                      samples=self.samples, soft_edges=self.soft_edges)
 
     def _look(self, params, bus):
         intensity, depth = look(bus["scene"], self.camera(), bus["pose"], bus["t"])
