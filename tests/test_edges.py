@@ -83,7 +83,7 @@ def test_soft_edges_change_only_what_is_near_an_edge():
 
 
 def test_soft_edges_work_batched_and_in_rigs():
-    v, g, out = _sweep(True)
+    _, g, out = _sweep(True)
     assert np.all(np.isfinite(g)) and out.intensity.shape == (41, 120)
     # a rig's front ring (mounted 2 cm ahead) from 2 cm behind is the ring at y = 0 (YS[20])
     pair = jax.jit(lambda p: R.render(_scene(), R.ring_pair(0.04, _ring(True)), p).intensity)(jnp.array([-0.02, 0.0, 0.0]))
