@@ -81,13 +81,15 @@ def _edges(kind, q, o, dx, dy, nx, ny):
     return smin, smax, dmin, dmax, sc
 
 
-def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")):
+def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right"), mirror=1.0):
     """Per ray (R, C) from ``o`` (x and y scalars or per ray (R, C), z), on either side
     (left: ``s >= 0``, right: ``s < 0``), the edge nearest in angle (``|s|`` over its
     depth) that changes what the ray sees: ``((s_left, a_left), (s_right, a_right))``,
     ``s`` the signed lateral offset (m, along the ray's left normal; ``+-_BIG`` where there
     is none) and ``a = |s| / depth`` its angle from the ray (rad; ``_BIG`` where none);
-    ``sides``: those of ``("left", "right")`` to find, in that order.
+    ``sides``: those of ``("left", "right")`` to find, in that order; ``mirror``: -1 for
+    the rays' mirror images (lateral offsets negated: the left side of the mirrored rays is
+    the right of the rays).
 
     The prisms of a kind as a last axis (R, C, K). (Measured, one prism at a time with
     every array (R, C) and a running minimum: 0.35 against 1.3 us a ray alone, but 5-10x
@@ -105,7 +107,8 @@ def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")
             continue
         q, z, _, _, mask = _prism_table(scene, kind)
         K = mask.shape[0]
-        smin, smax, dmin, dmax, inner_edge = _edges(kind, [a[None, None, :] for a in q], o, dx, dy, -dy, dx)
+        smin, smax, dmin, dmax, inner_edge = _edges(kind, [a[None, None, :] for a in q], o, dx, dy,
+                                                     -mirror * dy, mirror * dx)
         ids = scene.capacity.offsets()[kind] + jnp.arange(K, dtype=jnp.int32)
         mine = hit.oid[..., None] == ids[None, None, :]
         # a prism in front that the ray misses: its nearer end
@@ -161,35 +164,37 @@ def soft_intensity(scene: Scene, o, ry: _Rays, hit: _Hit, cast_from, shade, *, l
     by the ray just past the k-th edge, whose own nearest edge on that side is the next
     one. Two levels: a box seen almost edge-on has its silhouette and its corner within a
     footprint (a thin grazing face), and the strip beyond both is the far face.
+
+    The program holds one edge search and one shifted cast: both sides are one batch (the
+    right side is the left one of the mirrored rays), both levels one ``scan``. (Measured,
+    64 rings of 1000 rays: written out, four shifted casts and three searches, compile
+    35 s and its gradient's 184 s.)
     """
-    hits, shares = [hit], []
-    first = nearest_edges(scene, o, ry, hit)
-    for side, side_name in enumerate(("left", "right")):
-        cur, shift0, a0, prev = hit, 0.0, 0.0, None
-        side_shares = []
-        for level in range(levels):
-            if level == 0:
-                s, a = first[side]
-            else:
-                origin = (o[0] - shift0 * ry.s, o[1] + shift0 * ry.c)
-                (s, a), = nearest_edges(scene, (origin[0], origin[1], o[2]), ry, cur, sides=(side_name,))
-                # the edge's offset and angle from the unshifted ray (the angles of the two
-                # edges add up; exact as the first edge reaches the ray); none stays none
-                s, a = jnp.where(jnp.abs(s) < _BIG, s + shift0, s), jnp.where(a < _BIG, a + a0, a)
-            share, shift = weights(ry, s, a)
-            if prev is not None:
-                share = jnp.minimum(share, prev)
-            cur = cast_from((o[0] - shift * ry.s, o[1] + shift * ry.c))
-            hits.append(cur)
-            side_shares.append(share)
-            shift0, a0, prev = shift, jnp.where(a < _BIG, a, 0.0), share
-        shares.append(side_shares)
-    vals = shade(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *hits))
-    out = (1.0 - shares[0][0] - shares[1][0]) * vals[0]
-    i = 1
-    for side_shares in shares:
-        for k, share in enumerate(side_shares):
-            nxt = side_shares[k + 1] if k + 1 < len(side_shares) else 0.0
-            out = out + (share - nxt) * vals[i]
-            i += 1
-    return out
+    shape = hit.rho.shape
+    signs = jnp.array([1.0, -1.0], jnp.float32)
+
+    def search(sign, origin, cur):
+        (s, a), = nearest_edges(scene, (origin[0], origin[1], o[2]), ry, cur, sides=("left",), mirror=sign)
+        return sign * s, a
+
+    def level(carry, _):
+        origin, cur, shift0, a0, prev = carry
+        s, a = jax.vmap(search)(signs, origin, cur)
+        # the edge's offset and angle from the unshifted ray (the angles of successive
+        # edges add up; exact as the first edge reaches the ray); none stays none
+        s, a = jnp.where(jnp.abs(s) < _BIG, s + shift0, s), jnp.where(a < _BIG, a + a0, a)
+        share, shift = weights(ry, s, a)
+        share = jnp.minimum(share, prev)
+        origin = (o[0] - shift * ry.s, o[1] + shift * ry.c)
+        cur = jax.vmap(cast_from)(origin)
+        return (origin, cur, shift, jnp.where(a < _BIG, a, 0.0), share), (cur, share)
+
+    two = lambda a: jnp.broadcast_to(a, (2,) + shape)  # noqa: E731
+    zero = jnp.zeros((2,) + shape, jnp.float32)
+    init = ((two(o[0]), two(o[1])), jax.tree_util.tree_map(two, hit), zero, zero, zero + 1.0)
+    _, (hits, shares) = jax.lax.scan(level, init, None, length=levels)  # (levels, 2, R, C)
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), hits)
+    vals = shade(jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), hit, flat))
+    v0, vals = vals[0], vals[1:].reshape((levels, 2) + shape)
+    beyond_next = jnp.concatenate([shares[1:], jnp.zeros_like(shares[:1])])
+    return (1.0 - shares[0, 0] - shares[0, 1]) * v0 + jnp.sum((shares - beyond_next) * vals, (0, 1))
