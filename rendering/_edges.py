@@ -183,9 +183,9 @@ def soft_intensity(scene: Scene, o, ry: _Rays, hit: _Hit, cast_from, shade, *, l
         # the edge's offset and angle from the unshifted ray (the angles of successive
         # edges add up; exact as the first edge reaches the ray); none stays none
         s, a = jnp.where(jnp.abs(s) < _BIG, s + shift0, s), jnp.where(a < _BIG, a + a0, a)
-        share, shift = weights(ry, s, a)
+        share, shift = jax.vmap(lambda s, a: weights(ry, s, a))(s, a)
         share = jnp.minimum(share, prev)
-        origin = (o[0] - shift * ry.s, o[1] + shift * ry.c)
+        origin = (o[0] - shift * ry.s[None], o[1] + shift * ry.c[None])
         cur = jax.vmap(cast_from)(origin)
         return (origin, cur, shift, jnp.where(a < _BIG, a, 0.0), share), (cur, share)
 

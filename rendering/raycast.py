@@ -412,6 +412,25 @@ def _depth(hit: _Hit, ry: _Rays):
     valid = hit.rho < _BIG
     return jnp.where(valid, jnp.where(valid, hit.rho, 1.0) / ry.inv, MAX_RANGE)
 
+@jax.custom_jvp
+def _turned(heading, az):
+    """``cos_sin(az + heading)`` (each (C,)) for traced azimuths, by one small matrix
+    product: elementwise, XLA would fuse their cos and sin into each of the dozen per-ray
+    loops that use the directions (measured: 4 scalar trigonometric calls per ray in
+    each); a dot's result is computed once and stored. Its derivative is written out: the
+    dot's own transpose, under ``vmap`` and ``grad`` of a ring's image, cost 18 ms a ray
+    (4 robots; against 2.7 us as below)."""
+    ch, sh = cos_sin(heading)
+    rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
+    cosp, sinp = jnp.dot(rot, jnp.stack(cos_sin(az)), precision=jax.lax.Precision.HIGHEST)
+    return cosp, sinp
+
+@_turned.defjvp
+def _turned_jvp(primals, tangents):
+    cosp, sinp = _turned(*primals)
+    d = tangents[0] + tangents[1]
+    return (cosp, sinp), (-sinp * d, cosp * d)
+
 def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view, origin=None):
     """The nearest hit of every ray of the grid, and the rays' shared quantities.
     ``origin``: per-ray origins ``(x, y)``, each (R, C), in place of ``xy`` (the search per
@@ -429,8 +448,7 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view, or
         ca, sa = (jnp.asarray(x, jnp.float32) for x in (np.cos(a64), np.sin(a64)))
         cosp, sinp = ch * ca - sh * sa, sh * ca + ch * sa
     else:
-        rot = jnp.stack([jnp.stack([ch, -sh]), jnp.stack([sh, ch])])
-        cosp, sinp = jnp.dot(rot, jnp.stack(cos_sin(az)), precision=jax.lax.Precision.HIGHEST)
+        cosp, sinp = _turned(heading, az)
     # rays are laid out (R, C), rows major: an image's row order, so a pinhole's image needs
     # no transposing copy, and the columns (the widest axis) are the vectorised one
     tau = grid.tan_el.T
