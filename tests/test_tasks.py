@@ -42,15 +42,8 @@ def test_protocol_is_complete(name):
 
 # measured (seed 0, no collision): quick (6 robots, 30 steps) median 2.6 % of the path, 0.40 deg, 5 of 6
 # within 5 % / 5 deg; full (50 robots, 40 steps) 1.94 %, 0.13 deg, 47 of 50 (target 95 %): issue 14.
-# Before the joint rotation-translation start (``coarse_motion``), the 3 cm rings and the tuned
-# blur and step: 5.8 %, 3.1 deg, 3 of 6 (a straight path beside a cylinder read as a 90 deg turn)
-_PATH_INTEGRATION = pytest.mark.xfail(strict=True, reason="path integration near objects and on S-curves (issue 14)")
-
-
 def _quick(name):
     marks = [] if name in FAST_QUICK_RUNS else [pytest.mark.slow]
-    if name == "path_integration":
-        marks.append(_PATH_INTEGRATION)
     return pytest.param(name, marks=marks)
 
 
@@ -104,14 +97,8 @@ def test_first_crossing_interpolates_and_extrapolates():
     np.testing.assert_allclose(out, [0.25, 0.5], rtol=1e-6)  # the second never reaches 2.5: in proportion
 
 
-def _full(name):
-    if name == "path_integration":
-        return pytest.param(name, marks=_PATH_INTEGRATION)
-    return name
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [_full(n) for n in ALL])
+@pytest.mark.parametrize("name", ALL)
 def test_full_experiment_passes_its_reference(name):
     r = tasks.get(name).run()
     assert r.passed, r.summary()
