@@ -9,7 +9,8 @@ Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
 - ``egomotion`` (``tasks.get("egomotion", randomise=True)``: random rooms, poses and
   steps): the rings' blur, the software rotation step and the rings' separation (the
   translation reference step), from half the default blur, three times the default step
-  and 0.3 times the default separation, against an 8 x 8 x 8 grid. (With the blur and
+  and 0.3 times the default separation, against an 8 x 8 x 8 grid (80 iterations of 16
+  robots). (With the blur and
   step alone the landscape has two basins and a grid of 64 costs 12 s: less than the
   tuning step's compilation.)
 - ``many`` (the cruise task, 8 parameters at once: gains, set point, blur, reference
@@ -157,7 +158,10 @@ def run(quick: bool = False) -> dict:
                            "ring.separation": ed["ring.separation"] * 0.3})
     eaxes = {"ring.blur": np.geomspace(0.3, 6.0, k), "egomotion.rotation_step": np.geomspace(0.005, 0.2, k),
              "ring.separation": np.geomspace(0.01, 0.1, k)}
-    out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=20 if quick else 40,
+    # 80 iterations: with soft-edged rings the landscape's best lies at a wider blur (3.6)
+    # than with hard edges, and 40 iterations of 16 robots stopped on the way there
+    # (measured with 32 validation robots: 1.27x the grid's loss after 40, 1.03x after 80)
+    out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=20 if quick else 80,
                                   robots=8 if quick else 16, val_robots=32 if quick else 256, lr=0.1, seed=seed)
 
     many = ("centring.gain", "centring.damping", "speed.setpoint", "speed.gain", "speed.initial", "ring.blur",
