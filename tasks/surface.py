@@ -31,14 +31,19 @@ class PeeringParams:
 @dataclasses.dataclass(frozen=True)
 class PeeringCamera:
     """The open-loop setup: a level pinhole (``width`` x ``height`` px, ``fov_deg``) and the
-    I2A ``iterations`` and pyramid ``levels``. Measured (14 cases, slopes and tilts -70 to 70
-    deg at 40 cm, noise textures of 1, 2, 5 cm): one level: worst slope error 132 / 3.7 / 0.7
-    deg, range 58 / 7.1 / 1.9 %; two levels: 1.3 / 1.8 / 0.6 deg, range 17 / 1.4 / 0.7 %
-    (the 1 cm noise, 1.4 px a period, still reads 17 % far: a low-pass of 0.7-1 px brings
-    the flat plane to 1-2 % but spoils steep slopes, 4-5 deg)."""
+    I2A ``iterations`` and pyramid ``levels``.
 
-    width: int = 64
-    height: int = 48
+    At 64 x 48 px and the 1 cm baseline (measured, 14 cases, slopes and tilts -70 to 70 deg
+    at 40 cm, noise textures of 1, 2, 5 cm; two levels) the worst errors were 1.3 / 1.8 /
+    0.6 deg and 17 / 1.4 / 0.7 % of the range: the plane builder's 1 cm noise is 1.4 px a
+    period there, and the image moves 1.4 px: a whole period, which no filter can tell
+    from no motion. 128 x 96 px and a 5 mm baseline (2.8 px a period, 0.8 px of motion;
+    12 cases: the sweep and the paper's): 1.6 / 0.6 / 0.35 deg, 1.0 / 0.4 / 0.7 %. (256 x
+    192 px with 1 cm: the motion is again a period, errors above 100 deg; 3 mm: 7 deg at
+    1 cm, the motion too small against the texture's sampling.)"""
+
+    width: int = 128
+    height: int = 96
     fov_deg: float = 60.0
     iterations: int = 5
     levels: int = 2
@@ -70,8 +75,9 @@ class Surface(OpenLoopTask):
                  "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
     n_default, n_quick = 4, 2
 
-    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.05, levels: int = 2):
-        """``levels``: the I2A pyramid's (``PeeringCamera.levels``; 1 tunes in about 60 % of
+    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.01, levels: int = 2):
+        """``texture_period``: the noise texture's (m; the plane builder's default, 1 cm);
+        ``levels``: the I2A pyramid's (``PeeringCamera.levels``; 1 tunes in about 60 % of
         the time, measured on the README's tuning example, and holds for textures of 5 cm
         and coarser)."""
         self.cases, self.distance, self.period, self.levels = tuple(cases), distance, texture_period, int(levels)
@@ -85,7 +91,8 @@ class Surface(OpenLoopTask):
                                               depth=jnp.full((n,), self.distance, jnp.float32)))
 
     def robot(self):
-        return PeeringCamera(levels=self.levels), Bundle(peering=PeeringParams())
+        # a 5 mm peering step: the 1 cm texture moves 0.8 px, under half its period (see ``PeeringCamera``)
+        return PeeringCamera(levels=self.levels), Bundle(peering=PeeringParams(baseline=0.005))
 
     def simulate(self, setup, params, worlds, starts, key):
         s = _batch(setup, params, worlds.scenes)

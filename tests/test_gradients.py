@@ -27,8 +27,9 @@ def test_centring_gain_sweep_matches_finite_differences():
 def test_sweep_averages_the_gradient_over_the_difference_interval():
     """``samples=K``: the gradient averaged over the midpoints of K equal parts of the
     central difference's interval (the point gradient kept beside it). Measured on the
-    surface experiment's peering baseline at 1 cm: point gradient -0.01476, averaged over
-    three points -0.01375, central difference -0.01384 (6.6 % and 0.7 % off)."""
+    surface experiment's peering baseline at 1 cm (64 x 48 px, 5 cm texture, before the
+    task's 128 x 96 px and 1 cm texture): point gradient -0.01476, averaged over three
+    points -0.01375, central difference -0.01384 (6.6 % and 0.7 % off)."""
     import numpy as np
 
     task = tasks.get("surface", cases=((-60.0, 0.0),), levels=1)

@@ -111,3 +111,14 @@ def test_table1_distance2_more_consistent_off_centre():
     rows = t.table(r.signals)
     for name in ("started off-centre", "off-centre, slower"):
         assert rows[name]["distance2"]["sd_pct"] < rows[name]["distance1"]["sd_pct"]
+
+
+@pytest.mark.parametrize("period", [0.01, 0.02, 0.05])
+def test_surface_holds_for_three_texture_scales(period):
+    """Issue 14: the plane builder's 1 cm noise and two coarser ones, slopes and tilts from
+    -70 to 70 deg and the paper's two cases, within 2 deg and 2 % of the range."""
+    cases = tuple((s, 0.0) for s in (-70.0, 0.0, 70.0)) + tuple((0.0, t) for t in (-70.0, 70.0)) + (
+        (-60.0, 0.0), (0.0, -60.0))
+    task = tasks.get("surface", cases=cases, texture_period=period)
+    r = task.run(n=len(cases))
+    assert r.passed, r.metrics
