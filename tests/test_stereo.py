@@ -75,7 +75,7 @@ def test_disparity_batches_and_is_finite_on_flat_and_non_finite_images():
 
 
 @pytest.mark.parametrize("kw, name", [(dict(max_disparity=1), "max_disparity"), (dict(max_disparity=48.0), "max_disparity"),
-                                      (dict(window=4), "window"), (dict(uniqueness=1.5), "uniqueness"),
+                                      (dict(window=4), "window"), (dict(window=11), "window"), (dict(uniqueness=1.5), "uniqueness"),
                                       (dict(census_size=(4, 5)), "census size"), (dict(consistency=-1.0), "consistency")])
 def test_bad_options_are_refused_naming_them(kw, name):
     a = jnp.zeros((16, 64))

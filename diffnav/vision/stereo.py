@@ -168,9 +168,10 @@ def disparity(left, right, *, max_disparity: int = 64, census_size=(5, 5), windo
 
     ``max_disparity``: disparities searched, ``[0, max_disparity)`` px (static);
     ``census_size``: the census window (rows, columns; odd, at most 31 neighbours);
-    ``window``: the odd box (px) the costs are summed over; ``p1``, ``p2``: penalties of a
+    ``window``: the odd box (px, 1 to 9) the costs are summed over; ``p1``, ``p2``: penalties of a
     disparity change of one pixel and of more along a scanline (in units of one census
-    bit summed over the box; default ``window**2`` and ``8 window**2``; may be traced);
+    bit summed over the box; default ``window**2`` and ``8 window**2``; may be traced;
+    rounded to whole units, ``p2`` at most 4000);
     ``uniqueness``: the relative margin the best cost must keep from the best one more
     than a pixel away; ``consistency``: the largest left-right disagreement (px) kept;
     ``median``: a 3x3 median of the result.
@@ -182,8 +183,9 @@ def disparity(left, right, *, max_disparity: int = 64, census_size=(5, 5), windo
     if not isinstance(max_disparity, int) or not 2 <= max_disparity <= left.shape[1]:
         raise ValueError(f"max_disparity must be an integer in [2, {left.shape[1]}] (the image width), "
                          f"got {max_disparity!r}")
-    if not isinstance(window, int) or window < 1 or window % 2 == 0:
-        raise ValueError(f"window must be an odd positive integer, got {window!r}")
+    if not isinstance(window, int) or not 1 <= window <= 9 or window % 2 == 0:
+        # the four paths' sum stays in int16: 4 (32 window^2 + p2) < 2^15 with p2 <= 4000
+        raise ValueError(f"window must be an odd integer in [1, 9] px, got {window!r}")
     if not 0.0 <= uniqueness < 1.0:
         raise ValueError(f"uniqueness must be in [0, 1), got {uniqueness!r}")
     if not consistency >= 0.0:
