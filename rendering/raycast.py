@@ -437,13 +437,11 @@ def _nearest_hit(scene: Scene, grid: RayGrid, xy, height, heading, caps_view, or
     ray only)."""
     cap = scene.capacity
     # ray directions: the camera's azimuths turned by the heading. Static azimuths have
-    # constant cos/sin, and the rotation is a few operations a column. Traced ones go
-    # through one small matrix product: elementwise, XLA would fuse their cos and sin into
-    # each of the dozen per-ray loops that use the directions (measured: 4 scalar
-    # trigonometric calls per ray in each); a dot's result is computed once and stored.
+    # constant cos/sin, and the rotation is a few operations a column; traced ones are
+    # turned by ``_turned``.
     az = grid.azimuth
-    ch, sh = cos_sin(heading)
     if is_concrete(az):
+        ch, sh = cos_sin(heading)
         a64 = np.asarray(az, np.float64)
         ca, sa = (jnp.asarray(x, jnp.float32) for x in (np.cos(a64), np.sin(a64)))
         cosp, sinp = ch * ca - sh * sa, sh * ca + ch * sa

@@ -55,7 +55,7 @@ def test_disparities_of_tens_of_pixels_are_found_and_occlusions_flagged():
     assert seen[m].mean() > 0.95
     err = np.abs(disp - truth)[m & seen]
     assert np.median(err) < 0.25 and np.mean(err > 1.0) < 0.01
-    # most of the hidden background is flagged, and no flagged-confident pixel there is right by chance
+    # most of the hidden background (seen by the left image alone) is flagged
     assert (~seen[hidden & core]).mean() > 0.8
     # the left border, where the background's match would lie outside the right image, is not trusted
     assert (~seen[:, :8]).mean() > 0.9

@@ -203,7 +203,7 @@ def disparity(left, right, *, max_disparity: int = 64, census_size=(5, 5), windo
     # the left-right check: the right pixel the match lands on, and its own best match
     Sr = _right_view(S)
     dr = _subpixel(Sr, jnp.argmin(Sr, 1))
-    H, W = d.shape
+    W = d.shape[1]
     xr = jnp.clip(jnp.round(jnp.arange(W)[None, :] - disp).astype(jnp.int32), 0, W - 1)
     back = jnp.take_along_axis(dr, xr, 1)
     consistent = jnp.abs(back - disp) <= consistency
