@@ -70,13 +70,14 @@ class Locust(OpenLoopTask):
         ``motions[i % len]`` peers."""
         box = [self.box * (1.0 if (i // len(self.motions)) % 2 == 0 else 1.2) for i in range(n)]
         m = [self.motions[i % len(self.motions)] for i in range(n)]
-        return Worlds(R.stack([peering.world(self.wall, b) for b in box]),
+        return Worlds(R.stack([peering.box_before_wall(self.wall, b) for b in box]),
                       Bundle(box=jnp.asarray(box, jnp.float32), motion=jnp.asarray(m, jnp.float32)))
 
     def robot(self):
         """The peering rangefinder with images low-passed 1.5 px (the box's texture is 2.7 px a
         period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m))."""
-        return peering.PeeringRangefinder(iterations=8), Bundle(peering=PeeringParams())
+        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5),
+                Bundle(peering=PeeringParams()))
 
     def simulate(self, setup, params, worlds, starts, key):
         still, moving, true = _batch(setup, params, worlds.scenes, worlds.info.motion)

@@ -235,6 +235,19 @@ def test_flow_field_patches_stay_in_their_trust_region(levels):
     np.testing.assert_allclose(right, -1.0, atol=0.1)
 
 
+@pytest.mark.parametrize("shift", [12, 16])
+def test_flow_field_carries_large_motions_down_its_pyramid(shift):
+    """A noise image moved 12 or 16 px: four levels recover it on 8 px patches. On coarse
+    levels the window keeps the finest level's width (it was a 2**level-th of it: 2 x 2 px
+    on the coarsest, where 90 / 69 % of the patches came within 0.1 px)."""
+    rng = np.random.default_rng(0)
+    big = np.asarray(dn.blur_image(jnp.asarray(rng.random((96, 160)), jnp.float32), 1.2))
+    f0, f = big[:, 16:144], big[:, 16 - shift:144 - shift]  # the pattern moved right
+    u = np.asarray(dn.flow_field(f0, f, patch=8, deformations=("tx",), iterations=3, levels=4).value[..., 0])
+    inner = u[1:-1, 2:-2]  # away from the borders the shift brings in new pixels
+    assert np.mean(np.abs(inner - shift) < 0.1) >= 0.98
+
+
 @pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_flow_field_is_bounded_on_a_rendered_obstacle_field():
     """A rendered peering pair (true motion <= 1.2 px) where, without the trust region, a

@@ -14,8 +14,10 @@ apart), of
 - OpenCV's ``StereoSGBM`` (5x5 blocks, P1 = 8 * 25, P2 = 32 * 25, uniqueness 10,
   left-right check 1 px, speckle filter) and ``StereoBM`` (15x15 blocks), with OpenCV's
   own threads;
-- ``diffnav.virtual_peering`` (I2A per 8x8 patch, 3 levels coarse to fine) for
-  reference: what the project had for range from image motion.
+- ``diffnav.virtual_peering`` (I2A per 8x8 patch, coarse to fine over as many levels as
+  bring the largest disparity to about 2 px on the coarsest: 4, 5 and 6 at quarter, half
+  and full size; ``levels`` in the JSON): range from image motion, a patch's motion
+  upsampled to its pixels.
 
 Ratios: ``error_ratio``, ``bad2_ratio`` and ``time_ratio`` of ``disparity`` against SGBM
 measured in the same run.
@@ -100,7 +102,10 @@ def _case(scale, repeats):
                           compile_s=compile_s)
 
     patch = 8
-    vp = jax.jit(lambda v: dn.virtual_peering(v, baseline=1.0, focal=1.0, patch=patch, levels=3))
+    # levels: the coarsest sees the largest disparity as about 2 px (the pyramid needs 8 px
+    # or more on its coarsest level)
+    levels = max(1, min(int(np.ceil(np.log2(nd / 2.0))) + 1, int(np.log2(min(H, W) / 8)) + 1))
+    vp = jax.jit(lambda v: dn.virtual_peering(v, baseline=1.0, focal=1.0, patch=patch, levels=levels))
     views = jnp.stack([L, R])
     r = jax.block_until_ready(vp(views))
     t = _timed(lambda: jax.block_until_ready(vp(views)), repeats)
@@ -109,7 +114,7 @@ def _case(scale, repeats):
     up = np.repeat(np.repeat(u, patch, 0), patch, 1)
     est = np.full((H, W), np.nan, np.float32)
     est[: py * patch, : px * patch] = up[:H, :W]
-    out["virtual_peering"] = dict(_score(est, np.isfinite(est), gt), time_s=t)
+    out["virtual_peering"] = dict(_score(est, np.isfinite(est), gt), time_s=t, levels=levels)
 
     o, s = out["diffnav"], out["sgbm"]
     out.update(error_ratio=o["mean_error"] / s["mean_error"], bad2_ratio=o["bad2"] / s["bad2"],

@@ -58,17 +58,22 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     energy = jnp.zeros(origins.shape[0], jnp.float32)
     for lvl in range(levels - 1, -1, -1):
         a, b = pyr[lvl]
-        sz = max(2, patch >> lvl)
+        # the window at the patch's centre; on coarse levels as many pixels wide as on
+        # the finest (the image allowing), not a 2**lvl-th of it: a 2x2 window there could
+        # not carry a large motion down (measured, a noise image shifted 12 / 16 px, 8 px
+        # patches, 4 levels: 90 / 69 % of the patches within 0.1 px with the shrunk
+        # window, 100 / 100 % with this one)
+        part = max(2, patch >> lvl)
+        sz = max(part, min(patch, *a.shape))
         g = jnp.arange(sz, dtype=jnp.float32)
         win1 = 0.5 - 0.5 * jnp.cos(2 * math.pi * (g + 0.5) / sz)
         psi = (win1[:, None] * win1[None, :]).reshape(-1)
         local = jnp.stack(jnp.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)  # (x, y)
 
-        def one(origin, p0, a=a, b=b, local=local, psi=psi, sz=sz, lvl=lvl):
-            o = origin[::-1] / (2 ** lvl)  # (x, y) of the patch's top-left at this level
-            X = local + o[None, :]
+        def one(origin, p0, a=a, b=b, local=local, psi=psi, sz=sz, lvl=lvl, part=part):
+            center = origin[::-1] / (2 ** lvl) + (part - 1) / 2  # (x, y) at this level
+            X = local + (center - (sz - 1) / 2)[None, :]
             fv, _ = bilinear(b, X[:, 0], X[:, 1])
-            center = o + (sz - 1) / 2
             return _i2a_points(a, fv, X, psi, center, defs, st, p0, iterations, max_update=_PATCH_MAX_UPDATE)
 
         p, energy = jax.vmap(one)(origins, p)
