@@ -248,6 +248,36 @@ def test_flow_field_carries_large_motions_down_its_pyramid(shift):
     assert np.mean(np.abs(inner - shift) < 0.1) >= 0.98
 
 
+@pytest.mark.parametrize("method", ["flow_translation", "flow_field"])
+@pytest.mark.parametrize("shift", [9, 14])
+def test_dense_flow_carries_a_photographs_large_shift(method, shift):
+    """Issue 15's controlled case: a quarter-size photograph (scikit-image's motorcycle,
+    125 x 185) moved by whole pixels; 8 px patches, 4 levels (3 had read 2.9 px for 9 px
+    and 1.6 px for 14)."""
+    pytest.importorskip("skimage")
+    from diffnav.bench.stereo import _pair
+
+    img = _pair(4)[0].astype(np.float32) / 255
+    f0, f = img[:, 24:176], img[:, 24 - shift:176 - shift]  # the pattern moved right
+    kw = dict(deformations=("tx",), iterations=3) if method == "flow_field" else dict(iterations=2)
+    u = np.asarray(getattr(dn, method)(f0, f, patch=8, levels=4, **kw).value[..., 0])[1:-1, 3:-3]
+    assert np.median(np.abs(u - shift)) < 0.01
+    assert np.mean(np.abs(u - shift) < 0.5) >= 0.97  # a few patches by the left edge, where new content enters
+
+
+def test_flow_translation_takes_any_patch_grid_on_coarse_levels():
+    """Patches and strides need not divide by 2**(levels-1) (6 px patches, 4 px apart, four
+    levels: windows at uneven places on coarse levels); a 9 px shift is still found."""
+    rng = np.random.default_rng(1)
+    big = np.asarray(dn.blur_image(jnp.asarray(rng.random((80, 130)), jnp.float32), 1.2))
+    u = np.asarray(dn.flow_translation(big[:, 15:115], big[:, 6:106], patch=6, stride=4, levels=4).value)
+    inner = u[2:-2, 3:-2, 0]
+    np.testing.assert_allclose(np.median(inner), 9.0, atol=0.05)
+    assert np.mean(np.abs(inner - 9.0) < 0.2) > 0.95
+    with pytest.raises(ValueError, match="levels=5 is too many"):
+        dn.flow_translation(big[:64, :64], big[:64, :64], levels=5)
+
+
 @pytest.mark.slow  # 10-20 s: the default run's 10-minute budget
 def test_flow_field_is_bounded_on_a_rendered_obstacle_field():
     """A rendered peering pair (true motion <= 1.2 px) where, without the trust region, a

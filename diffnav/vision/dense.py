@@ -142,8 +142,11 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
     occlusion edges and textureless patches replaced by their neighbours' median; on the
     rendered benchmark scene it lowers the mean error from 0.20 to 0.17 px), another
     function of a (Py, Px, 2) field, or None. Patches and centres are those of
-    ``flow_field`` (``patch_centers``); ``patch`` and ``stride`` must be divisible by
-    ``2**(levels-1)``. Motions up to about 1.5 px per iteration (more with ``levels=2``).
+    ``flow_field`` (``patch_centers``). On coarse levels each patch's window keeps
+    ``patch`` px (the level's image allowing) about the patch's centre, so ``levels``
+    carry large motions down: up to about 1.5 px on the coarsest level, 1.5 * 2**(levels-1)
+    px in all (measured, 8 px patches, a photograph shifted 9 px: all patches within
+    0.5 px with 4 levels, 56 % with 3; a noise image: 12 px with 4 levels).
     Returns values (Py, Px, 2) = (u, v) in pixels (the pattern moved right / down) and the
     texture energy (Py, Px) of each patch itself; a textureless patch gives a finite
     estimate (0, or its neighbours' median) with zero confidence.
@@ -160,10 +163,9 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
     H, W = f0.shape
     if patch > min(H, W):
         raise ValueError(f"patch ({patch}) must not exceed the image size {(H, W)}")
-    q = 2 ** (levels - 1)
-    if patch % q or stride % q or patch // q < 2:
-        raise ValueError(f"patch ({patch}) and stride ({stride}) must be divisible by 2**(levels-1) = {q}, "
-                         f"with patches of at least 2 px on the coarsest level")
+    if min(H, W) >> (levels - 1) < 8:  # a coarsest level of 5 x 7 px sent estimates astray
+        raise ValueError(f"levels={levels} is too many for an image of shape {(H, W)}: the coarsest level "
+                         f"must keep at least 8 px a side")
     oy, ox = patch_origins(H, W, patch, stride)
     Py, Px = len(oy), len(ox)
     pyr = [(f0, f)]
@@ -178,23 +180,39 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
     for lvl in range(levels - 1, -1, -1):
         a, b = pyr[lvl]
         h, w = a.shape
-        sz = patch >> lvl
-        oyl, oxl = oyf >> lvl, oxf >> lvl
-        fb = None
+        # on coarse levels the window keeps the finest level's width (the image allowing),
+        # centred on the patch, as in ``flow_field``: a patch >> lvl window could not carry
+        # a large motion down
+        sz = min(patch, h, w) if lvl else patch
+        # the window's top-left at this level (2x2 block means: fine x is coarse
+        # (x + 0.5) / 2 - 0.5), rounded: the patch's centre within half a pixel
+        at = (lambda o: o) if not lvl else (  # noqa: E731
+            lambda o: np.round((o + patch / 2) / 2**lvl - 0.5 - (sz - 1) / 2).astype(np.int64))
+        wy_, wx_ = at(oy), at(ox)
+        oyl, oxl = np.repeat(wy_, Px), np.tile(wx_, Py)
+        inside = (wy_.min() >= 0 and wx_.min() >= 0 and wy_.max() + sz <= h and wx_.max() + sz <= w)
+        fb = fmask = None
         ext = np.arange(-1, sz + 1)
         for it in range(iterations):
-            if p is None:
+            even = all(len(v) < 2 or np.all(np.diff(v) == v[1] - v[0]) for v in (wy_, wx_))
+            if p is None and even:
                 # with more iterations to come, this one only picks the integer references:
                 # every other pixel does (when the patch grid allows)
-                sub = 2 if (iterations > 1 and sz % 2 == 0 and ((oy >> lvl) % 2 == 0).all()
-                            and ((ox >> lvl) % 2 == 0).all()) else 1
-                p, energy = _translation_whole(a, b, oy >> lvl, ox >> lvl, sz, sub)
+                sub = 2 if (iterations > 1 and sz % 2 == 0 and (wy_ % 2 == 0).all() and (wx_ % 2 == 0).all()) else 1
+                p, energy = _translation_whole(a, b, wy_, wx_, sz, sub)
                 continue
+            if p is None:  # unevenly spaced windows (a stride not divisible by 2**lvl)
+                p = jnp.zeros((2, Py * Px), jnp.float32)
             if fb is None:  # (sz, P, sz) patches of f, once per level
-                if stride == patch:  # patches tile the image: a reshape and a row permutation
+                if stride == patch and lvl == 0:  # patches tile the image: a reshape and a row permutation
                     fb = b[:Py * sz, :Px * sz].reshape(Py, sz, Px * sz).transpose(1, 0, 2).reshape(sz, Py * Px, sz)
                 else:
-                    fb = _gather_runs(b, jnp.asarray(oyl + np.arange(sz)[:, None]), jnp.asarray(oxl))[0]
+                    rows = oyl + np.arange(sz)[:, None]
+                    fb, fint = _gather_runs(b, jnp.asarray(rows), jnp.asarray(oxl))
+                    if not inside:  # a coarse window may reach past the image: those pixels do not count
+                        cols = oxl[None, :] + np.arange(sz)[:, None]
+                        fmask = (((rows >= 0) & (rows < h)) & fint).astype(jnp.float32), \
+                            jnp.asarray(((cols >= 0) & (cols < w)).T, jnp.float32)
             k = jnp.round(jax.lax.stop_gradient(p)).astype(jnp.int32)
             ry = ext[:, None] + oyl[None, :] - k[1][None, :]  # (sz+2, P) rows of f0
             rx = ext[:, None] + oxl[None, :] - k[0][None, :]
@@ -205,6 +223,8 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
             # a pixel counts where it and its four neighbours are inside f0: separable weights
             wy = oky[:-2] * oky[1:-1] * oky[2:]  # (sz, P) per window row
             wx = (okx[:-2] * okx[1:-1] * okx[2:]).T  # (P, sz) per window column
+            if fmask is not None:
+                wy, wx = wy * fmask[0], wx * fmask[1]
             dx = N[1:-1, :, :-2] - N[1:-1, :, 2:]  # W(k + e_x) f0 - W(k - e_x) f0
             dy = N[:-2, :, 1:-1] - N[2:, :, 1:-1]
             e = fb - N[1:-1, :, 1:-1]
