@@ -9,6 +9,14 @@ panel's noise texture is 3.5 to 6 px a period at its distance (texture the camer
 resolves; a 3 cm texture at 3 m would be 0.9 px a period: no texture at this size).
 Reference: the median range error within 3 % at every distance, by both methods; the
 confidence on the textureless wall under a twentieth of the panels'. Open loop.
+
+Finer texture (``periods``; measured, 4 worlds, blur 0.7 / 1.0): 3 px a period holds
+(worst 2.4 / 1.7 %); at 2.5 px the 9 px motion of the 0.3 m panel and the 1.2 m panel
+fail (190-250 %, 40-75 %) and at 1.8 px all but 0.5 and 2 m fail: a texture of a few
+pixels a period moved by several periods matches at many shifts, and the pyramid's
+coarse levels, where it is blurred away, cannot choose; its median confidence falls to
+0.7 / 0.45 of the 3 px texture's (2.5 / 1.8 px, blur 0.7). A peer of under half a period
+(a few millimetres) measures such texture, at the cost of precision far away.
 """
 
 from __future__ import annotations
@@ -129,8 +137,8 @@ class Peering(OpenLoopTask):
         if len(self.distances) != 6 or not all(0.2 <= d <= 4.0 for d in self.distances):
             raise ValueError(f"distances must be 6 panel distances in [0.2, 4] m, got {self.distances}")
         lo, hi = (float(p) for p in periods)
-        if not 2.0 <= lo <= hi <= 20.0:
-            raise ValueError(f"periods must be (low, high) px a period with 2 <= low <= high <= 20, got {periods}")
+        if not 1.0 <= lo <= hi <= 20.0:
+            raise ValueError(f"periods must be (low, high) px a period with 1 <= low <= high <= 20, got {periods}")
         self.periods = (lo, hi)
 
     def worlds(self, key, n):
