@@ -424,15 +424,15 @@ def test_textureless_and_motionless_views_are_finite_with_zero_confidence():
     flat = jnp.full((N,), 0.5)
     est = dn.i2a_ring(flat, flat)
     assert float(est.value) == 0 and float(est.confidence) < 1e-12  # FFT round-off
-    g = jax.grad(lambda s: dn.i2a_ring(flat, flat + s).value)(0.0)
+    g = jax.jit(jax.grad(lambda s: dn.i2a_ring(flat, flat + s).value))(0.0)  # jitted: op by op compiles more
     assert np.isfinite(float(g))
     img = jnp.full((24, 32), 0.3)
     for fn in (lambda a, b: dn.i2a(a, b, deformations=("tx", "compression", "shear")).value,
                lambda a, b: dn.gradient_flow(a, b).value,
                lambda a, b: dn.flow_field(a, b, patch=8).value):
-        v = fn(img, img)
+        v = jax.jit(fn)(img, img)
         assert np.all(np.isfinite(np.asarray(v))) and np.allclose(np.asarray(v), 0)
-        g = jax.grad(lambda c: jnp.sum(fn(img, img + c)))(0.0)
+        g = jax.jit(jax.grad(lambda c, fn=fn: jnp.sum(fn(img, img + c))))(0.0)
         assert np.isfinite(float(g))
     e = dn.egomotion.egomotion(flat, flat, flat, separation=0.05)
     assert float(e.distance) == 0 and float(e.confidence) == 0

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import jax
@@ -116,8 +117,8 @@ def test_texture_and_camera_gradients(small_ring):
 
 
 def test_no_nan_gradients_on_hard_views():
-    sc = R.worlds.obstacle_field(8, seed=1, capacity=R.Capacity(walls=0, boxes=0, cylinders=8, planes=1, spheres=0,
-                                                                quads=0, textures=9))
+    sc = R.worlds.obstacle_field(4, seed=1, capacity=R.Capacity(walls=0, boxes=0, cylinders=4, planes=1, spheres=0,
+                                                                quads=0, textures=5))
     for cam in (R.Ring(n_units=60), R.Pinhole(width=16, height=12)):
         # the scene is an argument: captured as a constant it compiles several times slower
         grad = jax.jit(jax.grad(lambda p, s: R.render(s, cam, p).intensity.sum()))
@@ -159,7 +160,8 @@ def test_image_texture_from_file(tmp_path):
     path = tmp_path / "brick.png"
     cv2.imwrite(str(path), brick)
     t = tx.image(path, size=(0.5, 0.5))
-    sc = R.worlds.corridor(left=t, right=t, capacity=R.Capacity(images=1, image_size=64))
+    lean = R.Capacity.only(walls=2, planes=1)  # unused kinds cost compile time
+    sc = R.worlds.corridor(left=t, right=t, capacity=dataclasses.replace(lean, images=1, image_size=64))
     out = R.render(sc, R.Pinhole(width=16, height=12), jnp.array([1.0, 0.0, 0.5]))
     img = np.asarray(out.intensity)
     assert np.all(np.isfinite(img)) and img.std() > 0.01
@@ -459,7 +461,8 @@ def test_every_camera_parameter_works_traced_batched_and_under_grad(name):
     """Measured before the fix: a traced ``Ring(height=h)`` or ``Pinhole(mount_height=h)``
     raised TracerArrayConversionError in its finite-value check."""
     make, v, step = CAMERA_PARAMETERS[name]
-    scene = R.worlds.build("corridor")
+    # a lean capacity: unused primitive kinds cost compile time, not coverage
+    scene = R.worlds.corridor(capacity=R.Capacity.only(walls=2, planes=1))
     pose = jnp.array([1.0, 0.0, 0.0])
 
     def f(x):

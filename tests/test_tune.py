@@ -28,7 +28,7 @@ def test_unconstrained_coordinates_stay_inside_the_range(i, z):
 
 def _surface():
     # a cheap open-loop task: tune the peering baseline of the surface experiment
-    return tasks.get("surface", cases=((-60.0, 0.0), (25.0, 15.0)))
+    return tasks.get("surface", cases=((-60.0, 0.0), (25.0, 15.0)), levels=1)  # one level: compiles faster
 
 
 def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
