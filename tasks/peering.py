@@ -112,8 +112,7 @@ def _map(setup, params, scene):
     f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity
     peer = peering_range(f0, f1, **kw)
     # virtual peering: the left and right views at once, b / 2 either side
-    pair = R.Rig(cam, jnp.stack([jnp.stack([0.0, b / 2, 0.0]), jnp.stack([0.0, -b / 2, 0.0])]))
-    virt = virtual_peering(R.render(scene, pair, jnp.zeros(3)).intensity, **kw)
+    virt = virtual_peering(R.render(scene, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity, **kw)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
     return peer.depth, peer.confidence, virt.depth, virt.confidence, true
 

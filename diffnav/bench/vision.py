@@ -138,7 +138,7 @@ def _np_pyramid(a, b, levels):
 
 def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4, blur=0.7):
     """``diffnav.peering_range``: per-patch horizontal I2A, coarse to fine."""
-    f0, f = _np_blur(f0, blur, 8), _np_blur(f, blur, 8)
+    f0, f = _np_blur(f0, blur), _np_blur(f, blur)  # radius ceil(3 sigma), as ``blur_image``'s
     H, W = f0.shape
     oy, ox = np.arange(0, H - patch + 1, patch), np.arange(0, W - patch + 1, patch)
     org = np.stack(np.meshgrid(oy, ox, indexing="ij"), -1).reshape(-1, 2)[:, ::-1].astype(np.float64)  # (x, y)
@@ -325,7 +325,6 @@ def _path_numpy(s, table, task, info, start, params, horizon):
                 for o in (-sep / 2, sep / 2)]
 
     refs = rings(pose)
-    depth0 = _np_ring(s, table, pose, samples=1)[1]
     for t in range(horizon):
         now = rings(pose)
         dist, turn = _np_egomotion(refs[0], refs[1], now[0], separation=sep, rotation_step=step)
@@ -335,7 +334,7 @@ def _path_numpy(s, table, task, info, start, params, horizon):
         w = float(info.bias) + float(info.amplitude) * math.sin(2 * math.pi * t * task.dt / float(info.period))
         v = task.speed
         pose = pose + np.array([v * math.cos(pose[2]) * task.dt, v * math.sin(pose[2]) * task.dt, w * task.dt])
-    return est, depth0
+    return est
 
 
 def _task_batch(name, robots):
@@ -379,14 +378,16 @@ def _path_case(*, robots, numpy_robots):
     scenes = [_np_scene(worlds.scenes, i) for i in range(numpy_robots)]
     infos = [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[i]), worlds.info) for i in range(numpy_robots)]
     t0 = time.perf_counter()
-    outs = [_path_numpy(*sc, task, inf, starts[i], params, T) for i, (sc, inf) in enumerate(zip(scenes, infos))]
+    for i, (sc, inf) in enumerate(zip(scenes, infos)):
+        _path_numpy(*sc, task, inf, starts[i], params, T)
     t_np = (time.perf_counter() - t0) / (numpy_robots * T)
     s0 = jax.tree_util.tree_map(lambda a: a[0], worlds.scenes)
     d = np.asarray(R.render_depth(s0, R.Ring(n_units=250, height=0.15), jnp.asarray(starts[0], jnp.float32)).depth)
-    ok = np.isfinite(outs[0][1]) & (d < R.MAX_RANGE)
+    np_depth = _np_ring(*scenes[0], np.asarray(starts[0], np.float64), samples=1)[1]  # outside the timing
+    ok = np.isfinite(np_depth) & (d < R.MAX_RANGE)
     row = dict(robots=robots, steps=T, robot_steps_per_s=robots * T / best, compile_s=compile_s,
                numpy_robot_steps_per_s=1.0 / t_np, numpy_robots=numpy_robots,
-               numpy_depth_error=float(np.median(np.abs(outs[0][1][ok] - d[ok]) / d[ok])),
+               numpy_depth_error=float(np.median(np.abs(np_depth[ok] - d[ok]) / d[ok])),
                hard_edges_robot_steps_per_s=robots * T / best_hard)
     row["ratio_vs_numpy"] = row["robot_steps_per_s"] / row["numpy_robot_steps_per_s"]
     row["hard_edges_ratio_vs_numpy"] = row["hard_edges_robot_steps_per_s"] / row["numpy_robot_steps_per_s"]

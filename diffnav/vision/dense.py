@@ -193,8 +193,8 @@ def flow_translation(f0, f, *, patch: int = 8, stride: int | None = None, levels
         inside = (wy_.min() >= 0 and wx_.min() >= 0 and wy_.max() + sz <= h and wx_.max() + sz <= w)
         fb = fmask = None
         ext = np.arange(-1, sz + 1)
+        even = all(len(v) < 2 or np.all(np.diff(v) == v[1] - v[0]) for v in (wy_, wx_))
         for it in range(iterations):
-            even = all(len(v) < 2 or np.all(np.diff(v) == v[1] - v[0]) for v in (wy_, wx_))
             if p is None and even:
                 # with more iterations to come, this one only picks the integer references:
                 # every other pixel does (when the patch grid allows)
