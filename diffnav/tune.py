@@ -165,19 +165,13 @@ def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setu
             jax.tree_util.tree_map(keep, new_state, opt_state), loss, gnorm, ok, big)
 
 
-@functools.partial(jax.jit, static_argnames=("task", "setup", "names", "ranges"))
-def _val(z, base, scenes, info, starts, key, *, task, setup, names, ranges):
+@functools.partial(jax.jit, static_argnames=("task", "setup"))
+def _loss(params, scenes, info, starts, key, *, task, setup):
+    """The task's loss on one batch: the validation program of ``tune`` and of
+    ``validation`` alike (one compilation serves a tuning run and a grid search)."""
     from tasks.base import Worlds
 
     TRACES["val"] += 1
-    p = _params(base, z, names, dict(ranges))
-    return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
-
-
-@functools.partial(jax.jit, static_argnames=("task", "setup"))
-def _loss(params, scenes, info, starts, key, *, task, setup):
-    from tasks.base import Worlds
-
     return task.loss(task.simulate(setup, params, Worlds(scenes, info), starts, key))
 
 
@@ -331,7 +325,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
                                   gradient=gradient, **statics).lower()
             step = pool.submit(lowered.compile)
         vw, vs = task.batch(vkey, val_robots, setup)
-        val = lambda zz: float(_val(zz, base, vw.scenes, vw.info, vs, vkey, **statics))  # noqa: E731
+        val = lambda zz: float(_loss(P.as_arrays(_params(base, zz, names, dict(ranges))), vw.scenes, vw.info,  # noqa: E731
+                                     vs, vkey, task=task, setup=setup))
         if start == 0:
             start_val = val(z)
             best = (start_val, z)

@@ -66,6 +66,19 @@ class Capacity:
             raise ValueError(f"unknown primitive kinds {sorted(unknown)}; kinds: {list(KIND_NAMES)}")
         return cls(**{k: kinds.get(k, 0) for k in KIND_NAMES}, textures=textures)
 
+    @classmethod
+    def union(cls, capacities) -> "Capacity":
+        """The smallest capacity that holds every one of ``capacities`` (the largest of
+        each field); image textures need one ``image_size``."""
+        caps = list(capacities)
+        sizes = {c.image_size for c in caps if c.images > 0}
+        if len(sizes) > 1:
+            raise ValueError(f"scenes with image textures of different capacity.image_size {sorted(sizes)} "
+                             "cannot share a capacity; build them with one Capacity")
+        fields = {f.name: max(getattr(c, f.name) for c in caps) for f in dataclasses.fields(cls)}
+        fields["image_size"] = sizes.pop() if sizes else caps[0].image_size
+        return cls(**fields)
+
     def offsets(self) -> dict[str, int]:
         """First object id of each primitive kind."""
         out, o = {}, 0
@@ -152,12 +165,15 @@ class Scene:
 
 
 def stack(scenes: Sequence[Scene]) -> Scene:
-    """Stack scenes of equal capacity along a new leading axis (for ``vmap``)."""
+    """Stack scenes along a new leading axis (for ``vmap``). Scenes of different
+    capacities are first padded (``pad``) to the largest capacity of each kind; object ids
+    then follow the padded capacity's offsets (``Capacity.offsets``)."""
     if not scenes:
         raise ValueError("stack needs at least one scene")
     caps = {s.capacity for s in scenes}
     if len(caps) != 1:
-        raise ValueError(f"scenes to stack must share one capacity, got {len(caps)} different")
+        cap = Capacity.union(caps)
+        scenes = [pad(s, cap) for s in scenes]
     # concrete scenes are stacked by numpy: jnp.stack compiles once per leaf shape (46
     # compilations, 4 s of the egomotion task's 128 validation rooms' 10 s); traced ones by jnp
     def _stack(*xs):
@@ -166,6 +182,43 @@ def stack(scenes: Sequence[Scene]) -> Scene:
         return jnp.asarray(np.stack([np.asarray(x) for x in xs]))
 
     return jax.tree_util.tree_map(_stack, *scenes)
+
+
+def pad(scene: Scene, capacity: Capacity) -> Scene:
+    """``scene`` padded with masked entries to ``capacity`` (at least the scene's own
+    capacity in every field), so that it can be stacked or share a compiled program with
+    scenes of that capacity. Object ids follow ``capacity``'s offsets."""
+    own = scene.capacity
+    if own == capacity:
+        return scene
+    small = [f.name for f in dataclasses.fields(Capacity) if f.name not in ("image_size", "components")
+             and getattr(capacity, f.name) < getattr(own, f.name)]
+    if small:
+        raise ValueError(f"capacity.{small[0]} is {getattr(capacity, small[0])} but the scene's is "
+                         f"{getattr(own, small[0])}: pad to a capacity at least the scene's")
+    if own.images > 0 and own.image_size != capacity.image_size:
+        raise ValueError(f"capacity.image_size is {capacity.image_size} but the scene's image textures are "
+                         f"{own.image_size}")
+    empty = SceneBuilder(capacity, background=0.0).build()
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(scene))
+    xp = jnp if traced else np
+
+    def fill(full, part):
+        part, full = xp.asarray(part), np.asarray(full)
+        if part.shape == full.shape:
+            return jnp.asarray(part)
+        if full.ndim == part.ndim == 4 and own.images == 0:  # an image-free atlas: all zeros
+            return jnp.asarray(full)
+        n = part.shape[0]
+        return jnp.asarray(xp.concatenate([part, xp.asarray(full[n:], part.dtype)], 0))
+
+    out = {}
+    for f in dataclasses.fields(Scene):
+        if f.name in ("capacity", "background"):
+            continue
+        a, b = getattr(empty, f.name), getattr(scene, f.name)
+        out[f.name] = jax.tree_util.tree_map(fill, a, b)
+    return Scene(**out, background=scene.background, capacity=capacity)
 
 
 def _zrange(name, z):
@@ -280,9 +333,19 @@ class SceneBuilder:
         av = av - (av @ au) / (au @ au) * au
         return self.add_quad(c, au, av, half_size, texture=texture)
 
-    def build(self) -> Scene:
-        """Pack into a ``Scene``; raises if any kind exceeds its capacity."""
-        cap = self.capacity
+    def fitted(self) -> Capacity:
+        """The smallest capacity that holds what has been added (kinds not used: 0;
+        ``components`` and ``image_size`` as the builder's)."""
+        c = self.capacity
+        return Capacity(**{k: len(self._items[k]) for k in KIND_NAMES}, textures=max(1, len(self._tex)),
+                        components=c.components, images=sum(t.kind == "image" for t in self._tex),
+                        image_size=c.image_size)
+
+    def build(self, *, fit: bool = False) -> Scene:
+        """Pack into a ``Scene``; raises if any kind exceeds its capacity. ``fit``: pack
+        into ``fitted()`` instead (object ids then follow its offsets, not those ``add_*``
+        returned)."""
+        cap = self.fitted() if fit else self.capacity
         for k in KIND_NAMES:
             if len(self._items[k]) > getattr(cap, k):
                 raise ValueError(f"capacity.{k} is {getattr(cap, k)} but the scene has "

@@ -1,8 +1,9 @@
 """Builders for the worlds of Srinivasan et al. 1999.
 
-Each returns a ``Scene`` packed to ``capacity`` (a default that fits is used when none is
-given); pass one ``Capacity`` to every builder whose scenes should share a compiled
-program or be stacked. Corridors run along +x from ``x = 0`` to ``x = length``, centred
+Each returns a ``Scene`` packed to ``capacity``, or without one to fit its content exactly
+(unused capacity costs compile time); ``rendering.stack`` pads scenes of different
+capacities to a common one, and one ``Capacity`` passed to every builder makes scenes
+share a compiled program without padding. Corridors run along +x from ``x = 0`` to ``x = length``, centred
 on ``y = 0``; wall texture coordinate ``u`` is ``x`` on both walls, so a texture's
 ``velocity`` moves it in the direction of travel.
 """
@@ -23,8 +24,16 @@ DEFAULT_FLOOR = tx.constant(0.3)
 
 
 def _builder(capacity, **need):
-    cap = capacity or Capacity(**{k: max(v, getattr(Capacity(), k)) for k, v in need.items()})
-    return SceneBuilder(cap)
+    """A builder with ``capacity``, or (``None``) one large enough for ``need`` that
+    ``_build`` packs to fit."""
+    return SceneBuilder(capacity or Capacity(**{k: max(v, getattr(Capacity(), k)) for k, v in need.items()}))
+
+
+def _build(b: SceneBuilder, capacity: Capacity | None) -> Scene:
+    # without a capacity a world is packed to fit its content: unused capacity costs
+    # compile time, most of all in gradients (a ring's image gradient in a corridor:
+    # 21.7 s with the default capacity, 4.7 s fitted); ``stack`` pads to a common one
+    return b.build(fit=capacity is None)
 
 
 def _corridor_walls(b, length, y_left0, y_left1, y_right0, y_right1, z, left, right, floor,
@@ -47,7 +56,7 @@ def corridor(length: float = 4.0, width: float = 0.6, *, wall_height: float = 0.
     H = check_positive("wall_height", wall_height)
     b = _builder(capacity)
     _corridor_walls(b, L, W / 2, W / 2, -W / 2, -W / 2, (0.0, H), left, right, floor, closed)
-    return b.build()
+    return _build(b, capacity)
 
 
 def tapered_corridor(length: float = 4.0, width_start: float = 0.8, width_end: float = 0.3, *,
@@ -61,7 +70,7 @@ def tapered_corridor(length: float = 4.0, width_start: float = 0.8, width_end: f
     H = check_positive("wall_height", wall_height)
     b = _builder(capacity)
     _corridor_walls(b, L, w0 / 2, w1 / 2, -w0 / 2, -w1 / 2, (0.0, H), left, right, floor, False)
-    return b.build()
+    return _build(b, capacity)
 
 
 def corridor_with_obstacle(length: float = 4.0, width: float = 0.6, *, obstacle_x: float = 2.0,
@@ -91,7 +100,7 @@ def corridor_with_obstacle(length: float = 4.0, width: float = 0.6, *, obstacle_
     _corridor_walls(b, L, W / 2, W / 2, -W / 2, -W / 2, (0.0, H), left, right, floor, False)
     sgn = 1.0 if obstacle_side == "left" else -1.0
     b.add_box((ox, sgn * (W / 2 - dep / 2)), (olen / 2, dep / 2), z=(0.0, H), texture=obstacle)
-    return b.build()
+    return _build(b, capacity)
 
 
 def obstacle_field(n: int = 8, *, seed: int = 0, extent=(0.0, 4.0, -1.5, 1.5),
@@ -136,7 +145,7 @@ def obstacle_field(n: int = 8, *, seed: int = 0, extent=(0.0, 4.0, -1.5, 1.5),
         b.add_cylinder((x, y), r, z=(0.0, H), texture=tex)
     if floor is not None:
         b.add_plane(0.0, texture=floor)
-    return b.build()
+    return _build(b, capacity)
 
 
 def textured_room(size=(3.0, 3.0), *, n_objects: int = 4, seed: int = 0, height: float = 0.6,
@@ -171,7 +180,7 @@ def textured_room(size=(3.0, 3.0), *, n_objects: int = 4, seed: int = 0, height:
             b.add_box((x, y), (r, r * 0.7), yaw=float(rng.uniform(0, math.pi)), z=(0.0, H * 0.6), texture=tex)
     if floor is not None:
         b.add_plane(0.0, texture=floor)
-    return b.build()
+    return _build(b, capacity)
 
 
 def textured_plane(range_: float = 0.4, *, slope: float = 0.0, tilt: float = 0.0,
@@ -188,7 +197,7 @@ def textured_plane(range_: float = 0.4, *, slope: float = 0.0, tilt: float = 0.0
                      background=background)
     b.add_plane_at(range_, slope=slope, tilt=tilt, height=height, half_size=half_size,
                    texture=texture)
-    return b.build()
+    return _build(b, capacity)
 
 
 BUILDERS = {

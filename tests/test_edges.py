@@ -45,7 +45,14 @@ def _sweep(soft):
         out = R.render(sc, ring, jnp.stack([0.0, y, 0.0]))
         return jnp.sum(jnp.sin(6.0 * out.intensity)), out
 
-    (v, out), g = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))(jnp.asarray(YS, jnp.float32))
+    # forward mode (the derivative by one number): compiles in 10 s against reverse mode's
+    # 25 s for the soft-edged ring, the same gradient to 3e-4 (reverse mode through soft
+    # edges: test_tasks' rollout gradients of egomotion and path integration, -m slow)
+    def value_and_slope(y):
+        (v, out), (g, _) = jax.jvp(loss, (y,), (jnp.ones_like(y),))
+        return (v, out), g
+
+    (v, out), g = jax.jit(jax.vmap(value_and_slope))(jnp.asarray(YS, jnp.float32))
     return np.asarray(v, np.float64), np.asarray(g, np.float64), jax.tree_util.tree_map(np.asarray, out)
 
 

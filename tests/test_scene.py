@@ -38,6 +38,38 @@ def test_padding_shares_capacity_and_stacks():
     assert np.asarray(st.boxes.mask).sum() == 1
 
 
+def test_worlds_fit_their_content_and_stack_pads_them():
+    """Without a capacity a world is packed to fit (unused capacity costs compile time);
+    ``stack`` pads scenes of different capacities to a common one (``pad``), which
+    renders the same image and depth, its object ids following the padded offsets."""
+    import jax.numpy as jnp
+
+    a, b = R.worlds.corridor(closed=True), R.worlds.obstacle_field(3, seed=1)
+    assert a.capacity == R.Capacity.only(walls=3, planes=1, textures=4)
+    assert b.capacity == R.Capacity.only(cylinders=3, planes=1, textures=4)
+    st = R.stack([a, b])
+    cap = R.Capacity.only(walls=3, cylinders=3, planes=1, textures=4)
+    assert st.capacity == cap and st.walls.p0.shape == (2, 3, 2) and st.cylinders.radius.shape == (2, 3)
+    assert R.Capacity.union([a.capacity, b.capacity]) == cap
+    ring = R.Ring(n_units=60)
+    for i, (sc, pose) in enumerate(((a, [1.0, 0.0, 0.0]), (b, [0.0, 0.0, 0.0]))):
+        own = R.render(sc, ring, jnp.array(pose))
+        padded = R.render(R.pad(sc, cap), ring, jnp.array(pose))
+        np.testing.assert_array_equal(np.asarray(own.intensity), np.asarray(padded.intensity))
+        np.testing.assert_array_equal(np.asarray(own.depth), np.asarray(padded.depth))
+        ids = np.asarray(own.object_id)
+        for kind in ("walls", "cylinders", "planes"):  # the same object, renumbered by kind
+            mine = (ids >= sc.capacity.offsets()[kind]) & (ids < sc.capacity.offsets()[kind] + getattr(sc.capacity, kind))
+            np.testing.assert_array_equal(np.asarray(padded.object_id)[mine],
+                                          ids[mine] - sc.capacity.offsets()[kind] + cap.offsets()[kind])
+    assert R.pad(a, a.capacity) is a
+    # a builder without a capacity keeps the default one (add_* return its ids); fit on request
+    bld = R.SceneBuilder()
+    bld.add_wall((0, 0), (1, 0), texture=tx.constant(0.2))
+    assert bld.build().capacity == R.Capacity() and bld.fitted() == R.Capacity.only(walls=1, textures=1)
+    assert bld.build(fit=True).capacity == bld.fitted()
+
+
 @pytest.mark.parametrize("call, match", [
     (lambda: R.worlds.corridor(width=-1.0), "width must be a finite number > 0"),
     (lambda: R.worlds.corridor(length=float("nan")), "length must be"),
@@ -57,7 +89,7 @@ def test_padding_shares_capacity_and_stacks():
     (lambda: R.Ring(n_units=0), "n_units must be an integer >= 1"),
     (lambda: R.Pinhole(fov=4.0), "fov must be in"),
     (lambda: R.paraxial_pair(-0.1), "baseline must be"),
-    (lambda: R.stack([R.worlds.corridor(), R.worlds.obstacle_field(20)]), "share one capacity"),
+    (lambda: R.pad(R.worlds.obstacle_field(3), R.Capacity.only(walls=2, planes=1)), "capacity.cylinders is 0"),
 ])
 def test_bad_input_is_named(call, match):
     with pytest.raises(ValueError, match=match):

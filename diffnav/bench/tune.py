@@ -43,6 +43,9 @@ def _log(msg):
 
 
 def _grid(task, base, axes: dict, *, val_robots, seed):
+    """The best of a grid over ``axes`` on the validation worlds. (It runs the validation
+    program the tuning run before it compiled, so its time leaves out that compilation,
+    2-4 s, which a grid search alone would pay: the time ratio errs against tuning.)"""
     from diffnav.robot import params as P
     from diffnav.tune import validation
 
