@@ -2,6 +2,14 @@
 
 import os
 
+# The default run is dominated by XLA's compilation (the programs run for a fraction of
+# their compile time): LLVM's optimisation level 0 compiles them faster, the same HLO and
+# IEEE semantics (measured, a clean checkout, 2 cores: 11 m 45 s -> 9 m 16 s, CPU 21.9 ->
+# 16.7 min). The notebooks (CI runs them after the tests) and every command run at XLA's
+# default level; DIFFNAV_TEST_OPTIMIZED=1 runs the tests there too.
+if not os.environ.get("DIFFNAV_TEST_OPTIMIZED"):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 import pytest
 
