@@ -117,6 +117,19 @@ def _map(setup, params, scene):
     return peer.depth, peer.confidence, virt.depth, virt.confidence, true
 
 
+def _edge_distance(true, iy, ix, patch: int):
+    """(n, rows, cols): each patch centre's horizontal distance (px) to the nearest
+    occlusion edge (a step of more than 2 % in the true range between neighbouring
+    pixels) within its window's rows; the image's width where there is none. A constant
+    of the scene: the reference view does not move with the baseline."""
+    w = true.shape[-1]
+    step = jnp.abs(jnp.diff(true, axis=-1)) > 0.02 * jnp.minimum(true[..., 1:], true[..., :-1])  # (n, H, W-1)
+    rows = np.clip(iy[:, None] + np.arange(-(patch // 2), patch - patch // 2)[None], 0, true.shape[-2] - 1)
+    band = jnp.any(step[:, rows], axis=2)  # (n, rows, W-1)
+    gap = np.abs(np.arange(w - 1)[None, :] + 0.5 - ix[:, None])  # (cols, W-1)
+    return jnp.min(jnp.where(band[:, :, None, :], jnp.asarray(gap, jnp.float32)[None, None], float(w)), axis=-1)
+
+
 @jax.jit
 def _batch(setup, params, scenes):
     return jax.vmap(_map, (None, None, 0))(setup, params, scenes)
@@ -168,7 +181,8 @@ class Peering(OpenLoopTask):
         cos = F / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + F * F)
         true_p = true[:, iy][:, :, ix] * jnp.asarray(cos, jnp.float32)[None]
         return Bundle(depth=depth, confidence=conf, virtual_depth=vdepth, virtual_confidence=vconf,
-                      true_depth=true_p, world=worlds.info, params=params)
+                      true_depth=true_p, edge_distance=_edge_distance(true, iy, ix, setup.patch),
+                      world=worlds.info, params=params)
 
     def errors(self, signals, depth=None):
         """(n, 6): each world's median relative range error over the patches whose centre
@@ -182,10 +196,38 @@ class Peering(OpenLoopTask):
     def _panels(self, signals):
         return signals.true_depth < 0.5 * (max(self.distances) + BACKGROUND)
 
+    def _interior(self, signals):
+        """Panel patches whose 3 x 3 patch neighbourhood sees the same panel (within 2 %
+        of its depth): away from occlusion edges. (n, rows, cols) bool."""
+        d = signals.true_depth
+        r, c = d.shape[-2:]
+        pad = jnp.pad(d, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        same = jnp.ones(d.shape, bool)
+        for i in range(3):
+            for j in range(3):
+                same &= jnp.abs(pad[:, i:i + r, j:j + c] - d) < 0.02 * d
+        return self._panels(signals) & same
+
     def loss(self, signals):
+        """Mean squared relative range error (each capped at 1) over the panels' interior
+        patches (``_interior``). Patches straddling an occlusion edge are left out: their
+        estimate changes abruptly with the baseline (the pinhole's silhouettes cross pixel
+        centres), so with them the loss had jumps a gradient cannot see (measured, one
+        world, baseline 3 cm: central difference 3.76, gradient 0.28; without them the two
+        agree, ``tests/test_gradients.py``)."""
         rel = (signals.depth - signals.true_depth) / signals.true_depth
-        on = self._panels(signals)
-        return jnp.sum(jnp.where(on, jnp.minimum(rel**2, 1.0), 0.0)) / jnp.maximum(jnp.sum(on), 1)
+        w = self._weight(signals)
+        return jnp.sum(w * jnp.minimum(rel**2, 1.0)) / jnp.maximum(jnp.sum(w), 1e-6)
+
+    def _weight(self, signals):
+        """Each interior patch's weight in the loss: 1 where the nearest occlusion edge
+        lies farther than the patch's image motion (``focal * baseline / depth``) plus a
+        patch width, falling linearly to 0 over another patch width (continuous in the
+        baseline: no patch enters or leaves the loss at once)."""
+        setup = self.robot()[0]
+        motion = setup.focal * signals.params.peering.baseline / signals.true_depth
+        ramp = jnp.clip((signals.edge_distance - motion - setup.patch) / setup.patch, 0.0, 1.0)
+        return jnp.where(self._interior(signals), ramp, 0.0)
 
     def metrics(self, signals):
         e, ev = self.errors(signals), self.errors(signals, signals.virtual_depth)

@@ -60,6 +60,17 @@ def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about 2 minutes: the peering task's forward-mode program through two renders and two maps
+def test_peering_baseline_sweep_matches_finite_differences():
+    """The peering task's loss (world 0: six panels from 0.3 to 3 m) by the baseline, 1 to
+    5 cm: within 5 % of central differences (measured within 1.2 %). Before the loss left
+    out patches within their own image motion of an occlusion edge (``Peering._weight``):
+    94 % off at 3 cm and 229 % at 5 cm (patches straddling a panel's silhouette jumped)."""
+    task = tasks.get("peering")
+    for p in gradcheck.sweep(task, "peering.baseline", [0.01, 0.02, 0.03, 0.05], robots=1, samples=4, floor=1e-4):
+        assert p.error < 0.05, p
+
+
 def test_sweep_refuses_values_outside_the_range():
     with pytest.raises(ValueError, match=r"centring.gain = 25.0 is outside its range \[0, 20\]"):
         gradcheck.sweep(tasks.get("centring"), "centring.gain", [25.0], robots=2, horizon=4)
