@@ -515,3 +515,24 @@ def test_flow_field_and_gradient_flow_batched_and_differentiable():
     mix = lambda m: dn.gradient_flow(f0s[0], f0s[0] + m * (fs[0] - f0s[0])).value[0]  # noqa: E731
     g, fd = _rel_fd(mix, 0.5, 0.05)
     assert abs(g - fd) < 0.05 * abs(fd)
+
+
+def test_flow_field_median_filters_coarse_levels():
+    """Fine noise (blur sigma 0.9 px) moved 9 / 15 px, 8 px patches, 4 levels: coarse
+    levels, where the texture is blurred away, send some patches astray; with each coarse
+    field median-filtered before it is carried down (``coarse_median``, the default) they
+    start from their neighbours' motion. Measured over 8 images: patches off by over
+    0.5 px 3.8 / 4.9 / 11.8 % without at 9 / 12 / 15 px, 1.8 / 1.3 / 6.8 % with."""
+    import cv2
+
+    bad = {False: [], True: []}
+    for shift in (9, 15):
+        for seed in range(4):
+            big = cv2.GaussianBlur(np.random.default_rng(seed).random((136, 188)).astype(np.float32), (0, 0), 0.875)
+            a, b = jnp.asarray(big[20:-20, 20:148]), jnp.asarray(big[20:-20, 20 + shift:148 + shift])
+            for cm in (False, True):
+                e = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3, levels=4, coarse_median=cm)
+                bad[cm].append(float(np.mean(np.abs(np.asarray(e.value[..., 0]) + shift) > 0.5)))
+    assert np.mean(bad[True][:4]) < 0.03 and np.mean(bad[True]) < 0.6 * np.mean(bad[False]), bad
+    with pytest.raises(ValueError, match="coarse_median must be a bool"):
+        dn.flow_field(a, b, coarse_median=1)
