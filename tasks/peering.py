@@ -213,8 +213,9 @@ class Peering(OpenLoopTask):
         patches (``_interior``). Patches straddling an occlusion edge are left out: their
         estimate changes abruptly with the baseline (the pinhole's silhouettes cross pixel
         centres), so with them the loss had jumps a gradient cannot see (measured, one
-        world, baseline 3 cm: central difference 3.76, gradient 0.28; without them the two
-        agree, ``tests/test_gradients.py``)."""
+        world, baseline 3 cm: central difference 3.76, gradient 0.28; without them, and
+        with ``flow_field``'s coarse levels median-filtered, 4 worlds agree within 1.4 %
+        from 1 to 3 cm: ``tests/test_gradients.py``)."""
         rel = (signals.depth - signals.true_depth) / signals.true_depth
         w = self._weight(signals)
         return jnp.sum(w * jnp.minimum(rel**2, 1.0)) / jnp.maximum(jnp.sum(w), 1e-6)
