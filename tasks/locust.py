@@ -76,7 +76,7 @@ class Locust(OpenLoopTask):
     def robot(self):
         """The peering rangefinder with images low-passed 1.5 px (the box's texture is 2.7 px a
         period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m))."""
-        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5),
+        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5, step=1.0),
                 Bundle(peering=PeeringParams()))
 
     def simulate(self, setup, params, worlds, starts, key):

@@ -44,8 +44,8 @@ BOX_CAPACITY = R.Capacity(walls=0, boxes=1, cylinders=0, planes=0, spheres=0, qu
 @dataclasses.dataclass(frozen=True)
 class PeeringRangefinder:
     """The open-loop setup: a level pinhole (``width`` x ``height`` px, ``fov_deg``) and
-    ``peering_range``'s ``patch``, ``iterations``, pyramid ``levels`` and low-pass
-    ``blur`` (px).
+    ``peering_range``'s ``patch``, ``iterations``, pyramid ``levels``, low-pass ``blur``
+    (px) and I2A reference ``step`` (px).
 
     Measured over the six panels (texture 3 to 5 px a period), median errors worst over
     the distances: 128 x 96 px, 2 cm, 3 levels, blur 0.7: 1.3 % (5 px a period) and 2.5 %
@@ -60,6 +60,7 @@ class PeeringRangefinder:
     iterations: int = 3
     levels: int = 4
     blur: float = 0.7
+    step: float = 0.25  # I2A's reference shift (px): small against the texture's period
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
@@ -107,7 +108,7 @@ def _map(setup, params, scene):
     cam = setup.camera()
     b = params.peering.baseline
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
-              blur=setup.blur)
+              blur=setup.blur, step=setup.step)
     f0 = R.render(scene, cam, jnp.zeros(3)).intensity
     f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity
     peer = peering_range(f0, f1, **kw)
@@ -213,9 +214,9 @@ class Peering(OpenLoopTask):
         patches (``_interior``). Patches straddling an occlusion edge are left out: their
         estimate changes abruptly with the baseline (the pinhole's silhouettes cross pixel
         centres), so with them the loss had jumps a gradient cannot see (measured, one
-        world, baseline 3 cm: central difference 3.76, gradient 0.28; without them, and
-        with ``flow_field``'s coarse levels median-filtered, 4 worlds agree within 1.4 %
-        from 1 to 3 cm: ``tests/test_gradients.py``)."""
+        world, baseline 3 cm: central difference 3.76, gradient 0.28; without them, with
+        ``flow_field``'s coarse levels median-filtered and 0.25 px reference steps, 4
+        worlds agree within 2 % from 1 to 5 cm: ``tests/test_gradients.py``)."""
         rel = (signals.depth - signals.true_depth) / signals.true_depth
         w = self._weight(signals)
         return jnp.sum(w * jnp.minimum(rel**2, 1.0)) / jnp.maximum(jnp.sum(w), 1e-6)

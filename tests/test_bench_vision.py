@@ -41,7 +41,7 @@ def test_numpy_peering_range_matches(panels):
     cam = setup.camera()
     f0 = np.asarray(R.render(one, cam, jnp.zeros(3)).intensity, np.float64)
     f1 = np.asarray(R.render(one, cam, jnp.array([0.0, 0.03, 0.0])).intensity, np.float64)
-    kw = dict(baseline=0.03, focal=setup.focal, patch=8, iterations=3, levels=3, blur=0.7)
+    kw = dict(baseline=0.03, focal=setup.focal, patch=8, iterations=3, levels=3, blur=0.7, step=setup.step)
     d_np, _ = V._np_peering_range(f0, f1, **kw)
     d = np.asarray(dn.peering_range(jnp.asarray(f0, jnp.float32), jnp.asarray(f1, jnp.float32), **kw).depth)
     ok = d < 5

@@ -60,18 +60,18 @@ def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about 70 s: the peering task's forward-mode program through two renders and two maps
+@pytest.mark.slow  # about 2 minutes: the peering task's forward-mode program through two renders and two maps
 def test_peering_baseline_sweep_matches_finite_differences():
     """The peering task's loss (4 worlds of six panels from 0.3 to 3 m) by the baseline,
-    1 to 3 cm: within 5 % of central differences (measured within 1.4 %). Before the loss
-    left out patches within their own image motion of an occlusion edge
-    (``Peering._weight``) and before flow_field median-filtered its coarse levels: 94 %
-    off at 3 cm (patches straddling a panel's silhouette, and patches a coarse level sent
-    astray, jumped). Left: 4 cm, where the loss is at its minimum (gradient -1.3e-4,
-    difference 2.4e-5), and 5 cm, where one patch of a 0.5 m panel aliases by a texture
-    period (its range 3x too far)."""
+    1 to 5 cm: within 5 % of central differences (measured 0.2, 0.1, 0.0, 2.0 and 0.5 %).
+    Before the loss left out patches within their own image motion of an occlusion edge
+    (``Peering._weight``), flow_field median-filtered its coarse levels and the task's I2A
+    took 0.25 px reference steps: 94 % off at 3 cm and 229 % at 5 cm (patches straddling
+    a panel's silhouette, patches a coarse level sent astray and patches aliased by a
+    texture period jumped between the difference's two steps)."""
     task = tasks.get("peering")
-    for p in gradcheck.sweep(task, "peering.baseline", [0.01, 0.02, 0.03], robots=4, samples=4, floor=1e-4):
+    for p in gradcheck.sweep(task, "peering.baseline", [0.01, 0.02, 0.03, 0.04, 0.05], robots=4, samples=4,
+                             floor=1e-4):
         assert p.error < 0.05, p
 
 

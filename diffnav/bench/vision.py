@@ -136,8 +136,16 @@ def _np_pyramid(a, b, levels):
     return out
 
 
-def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4, blur=0.7):
-    """``diffnav.peering_range``: per-patch horizontal I2A, coarse to fine."""
+def _np_median3x3(u):
+    """``diffnav.vision.median3x3`` of a (Py, Px) field, edges replicated."""
+    pad = np.pad(u, 1, mode="edge")
+    Py, Px = u.shape
+    return np.median(np.stack([pad[i:i + Py, j:j + Px] for i in range(3) for j in range(3)]), 0)
+
+
+def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4, blur=0.7, step=1.0):
+    """``diffnav.peering_range``: per-patch horizontal I2A, coarse to fine (each coarse
+    level's field median-filtered, as ``flow_field``'s ``coarse_median``)."""
     f0, f = _np_blur(f0, blur), _np_blur(f, blur)  # radius ceil(3 sigma), as ``blur_image``'s
     H, W = f0.shape
     oy, ox = np.arange(0, H - patch + 1, patch), np.arange(0, W - patch + 1, patch)
@@ -157,16 +165,18 @@ def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4
         fv, _ = _np_bilinear(b, X, Y)
         for _ in range(iterations):
             ref, ok0 = _np_bilinear(a, X - p[:, None], Y)
-            plus, okp = _np_bilinear(a, X - p[:, None] - 1.0, Y)
-            minus, okm = _np_bilinear(a, X - p[:, None] + 1.0, Y)
+            plus, okp = _np_bilinear(a, X - p[:, None] - step, Y)
+            minus, okm = _np_bilinear(a, X - p[:, None] + step, Y)
             D = plus - minus
             w = psi[None] * (ok0 & okp & okm)
             A = np.sum(w * D * D, 1)
             rhs = 2 * np.sum(w * (fv - ref) * D, 1)
             lam = 1e-6 * A + 1e-20
-            p = p + np.clip(rhs / (A + lam), -2.0, 2.0)
+            p = p + step * np.clip(rhs / (A + lam), -2.0, 2.0)
             energy = np.where(w.sum(1) > 0, A / np.maximum(w.sum(1), 1e-12), 0.0)
         if lvl:
+            if len(oy) > 1 and len(ox) > 1:
+                p = _np_median3x3(p.reshape(len(oy), len(ox))).reshape(-1)
             p = 2 * p
     u = p.reshape(len(oy), len(ox))
     ok = u > focal * baseline / 100.0
@@ -406,7 +416,8 @@ def _peering_numpy(s, table, setup, b):
     f1, _ = _np_render(s, table, rays, F, (0.0, b, 0.0))
     left, _ = _np_render(s, table, rays, F, (0.0, b / 2, 0.0))
     right, _ = _np_render(s, table, rays, F, (0.0, -b / 2, 0.0))
-    kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=setup.levels, blur=setup.blur)
+    kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=setup.levels, blur=setup.blur,
+              step=setup.step)
     return _np_peering_range(f0, f1, **kw), _np_peering_range(right, left, **kw), depth
 
 
