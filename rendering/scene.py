@@ -24,6 +24,7 @@ planes, spheres, quads (``Capacity.offsets``); -1 means no hit.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Sequence
 
@@ -184,6 +185,13 @@ def stack(scenes: Sequence[Scene]) -> Scene:
     return jax.tree_util.tree_map(_stack, *scenes)
 
 
+@functools.lru_cache(maxsize=16)
+def _empty(capacity: Capacity) -> Scene:
+    """A scene of ``capacity`` with nothing in it: ``pad``'s filler (built once a capacity:
+    ``stack`` pads every scene to the same one)."""
+    return SceneBuilder(capacity, background=0.0).build()
+
+
 def pad(scene: Scene, capacity: Capacity) -> Scene:
     """``scene`` padded with masked entries to ``capacity`` (at least the scene's own
     capacity in every field), so that it can be stacked or share a compiled program with
@@ -199,7 +207,7 @@ def pad(scene: Scene, capacity: Capacity) -> Scene:
     if own.images > 0 and own.image_size != capacity.image_size:
         raise ValueError(f"capacity.image_size is {capacity.image_size} but the scene's image textures are "
                          f"{own.image_size}")
-    empty = SceneBuilder(capacity, background=0.0).build()
+    empty = _empty(capacity)
     traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(scene))
     xp = jnp if traced else np
 

@@ -124,9 +124,9 @@ def _edge_distance(true, iy, ix, patch: int):
     pixels) within its window's rows; the image's width where there is none. A constant
     of the scene: the reference view does not move with the baseline."""
     w = true.shape[-1]
-    step = jnp.abs(jnp.diff(true, axis=-1)) > 0.02 * jnp.minimum(true[..., 1:], true[..., :-1])  # (n, H, W-1)
+    jump = jnp.abs(jnp.diff(true, axis=-1)) > 0.02 * jnp.minimum(true[..., 1:], true[..., :-1])  # (n, H, W-1)
     rows = np.clip(iy[:, None] + np.arange(-(patch // 2), patch - patch // 2)[None], 0, true.shape[-2] - 1)
-    band = jnp.any(step[:, rows], axis=2)  # (n, rows, W-1)
+    band = jnp.any(jump[:, rows], axis=2)  # (n, rows, W-1)
     gap = np.abs(np.arange(w - 1)[None, :] + 0.5 - ix[:, None])  # (cols, W-1)
     return jnp.min(jnp.where(band[:, :, None, :], jnp.asarray(gap, jnp.float32)[None, None], float(w)), axis=-1)
 
@@ -182,8 +182,16 @@ class Peering(OpenLoopTask):
         cos = F / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + F * F)
         true_p = true[:, iy][:, :, ix] * jnp.asarray(cos, jnp.float32)[None]
         return Bundle(depth=depth, confidence=conf, virtual_depth=vdepth, virtual_confidence=vconf,
-                      true_depth=true_p, edge_distance=_edge_distance(true, iy, ix, setup.patch),
+                      true_depth=true_p, edge_clearance=self._edge_clearance(setup, params, true, true_p, iy, ix),
                       world=worlds.info, params=params)
+
+    @staticmethod
+    def _edge_clearance(setup, params, true, true_p, iy, ix):
+        """(n, rows, cols), in patch widths: how far the nearest occlusion edge lies beyond
+        each patch's own image motion (``focal * baseline / depth``) in the setup that made
+        the maps."""
+        motion = setup.focal * params.peering.baseline / true_p
+        return (_edge_distance(true, iy, ix, setup.patch) - motion) / setup.patch
 
     def errors(self, signals, depth=None):
         """(n, 6): each world's median relative range error over the patches whose centre
@@ -223,12 +231,10 @@ class Peering(OpenLoopTask):
 
     def _weight(self, signals):
         """Each interior patch's weight in the loss: 1 where the nearest occlusion edge
-        lies farther than the patch's image motion (``focal * baseline / depth``) plus a
-        patch width, falling linearly to 0 over another patch width (continuous in the
+        lies farther than the patch's image motion (``focal * baseline / depth``) plus two
+        patch widths, falling linearly to 0 at one (``edge_clearance``; continuous in the
         baseline: no patch enters or leaves the loss at once)."""
-        setup = self.robot()[0]
-        motion = setup.focal * signals.params.peering.baseline / signals.true_depth
-        ramp = jnp.clip((signals.edge_distance - motion - setup.patch) / setup.patch, 0.0, 1.0)
+        ramp = jnp.clip(signals.edge_clearance - 1.0, 0.0, 1.0)
         return jnp.where(self._interior(signals), ramp, 0.0)
 
     def metrics(self, signals):
