@@ -47,6 +47,7 @@ class Cruise(Task):
     n_default, n_quick = 8, 4
     tunable = ("centring.gain", "ring.blur", "speed.setpoint")
     horizon, horizon_quick = 200, 100
+    start_margin = 4.0  # widths between the corridor's open end and the starts (``starts``)
     settle = 30  # steps averaged for the final position and speed
     skip = 20  # steps before the speed term of the loss counts
 
@@ -61,11 +62,13 @@ class Cruise(Task):
 
     def worlds_for(self, key, n, setup):
         """``worlds`` with corridors long enough for ``setup``'s horizon: ``length``, or
-        more where the robot could run past its end at the body's speed limit (1000 steps
-        at 0.3 m/s: 30 m; in a shorter corridor robots leave it, the loss jumps and its
-        gradient bursts: measured 4.6e6 in the 8 m default)."""
+        more where the robot, started ``start_margin`` widest widths in, could run past its
+        end at the body's speed limit (1000 steps at 0.3 m/s: 30 m; in a shorter corridor
+        robots leave it, the loss jumps and its gradient bursts: measured 4.6e6 in the 8 m
+        default)."""
         limit = float(np.max(np.asarray(setup.default_params().body.max_speed)))
-        return self.worlds(key, n, length=max(self.length, 2.0 + limit * setup.horizon * setup.dt))
+        start = 1.0 + self.start_margin * self.width_range[1]
+        return self.worlds(key, n, length=max(self.length, start + 1.0 + limit * setup.horizon * setup.dt))
 
     def worlds(self, key, n, *, length: float | None = None):
         """A random texture pair and a width uniform in ``width_range`` per world; with
@@ -89,15 +92,24 @@ class Cruise(Task):
         p = robot.default_params()
         # S = 4 * speed_per_width: about one ring unit of image motion a step on the
         # midline, I2A's reference step (a faster robot outruns its own motion estimate)
-        return robot, p.replace(speed=p.speed.replace(setpoint=4 * self.speed_per_width))
+        # damping 1.5 s (the corridor robot's 3 s amplified the estimates' step-to-step noise:
+        # at centring gain 5 the turn command sat at its limit in 13.7 % of steps, 3.0 % at
+        # 1.5 s; 64 robots, quick horizon), so the gain's range up to 5 stays a regime the
+        # pathwise gradient follows (gain 5: 16-20 % off a central difference at 3 s, 0.1 %
+        # at 1.5 s; 32 robots)
+        return robot, p.replace(speed=p.speed.replace(setpoint=4 * self.speed_per_width),
+                                centring=p.centring.replace(damping=1.5))
 
     def starts(self, key, n, worlds):
         """A random side, an offset uniform in ``offset_range`` widths, a heading within
-        +-0.05 rad, 1 m inside the corridor (nearer its open end, a robot that turns sees
-        past the end of the wall beside it: no texture, no image speed)."""
+        +-0.05 rad, 1 m plus ``start_margin`` widths inside the corridor. Nearer its open
+        end a robot that turns sees past the end of the wall behind it: no texture there,
+        and the image speed jumps as a ray crosses the wall's end (measured: 1 m in, a
+        robot in a 1.11 m corridor turned to 0.94 rad at centring gain 5, its rear lateral
+        window reached past the end, and its loss jumped by 3 % between gains 1e-4 apart)."""
         rng = rng_from(key)
         y = rng.choice([-1.0, 1.0], n) * rng.uniform(*self.offset_range, n) * np.asarray(worlds.info.width)
-        return np.stack([np.full(n, 1.0), y, rng.uniform(-0.05, 0.05, n)], 1)
+        return np.stack([1.0 + self.start_margin * np.asarray(worlds.info.width), y, rng.uniform(-0.05, 0.05, n)], 1)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

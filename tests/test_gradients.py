@@ -44,6 +44,29 @@ def test_sweep_averages_the_gradient_over_the_difference_interval():
         gradcheck.sweep(task, "peering.baseline", [0.01], robots=1, samples=0)
 
 
+@pytest.mark.slow  # about 2 minutes: 32 robots, 17 values, each 10 forward-mode rollouts
+def test_cruise_gradients_by_every_tuned_parameter_match_differences():
+    """The cruise task (random corridors 0.2-1.2 m, textures, starts; 32 robots, 100 steps)
+    by each tuned parameter over its useful range: within 5 % of central differences, or of
+    1e-4 where the loss is flat (gradient averaged over 8 points of the 1 % interval).
+    Measured: centring gain 0.2-5 within 0.9 %; blur and set point within 3.5 %. Beyond a
+    blur of 4 the robots are nearly blind and some hit a wall after a chaotic approach (the
+    loss 15x higher at 5 than at 4): there the contact time is rough in the blur and the
+    gradient 35-87 % off (blur 5 and 6). History:
+    33 % off at gain 5 (8 robots) from two discrete events: robots started 1 m into the
+    corridor turned far enough at high gains that a lateral window saw past the wall's end
+    (the loss jumped by 3 % between gains 1e-4 apart), and a robot hitting a wall stopped
+    at the start of the next step (the loss jumped as the contact crossed a step; blur 6:
+    23 % off). The corridor robot's 3 s damping amplified estimate noise at gain 5 (16-20 %
+    off at 3 s, 0.1 % at the task's 1.5 s)."""
+    task = tasks.get("cruise")
+    sweeps = {"centring.gain": [0.2, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0], "ring.blur": [0.5, 1.0, 1.5, 3.0, 4.0],
+              "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
+    for name, values in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, robots=32, floor=1e-4, samples=8):
+            assert p.error < 0.05, (name, p)
+
+
 @pytest.mark.slow  # about 4 minutes: 16 robots, 11 values, each 11 forward-mode passes through the ray caster
 def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
     """The egomotion task (random rooms, poses and steps) by each tuned parameter, the

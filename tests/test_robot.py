@@ -117,10 +117,38 @@ def test_collision_is_reported_not_nan(corridor):
     robot = rb.corridor_robot(horizon=40)
     p = _with(_with(robot.default_params(), "centring.gain", 1e-3), "centring.damping", 0.0)
     st, sig = jax.jit(rb.rollout)(robot, p, corridor, jax.random.PRNGKey(0), jnp.array([0.3, 0.0, 1.2]))
-    assert bool(st.collided) and bool(sig.collided[-1]) and float(jnp.min(sig.clearance)) < 0
+    assert bool(st.collided) and bool(sig.collided[-1])
+    # it stops at the contact (the footprint touching the wall), not a step into it
+    assert abs(float(jnp.min(sig.clearance))) < 1e-5
     for leaf in jax.tree_util.tree_leaves(sig):
         if jnp.issubdtype(leaf.dtype, jnp.floating):
             assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_contact_is_continuous_in_the_parameters(corridor):
+    """A robot driving into the wall: where it stops, and its mean speed, are continuous in
+    its start heading, and their gradient matches central differences over headings whose
+    contacts fall anywhere within a step (stopped at the start of the next step instead,
+    the pose jumped by a step's length as the contact crossed a step)."""
+    robot = rb.Robot(parts=(rb.CruiseSpeed(), rb.ConstantTurn()), horizon=60)
+    p = robot.default_params()
+
+    @jax.jit
+    def final(h):
+        _, sig = rb.rollout(robot, p, corridor, jax.random.PRNGKey(0), jnp.stack([0.3, 0.0, h]))
+        return sig.pose[-1, 0] + jnp.mean(sig.speed), sig.collided[-1]
+
+    assert all(bool(final(jnp.float32(h))[1]) for h in (0.4, 0.6))  # every one hits the wall
+    final = jax.jit(lambda h, f=final: f(h)[0])
+
+    hs = np.linspace(0.4, 0.6, 41)
+    xs = np.array([float(final(jnp.float32(h))) for h in hs])
+    assert np.max(np.abs(np.diff(xs))) < 0.02  # a step is 0.012 m; a jump would be one
+    for h in hs[::8]:
+        g = float(jax.grad(final)(jnp.float32(h)))
+        e = 1e-3
+        fd = (float(final(jnp.float32(h + e))) - float(final(jnp.float32(h - e)))) / (2 * e)
+        assert g == pytest.approx(fd, rel=0.02, abs=1e-3), h
 
 
 def test_jit_needs_no_wrapper_and_batches_trace_once(corridor):

@@ -22,7 +22,7 @@ Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
 time, compilation included on both sides) and the parameters found. ``gradient_check``:
 the largest relative error of the tasks' gradients against central differences (1 %
 steps, errors relative to max(|fd|, 1e-4)) over sweeps of each tuned parameter of both
-tasks (``sweeps``, keyed ``task/parameter``; cruise 8 robots, egomotion 16):
+tasks (``sweeps``, keyed ``task/parameter``; cruise 32 robots, egomotion 16):
 ``max_relative_error`` for the gradient averaged over 8 points of the difference's
 interval (``gradcheck.sweep(samples=8)``), ``max_point_error`` for the gradient at each
 value alone.
@@ -180,7 +180,7 @@ def run(quick: bool = False) -> dict:
                        random_val_loss=r_loss, loss_ratio=res.best_val_loss / r_loss, random_points=n_rand,
                        tune_s=t_tune, random_s=t_rand, tuned=tuned, random_best=r_best)
 
-    sweeps = {"centring.gain": [0.2, 0.5, 1.0, 2.0, 3.0, 5.0], "ring.blur": [0.5, 1.0, 1.5, 3.0, 6.0],
+    sweeps = {"centring.gain": [0.2, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0], "ring.blur": [0.5, 1.0, 1.5, 3.0, 4.0],
               "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
     if quick:
         sweeps = {n: v[::2] for n, v in sweeps.items()}
@@ -188,7 +188,7 @@ def run(quick: bool = False) -> dict:
                "egomotion.rotation_step": [0.01, 0.03, 0.1]}
     if quick:
         esweeps = {n: v[::2] for n, v in esweeps.items()}
-    out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 8), ("egomotion", ego, e0, esweeps, 16)],
+    out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 32), ("egomotion", ego, e0, esweeps, 16)],
                                             samples=2 if quick else 8)
     return out
 

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
-from rendering.checks import safe_sqrt
+from rendering.checks import safe_div, safe_sqrt
 
 from .params import param, params_dataclass
 from .part import Part, part
@@ -111,7 +111,9 @@ class KinematicParams:
 @part
 class Kinematic(Part):
     """Differential drive: ``speed += a (clip(speed_command) - speed)`` and likewise the
-    turn rate, ``a = dt / (lag + dt)``; then the pose moves by one Euler step. ``radius``
+    turn rate, ``a = dt / (lag + dt)``; then the pose moves by one Euler step, or, where
+    that step would carry the footprint into an object, to the contact, where the robot
+    stops for good (``collided``; continuous in the parameters). ``radius``
     (m): the footprint, a disc; ``height`` (m): objects reaching below it can be hit.
     Writes ``pose`` (after the step), ``speed``, ``travelled``, ``collided`` and
     ``clearance`` (m, from the footprint's edge at the start of the step) and ``failed``: a
@@ -157,6 +159,17 @@ class Kinematic(Part):
         w = jnp.where(collided | failed, 0.0, w)
         x, y, yaw = body.pose[0], body.pose[1], body.pose[2]
         pose = jnp.stack([x + v * jnp.cos(yaw) * dt, y + v * jnp.sin(yaw) * dt, yaw + w * dt])
+        # a step that would carry the footprint into an object ends at the contact (the
+        # fraction of the step at which the clearance, linear along the straight step,
+        # reaches zero) and the robot stops there: the pose, speed and the time of contact
+        # are continuous in the parameters. (Stopped at the start of the next step instead,
+        # a robot moved a whole step or none, and the loss jumped as the contact crossed
+        # a step: measured, the cruise task's blur gradient 23 % off a central difference.)
+        end = clearance(bus["scene"], pose[:2], self.height) - self.radius
+        hit = ~collided & (end < 0)
+        frac = jnp.where(hit, jnp.clip(safe_div(gap, gap - end), 0.0, 1.0), 1.0)
+        pose = body.pose + frac * (pose - body.pose)
+        v, w, collided = frac * v, frac * w, collided | hit
         failed = failed | ~jnp.all(jnp.isfinite(pose))
         pose = jnp.where(failed, body.pose, pose)
         v, w = jnp.where(failed, 0.0, v), jnp.where(failed, 0.0, w)
