@@ -32,6 +32,10 @@ class Speed(Task):
     tunable = ("speed.gain", "centring.gain")
     horizon = 400
     skip = 60  # steps before the speed has settled
+    # 1 m into the corridor: nearer its open end a robot turning at high centring gain saw
+    # past the end of the wall behind it (its image speed jumped as a ray crossed the end;
+    # measured from 0.2 m: the gradient 145 % off a central difference at gain 3)
+    start_x = 1.0
 
     def __init__(self, *, tapers=((0.8, 0.3),), length: float = 6.0):
         self.tapers, self.length = tuple(tapers), length
@@ -45,10 +49,13 @@ class Speed(Task):
     def robot(self):
         robot = rb.corridor_robot(speed_control=True)
         p = robot.default_params()
-        return robot, p.replace(speed=p.speed.replace(initial=0.1))
+        # damping 1.5 s, as the cruise task's: the corridor robot's 3 s amplified the image
+        # speeds' step-to-step noise at high centring gains (measured: the loss's gradient
+        # 4 and 5 off by 38x and 19x central differences, within 1.8 % at 1.5 s)
+        return robot, p.replace(speed=p.speed.replace(initial=0.1), centring=p.centring.replace(damping=1.5))
 
     def starts(self, key, n, worlds):
-        return jnp.tile(jnp.array([[0.2, 0.0, 0.0]]), (n, 1))
+        return jnp.tile(jnp.array([[self.start_x, 0.0, 0.0]]), (n, 1))
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -67,6 +67,19 @@ def test_cruise_gradients_by_every_tuned_parameter_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about a minute
+def test_speed_task_gradients_match_differences():
+    """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its
+    tuned parameters: within 5 % of central differences (or 1e-4). Measured: speed gain
+    0.1-1 within 2.4 %, centring gain 0.5-5 within 1.8 %. Before: the robots started 0.2 m
+    into the corridor and at high gains saw past the wall's end behind them (gain 3: 145 %
+    off), and the corridor robot's 3 s damping fluttered at gains 4 and 5 (38x and 19x)."""
+    task = tasks.get("speed")
+    for name, values in {"centring.gain": [0.5, 2.0, 3.0, 4.0, 5.0], "speed.gain": [0.1, 0.3, 1.0]}.items():
+        for p in gradcheck.sweep(task, name, values, robots=4, floor=1e-4, samples=4):
+            assert p.error < 0.05, (name, p)
+
+
 @pytest.mark.slow  # about 4 minutes: 16 robots, 11 values, each 11 forward-mode passes through the ray caster
 def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
     """The egomotion task (random rooms, poses and steps) by each tuned parameter, the
