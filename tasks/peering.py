@@ -51,7 +51,10 @@ class PeeringRangefinder:
     the distances: 128 x 96 px, 2 cm, 3 levels, blur 0.7: 1.3 % (5 px a period) and 2.5 %
     (3 px); one level fails at 0.3 m (6 px of motion: 300 %+), four levels at 3 cm fail at
     3 m (the coarsest level's estimate is lost: 90 %); 1 cm: 3.5-4 % at 2 and 3 m (0.3 to
-    0.6 px of motion)."""
+    0.6 px of motion). ``prepeer`` > 1: the camera first peers ``baseline / prepeer``,
+    and that map's motion times ``prepeer`` starts the full peer's interpolation (one
+    level): texture of 1.8 px a period under a 3 cm peer, worst median error 0.1-1.3 %
+    at every distance, against 19x and 199x off at 0.3 and 0.5 m with one peer."""
 
     width: int = 128
     height: int = 96
@@ -61,6 +64,9 @@ class PeeringRangefinder:
     levels: int = 4
     blur: float = 0.7
     step: float = 0.25  # I2A's reference shift (px): small against the texture's period
+    # > 1: the camera first peers baseline / prepeer and that map's motion, times prepeer,
+    # starts the full peer's interpolation (one level); see ``Peering``
+    prepeer: float = 0.0
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
@@ -111,7 +117,13 @@ def _map(setup, params, scene):
               blur=setup.blur, step=setup.step)
     f0 = R.render(scene, cam, jnp.zeros(3)).intensity
     f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity
-    peer = peering_range(f0, f1, **kw)
+    if setup.prepeer > 1:
+        k = setup.prepeer
+        fs = R.render(scene, cam, jnp.stack([0.0, b / k, 0.0])).intensity
+        short = peering_range(f0, fs, **{**kw, "baseline": b / k})
+        peer = peering_range(f0, f1, **{**kw, "levels": 1}, initial=short.motion * k)
+    else:
+        peer = peering_range(f0, f1, **kw)
     # virtual peering: the left and right views at once, b / 2 either side
     virt = virtual_peering(R.render(scene, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity, **kw)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth

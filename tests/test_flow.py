@@ -536,3 +536,23 @@ def test_flow_field_median_filters_coarse_levels():
     assert np.mean(bad[True][:4]) < 0.03 and np.mean(bad[True]) < 0.6 * np.mean(bad[False]), bad
     with pytest.raises(ValueError, match="coarse_median must be a bool"):
         dn.flow_field(a, b, coarse_median=1)
+
+
+def test_flow_field_starts_from_an_initial_field():
+    """``initial``: a field in the finest level's units that the interpolation starts
+    from. Fine noise moved 9 px: one level from zero cannot reach it (each iteration
+    moves at most two reference steps), one level from a prediction 0.4 px off does;
+    a field of the wrong shape is refused."""
+    import cv2
+
+    big = cv2.GaussianBlur(np.random.default_rng(0).random((96, 160)).astype(np.float32), (0, 0), 1.0)
+    a, b = jnp.asarray(big[10:-10, 10:138]), jnp.asarray(big[10:-10, 19:147])
+    cold = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3)
+    warm = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3, initial=jnp.full((1, 1, 1), -8.6))
+    assert np.median(np.abs(np.asarray(cold.value[..., 0]) + 9)) > 2
+    assert np.median(np.abs(np.asarray(warm.value[..., 0]) + 9)) < 0.05
+    # two levels: the coarse level starts from the field halved, and ends where one level does
+    two = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3, levels=2, initial=-8.6)
+    assert np.median(np.abs(np.asarray(two.value[..., 0]) + 9)) < 0.05
+    with pytest.raises(ValueError, match="initial must broadcast to the field's shape"):
+        dn.flow_field(a, b, patch=8, deformations=("tx",), initial=jnp.zeros((3, 5, 1)))

@@ -27,7 +27,8 @@ _PATCH_MAX_UPDATE = 2.0
 
 @flag_non_finite(2)
 def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
-               steps=None, iterations: int = 2, levels: int = 1, coarse_median: bool = True) -> Estimate:
+               steps=None, iterations: int = 2, levels: int = 1, coarse_median: bool = True,
+               initial=None) -> Estimate:
     """Local motion in square patches of a 2-D image by I2A.
 
     Patches are ``patch`` px wide, ``stride`` px apart (default ``patch``); each uses a
@@ -40,8 +41,10 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     the next level from its neighbours' motion (measured, the peering task's 4 worlds:
     the loss 6x lower at a 2 cm baseline, 65x at 3 cm, the worst median error 1.6-2.4 %
     as before; ``virtual_peering`` on the stereo photograph 5.0 -> 4.5 px at full size).
-    Returns values (Py, Px, k) and confidence (Py, Px); patch centres are at
-    ``patch_centers``.
+    ``initial``: a starting field (Py, Px, k), or anything broadcasting to it, in the
+    finest level's units (default zero; the coarsest level starts from it scaled down),
+    e.g. a motion predicted from a shorter baseline. Returns values (Py, Px, k) and
+    confidence (Py, Px); patch centres are at ``patch_centers``.
     """
     f0 = check_image("f0", f0, ndim=(2,))
     f = check_image("f", f, ndim=(2,))
@@ -63,6 +66,11 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     pyr = _pyramid(f0, f, levels)
     origins = jnp.asarray(np.stack(np.meshgrid(oy, ox, indexing="ij"), -1).reshape(-1, 2), jnp.float32)
     p = jnp.zeros((origins.shape[0], k), jnp.float32)
+    if initial is not None:
+        init = jnp.asarray(initial, jnp.float32)
+        if init.ndim > 3 or not all(a in (1, b) for a, b in zip(init.shape[::-1], (k, len(ox), len(oy)))):
+            raise ValueError(f"initial must broadcast to the field's shape {(len(oy), len(ox), k)}, got {init.shape}")
+        p = jnp.broadcast_to(init, (len(oy), len(ox), k)).reshape(-1, k) / scale[None, :] ** (levels - 1)
     energy = jnp.zeros(origins.shape[0], jnp.float32)
     for lvl in range(levels - 1, -1, -1):
         a, b = pyr[lvl]
