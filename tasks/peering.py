@@ -64,9 +64,12 @@ class PeeringRangefinder:
     levels: int = 4
     blur: float = 0.7
     step: float = 0.25  # I2A's reference shift (px): small against the texture's period
-    # > 1: the camera first peers baseline / prepeer and that map's motion, times prepeer,
-    # starts the full peer's interpolation (one level); see ``Peering``
-    prepeer: float = 0.0
+    prepeer: float = 0.0  # 0: one peer; > 1: a first peer of baseline / prepeer (see above)
+
+    def __post_init__(self):
+        p = self.prepeer
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not (p == 0 or 1 < p <= 100):
+            raise ValueError(f"prepeer must be 0 (one peer) or a number in (1, 100], got {p!r}")
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))

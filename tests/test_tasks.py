@@ -144,3 +144,6 @@ def test_peering_fine_texture_with_a_prepeer():
     w, s = task.batch(key, 2, setup)
     sig = task.simulate(setup, Bundle(peering=PeeringParams(baseline=0.03)), w, s, key)
     assert float(np.max(np.asarray(task.errors(sig)))) < 0.03
+    for bad in (0.5, -2.0, True):
+        with pytest.raises(ValueError, match="prepeer must be 0"):
+            PeeringRangefinder(prepeer=bad)
