@@ -143,7 +143,10 @@ def test_contact_is_continuous_in_the_parameters(corridor):
 
     hs = np.linspace(0.4, 0.6, 41)
     xs = np.array([float(final(jnp.float32(h))) for h in hs])
-    assert np.max(np.abs(np.diff(xs))) < 0.02  # a step is 0.012 m; a jump would be one
+    # no jump: each change within 3x the typical one (measured: 1.5x; stopped at the start
+    # of the next step, the final pose jumped by up to a step, 11x the typical change)
+    d = np.abs(np.diff(xs))
+    assert np.max(d) < 3 * np.median(d), d
     for h in hs[::8]:
         g = float(jax.grad(final)(jnp.float32(h)))
         e = 1e-3
