@@ -75,8 +75,10 @@ class Locust(OpenLoopTask):
 
     def robot(self):
         """The peering rangefinder with images low-passed 1.5 px (the box's texture is 2.7 px a
-        period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m))."""
-        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5, step=1.0),
+        period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m)),
+        one peer (no pre-peers: the target's motion during the peer is the experiment)."""
+        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5, step=1.0,
+                                           prepeer=0.0),  # one peer: the target moves with it
                 Bundle(peering=PeeringParams()))
 
     def simulate(self, setup, params, worlds, starts, key):

@@ -10,13 +10,14 @@ resolves; a 3 cm texture at 3 m would be 0.9 px a period: no texture at this siz
 Reference: the median range error within 3 % at every distance, by both methods; the
 confidence on the textureless wall under a twentieth of the panels'. Open loop.
 
-Finer texture (``periods``; measured, 4 worlds, blur 0.7 / 1.0): 3 px a period holds
-(worst 2.4 / 1.7 %); at 2.5 px the 9 px motion of the 0.3 m panel and the 1.2 m panel
-fail (190-250 %, 40-75 %) and at 1.8 px all but 0.5 and 2 m fail: a texture of a few
-pixels a period moved by several periods matches at many shifts, and the pyramid's
-coarse levels, where it is blurred away, cannot choose; its median confidence falls to
-0.7 / 0.45 of the 3 px texture's (2.5 / 1.8 px, blur 0.7). A peer of under half a period
-(a few millimetres) measures such texture, at the cost of precision far away.
+Finer texture (``periods``): with a single peer (``PeeringRangefinder(prepeer=0)``,
+measured, 4 worlds, blur 0.7 / 1.0) 3 px a period holds (worst 2.4 / 1.7 %); at 2.5 px
+the 9 px motion of the 0.3 m panel and the 1.2 m panel fail (190-250 %, 40-75 %) and at
+1.8 px all but 0.5 and 2 m fail: a texture of a few pixels a period moved by several
+periods matches at many shifts, and the pyramid's coarse levels, where it is blurred
+away, cannot choose. The default setup samples the peer on the way (pre-peers at a
+ninth and a third of the baseline, each started from the last): 2.5 and 1.8 px a period
+hold within 2.4 % at every distance (``PeeringRangefinder``).
 """
 
 from __future__ import annotations
@@ -51,10 +52,22 @@ class PeeringRangefinder:
     the distances: 128 x 96 px, 2 cm, 3 levels, blur 0.7: 1.3 % (5 px a period) and 2.5 %
     (3 px); one level fails at 0.3 m (6 px of motion: 300 %+), four levels at 3 cm fail at
     3 m (the coarsest level's estimate is lost: 90 %); 1 cm: 3.5-4 % at 2 and 3 m (0.3 to
-    0.6 px of motion). ``prepeer`` > 1: the camera first peers ``baseline / prepeer``,
-    and that map's motion times ``prepeer`` starts the full peer's interpolation (one
-    level): texture of 1.8 px a period under a 3 cm peer, worst median error 0.1-1.3 %
-    at every distance, against 19x and 199x off at 0.3 and 0.5 m with one peer."""
+    0.6 px of motion). Those were single peers (``prepeer=0``). **Pre-peers** (the
+    default): the camera also samples its peer at ``baseline / prepeer**j`` for j =
+    ``prepeers``, ..., 1; the shortest runs ``prepeer_levels`` pyramid levels from zero
+    (0: ``levels``), each longer one (and the full peer) one level started from the last
+    motion times ``prepeer``, so each interpolation starts within a fraction of a pixel
+    and no coarse level, where fine texture is blurred away, has to choose among
+    aliases. The default 3 cm peer, sampled at 1/9 and 1/3 of it: at most 1 px of
+    motion at 0.3 m to begin with (one level reaches 2 ``iterations`` ``step``s: 1.5
+    px; raise ``prepeers`` or ``prepeer_levels`` for longer peers or nearer things).
+    Measured, three seeds' 4 worlds, worst median error by peering / virtual peering:
+    texture 3.5-6 px a period 1.3 / 1.2, 1.6 / 1.8, 1.1 / 1.0 % (one peer, 4 levels:
+    1.3 / 1.9 / 1.5 %); 2.5 px 1.2 / 1.1, 1.7 / 1.1, 1.7 / 1.5 %; 1.8 px 1.2 / 1.5,
+    2.4 / 1.3, 1.5 / 1.2 % (one peer: the 0.3 and 0.5 m panels 19x and 199x off; one
+    pre-peer of a third, at 4 levels: 4.4 % and virtual peering lost, its coarse levels
+    sent patches astray); 39 ms a frame with 16 worlds against 57 ms for one 4-level
+    peer (one-level interpolations are cheaper than a pyramid)."""
 
     width: int = 128
     height: int = 96
@@ -64,12 +77,17 @@ class PeeringRangefinder:
     levels: int = 4
     blur: float = 0.7
     step: float = 0.25  # I2A's reference shift (px): small against the texture's period
-    prepeer: float = 0.0  # 0: one peer; > 1: a first peer of baseline / prepeer (see above)
+    prepeer: float = 3.0  # 0: one peer; > 1: pre-peers of baseline / prepeer**j (see above)
+    prepeers: int = 2  # how many pre-peers (baseline / prepeer, ..., / prepeer**prepeers)
+    prepeer_levels: int = 1  # pyramid levels of the shortest pre-peer (0: ``levels``)
 
     def __post_init__(self):
         p = self.prepeer
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not (p == 0 or 1 < p <= 100):
             raise ValueError(f"prepeer must be 0 (one peer) or a number in (1, 100], got {p!r}")
+        for name, v, lo in (("prepeers", self.prepeers, 1), ("prepeer_levels", self.prepeer_levels, 0)):
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 8:
+                raise ValueError(f"{name} must be an integer in [{lo}, 8], got {v!r}")
 
     def camera(self) -> R.Pinhole:
         return R.Pinhole(width=self.width, height=self.height, fov=math.radians(self.fov_deg))
@@ -113,22 +131,36 @@ def box_before_wall(wall: float = 1.0, box: float = 0.5) -> R.Scene:
     return b.build()
 
 
+def _chain(setup, kw, b, view, f0, f1):
+    """The range map of reference ``f0`` against ``f1`` (``b`` apart), with the setup's
+    pre-peers: ``view(t)`` renders the view ``t * b`` from the reference; the shortest
+    pre-peer runs ``prepeer_levels`` levels from zero, each longer one (and the full
+    peer) one level, started from the previous motion times ``prepeer``."""
+    if setup.prepeer <= 1:
+        return peering_range(f0, f1, **kw)
+    k, n = setup.prepeer, setup.prepeers
+    motion, levels = None, setup.prepeer_levels or setup.levels
+    for j in range(n, -1, -1):  # baselines b / k**n, ..., b / k, b
+        t = k ** -j
+        f = f1 if j == 0 else view(t)
+        est = peering_range(f0, f, **{**kw, "baseline": b * t, "levels": levels},
+                            initial=None if motion is None else motion * k)
+        motion, levels = est.motion, 1
+    return est
+
+
 def _map(setup, params, scene):
     cam = setup.camera()
     b = params.peering.baseline
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
               blur=setup.blur, step=setup.step)
-    f0 = R.render(scene, cam, jnp.zeros(3)).intensity
-    f1 = R.render(scene, cam, jnp.stack([0.0, b, 0.0])).intensity
-    if setup.prepeer > 1:
-        k = setup.prepeer
-        fs = R.render(scene, cam, jnp.stack([0.0, b / k, 0.0])).intensity
-        short = peering_range(f0, fs, **{**kw, "baseline": b / k})
-        peer = peering_range(f0, f1, **{**kw, "levels": 1}, initial=short.motion * k)
-    else:
-        peer = peering_range(f0, f1, **kw)
-    # virtual peering: the left and right views at once, b / 2 either side
-    virt = virtual_peering(R.render(scene, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity, **kw)
+    at = lambda y: R.render(scene, cam, jnp.stack([0.0, y, 0.0])).intensity  # noqa: E731
+    f0 = at(0.0)
+    peer = _chain(setup, kw, b, lambda t: at(t * b), f0, at(b))
+    # virtual peering: the left and right views at once, b / 2 either side (the right one
+    # the reference); pre-peers are further views between them (a multi-view rig)
+    views = R.render(scene, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity
+    virt = _chain(setup, kw, b, lambda t: at((t - 0.5) * b), views[1], views[0])
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
     return peer.depth, peer.confidence, virt.depth, virt.confidence, true
 

@@ -42,10 +42,23 @@ def test_numpy_peering_range_matches(panels):
     f0 = np.asarray(R.render(one, cam, jnp.zeros(3)).intensity, np.float64)
     f1 = np.asarray(R.render(one, cam, jnp.array([0.0, 0.03, 0.0])).intensity, np.float64)
     kw = dict(baseline=0.03, focal=setup.focal, patch=8, iterations=3, levels=3, blur=0.7, step=setup.step)
-    d_np, _ = V._np_peering_range(f0, f1, **kw)
+    d_np, *_ = V._np_peering_range(f0, f1, **kw)
     d = np.asarray(dn.peering_range(jnp.asarray(f0, jnp.float32), jnp.asarray(f1, jnp.float32), **kw).depth)
     ok = d < 5
     assert np.median(np.abs(d_np[ok] - d[ok]) / d[ok]) < 0.01
+    # the task's pre-peer: one level started from a third of the baseline's motion times 3
+    fs = R.render(one, cam, jnp.array([0.0, 0.01, 0.0])).intensity
+    init = np.asarray(dn.peering_range(jnp.asarray(f0, jnp.float32), fs, **{**kw, "baseline": 0.01}).motion,
+                      np.float64) * 3
+    kw1 = {**kw, "levels": 1}
+    d_np, *_ = V._np_peering_range(f0, f1, **kw1, initial=init)
+    d = np.asarray(dn.peering_range(jnp.asarray(f0, jnp.float32), jnp.asarray(f1, jnp.float32), **kw1,
+                                    initial=jnp.asarray(init, jnp.float32)).depth)
+    ok = d < 5
+    assert np.median(np.abs(d_np[ok] - d[ok]) / d[ok]) < 0.01
+    # with no initial field one level cannot follow the near panels' 9 px: the start matters
+    d0, *_ = V._np_peering_range(f0, f1, **kw1)
+    assert np.median(np.abs(d0[ok] - d[ok]) / d[ok]) > 0.05
 
 
 def test_numpy_surface_and_egomotion_match():

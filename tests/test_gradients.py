@@ -99,7 +99,9 @@ def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
 @pytest.mark.slow  # about 2 minutes: the peering task's forward-mode program through two renders and two maps
 def test_peering_baseline_sweep_matches_finite_differences():
     """The peering task's loss (4 worlds of six panels from 0.3 to 3 m) by the baseline,
-    1 to 5 cm: within 5 % of central differences (measured 0.2, 0.1, 0.0, 2.0 and 0.5 %).
+    1 to 5 cm: within 5 % of central differences (measured with the pre-peers at a ninth
+    and a third of the baseline: 0.1, 0.1, 1.2, 2.0 and 0.5 %; texture of 1.8 px a period
+    0.1, 1.3, 1.6, 0.5 and 3.4 %; a single 4-level peer 0.2, 0.1, 0.0, 2.0 and 0.5 %).
     Before the loss left out patches within their own image motion of an occlusion edge
     (``Peering._weight``), flow_field median-filtered its coarse levels and the task's I2A
     took 0.25 px reference steps: 94 % off at 3 cm and 229 % at 5 cm (patches straddling

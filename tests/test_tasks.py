@@ -124,26 +124,28 @@ def test_surface_holds_for_three_texture_scales(period):
     assert r.passed, r.metrics
 
 
-def test_peering_fine_texture_with_a_prepeer():
+def test_peering_fine_texture_with_pre_peers():
     """Texture of 1.8 px a period under the task's 3 cm peer: motions of 0.9 to 9 px, up to
-    five periods, alias (one peer, 4 worlds: the 0.3 and 0.5 m panels 19x and 199x off);
-    peering a third of the baseline first and starting the full peer's interpolation from
-    that motion times three holds every distance (measured, 4 worlds: worst median error
-    0.1 / 0.3 / 0.4 / 0.8 / 1.3 / 1.1 % at 0.3 / 0.5 / 0.8 / 1.2 / 2 / 3 m; with the
-    default texture the medians are unchanged and the loss 160x lower)."""
+    five periods, alias with a single peer (``task.run(n=4)``'s worlds: the 0.3 and 0.5 m
+    panels 19x and 199x off; these two worlds: 2.3 %, hence no comparison here); the default setup samples the peer at a ninth and a third of it first, each
+    interpolation started from the last motion, and holds every distance by peering and
+    virtual peering (measured, three seeds' 4 worlds: worst median error 1.2-2.4 %)."""
     import jax
     import numpy as np
 
-    from diffnav.robot import Bundle
     from tasks.peering import PeeringRangefinder
-    from tasks.surface import PeeringParams
 
     task = tasks.get("peering", periods=(1.8, 1.8))
-    setup = PeeringRangefinder(prepeer=3.0)
+    setup, params = task.robot()
+    assert setup == PeeringRangefinder() and setup.prepeers == 2
     key = jax.random.PRNGKey(0)
     w, s = task.batch(key, 2, setup)
-    sig = task.simulate(setup, Bundle(peering=PeeringParams(baseline=0.03)), w, s, key)
+    sig = task.simulate(setup, params, w, s, key)
     assert float(np.max(np.asarray(task.errors(sig)))) < 0.03
+    assert float(np.max(np.asarray(task.errors(sig, sig.virtual_depth)))) < 0.03
     for bad in (0.5, -2.0, True):
         with pytest.raises(ValueError, match="prepeer must be 0"):
             PeeringRangefinder(prepeer=bad)
+    for bad in (0, 9, 1.5):
+        with pytest.raises(ValueError, match="prepeers must be an integer"):
+            PeeringRangefinder(prepeers=bad)

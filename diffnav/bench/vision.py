@@ -143,14 +143,17 @@ def _np_median3x3(u):
     return np.median(np.stack([pad[i:i + Py, j:j + Px] for i in range(3) for j in range(3)]), 0)
 
 
-def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4, blur=0.7, step=1.0):
+def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4, blur=0.7, step=1.0,
+                      initial=None):
     """``diffnav.peering_range``: per-patch horizontal I2A, coarse to fine (each coarse
-    level's field median-filtered, as ``flow_field``'s ``coarse_median``)."""
+    level's field median-filtered, as ``flow_field``'s ``coarse_median``); ``initial``:
+    a starting motion field (rows, cols) in px of the finest level. Returns the depth,
+    the confidence and the motion (rows, cols)."""
     f0, f = _np_blur(f0, blur), _np_blur(f, blur)  # radius ceil(3 sigma), as ``blur_image``'s
     H, W = f0.shape
     oy, ox = np.arange(0, H - patch + 1, patch), np.arange(0, W - patch + 1, patch)
     org = np.stack(np.meshgrid(oy, ox, indexing="ij"), -1).reshape(-1, 2)[:, ::-1].astype(np.float64)  # (x, y)
-    p = np.zeros(len(org))
+    p = np.zeros(len(org)) if initial is None else np.asarray(initial, np.float64).reshape(-1) / 2 ** (levels - 1)
     energy = np.zeros(len(org))
     for lvl, (a, b) in reversed(list(enumerate(_np_pyramid(f0, f, levels)))):
         part = max(2, patch >> lvl)
@@ -180,7 +183,7 @@ def _np_peering_range(f0, f, *, baseline, focal, patch=8, iterations=3, levels=4
             p = 2 * p
     u = p.reshape(len(oy), len(ox))
     ok = u > focal * baseline / 100.0
-    return np.where(ok, focal * baseline / np.where(ok, u, 1.0), 100.0), energy.reshape(u.shape) * ok
+    return np.where(ok, focal * baseline / np.where(ok, u, 1.0), 100.0), energy.reshape(u.shape) * ok, u
 
 
 def _np_surface(f0, f, *, baseline, focal, iterations=5, levels=2):
@@ -410,15 +413,28 @@ def _path_case(*, robots, numpy_robots):
 
 
 # ---------------------------------------------------------------------------- cases
+def _np_chain(setup, kw, b, view, f0, f1):
+    """``tasks.peering._chain``: the setup's pre-peers, each started from the last."""
+    if setup.prepeer <= 1:
+        return _np_peering_range(f0, f1, **kw)
+    k, motion, levels = setup.prepeer, None, setup.prepeer_levels or setup.levels
+    for j in range(setup.prepeers, -1, -1):
+        t = k ** -j
+        est = _np_peering_range(f0, f1 if j == 0 else view(t), **{**kw, "baseline": b * t, "levels": levels},
+                                initial=None if motion is None else motion * k)
+        motion, levels = est[2], 1
+    return est
+
+
 def _peering_numpy(s, table, setup, b):
     rays, F = _np_rays(setup.width, setup.height, math.radians(setup.fov_deg))
+    at = lambda y: _np_render(s, table, rays, F, (0.0, y, 0.0))[0]  # noqa: E731
     f0, depth = _np_render(s, table, rays, F, (0.0, 0.0, 0.0))
-    f1, _ = _np_render(s, table, rays, F, (0.0, b, 0.0))
-    left, _ = _np_render(s, table, rays, F, (0.0, b / 2, 0.0))
-    right, _ = _np_render(s, table, rays, F, (0.0, -b / 2, 0.0))
     kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=setup.levels, blur=setup.blur,
               step=setup.step)
-    return _np_peering_range(f0, f1, **kw), _np_peering_range(right, left, **kw), depth
+    peer = _np_chain(setup, kw, b, lambda t: at(t * b), f0, at(b))
+    virt = _np_chain(setup, kw, b, lambda t: at((t - 0.5) * b), at(-b / 2), at(b / 2))
+    return peer, virt, depth
 
 
 def _surface_numpy(s, table, setup, b):
