@@ -81,3 +81,16 @@ def test_numpy_surface_and_egomotion_match():
     e = ego.egomotion(ring, f1, now, separation=0.03, rotation_step=0.04)
     np.testing.assert_allclose([a, r], [float(e.distance), float(e.rotation)], atol=1e-4)
     np.testing.assert_allclose([a, r], [0.015, 0.03], atol=2e-3)
+
+
+def test_numpy_locust_matches():
+    """The bench's NumPy locust loop (three renders, two one-level range maps, the box moved
+    during the peer) reads the task's factors within 3 % (measured: 0.1-2 %)."""
+    task, setup, params, worlds, starts, key = V._task_batch("locust", 4)
+    sig = task.simulate(setup, params, worlds, starts, key)
+    b = float(np.asarray(params.peering.baseline))
+    on = np.asarray(sig.on_box)
+    for i in range(4):
+        (still, *_), (moving, *_), _ = V._locust_numpy(*V._locust_scenes(worlds, i, b), setup, b)
+        f_np = np.median(moving[on[i]]) / np.median(still[on[i]])
+        np.testing.assert_allclose(f_np, float(task.factors(sig)[i]), rtol=0.03)

@@ -6,10 +6,13 @@ over 64 worlds (32 with ``--quick``), its compile time, and a plain NumPy loop o
 same computation over a few of the same worlds (vectorised over pixels and patches,
 looped over robots), in the same run:
 
-- ``peering`` (Fig. 1): four 128 x 96 pinhole images (the peer's two views and the
-  virtual peering pair), two range maps (``peering_range``: Gaussian prefilter, a
-  4-level pyramid, per-patch I2A of the horizontal motion, 3 iterations a level) and the
-  true depth;
+- ``peering`` (Fig. 1): nine 128 x 96 pinhole images (the peer's reference, its two
+  pre-peer views and its end; the virtual peering pair and its two pre-pair views; the
+  true depth) and two range maps (``peering_range``: Gaussian prefilter, per-patch I2A
+  of the horizontal motion at one level, 3 iterations, for the pre-peers at a ninth and
+  a third of the baseline and the peer, each started from the last);
+- ``locust`` (Section 2): three 64 x 48 images (the reference, the peer's end with the
+  box still and with the box moved during the peer) and two one-level range maps;
 - ``surface`` (Fig. 3): two 128 x 96 images of a textured plane and its range, slope and
   tilt (``surface_orientation``: global 3-parameter I2A, 2 levels, 5 iterations);
 - ``path_integration`` (Fig. 9; robot-steps per second over its 40-step paths): two
@@ -457,11 +460,36 @@ def _depth_error(scene, i, setup, np_depth):
     return float(np.median(np.abs(np_depth[ok] - d[ok]) / d[ok])) if ok.any() else float("nan")
 
 
-def _case(name, numpy_fn, *, robots, numpy_robots):
+def _locust_numpy(s, table, moved, setup, b):
+    """``tasks.locust``: the box's range with the box still and moved during the peer (one
+    level each, as the task's setup)."""
+    rays, F = _np_rays(setup.width, setup.height, math.radians(setup.fov_deg))
+    f0, depth = _np_render(s, table, rays, F, (0.0, 0.0, 0.0))
+    still, _ = _np_render(s, table, rays, F, (0.0, b, 0.0))
+    moving, _ = _np_render(moved, table, rays, F, (0.0, b, 0.0))
+    kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=1, blur=setup.blur,
+              step=1.0)
+    return _np_peering_range(f0, still, **kw), _np_peering_range(f0, moving, **kw), depth
+
+
+def _locust_scenes(worlds, i, b):
+    """World ``i`` and the same world with its box moved ``motion * b`` left, as NumPy."""
+    import jax
+
+    from tasks.locust import _moved
+
+    s, table = _np_scene(worlds.scenes, i)
+    one = jax.tree_util.tree_map(lambda a: a[i:i + 1], worlds.scenes)
+    moved = _moved(jax.tree_util.tree_map(lambda a: a[0], one), float(worlds.info.motion[i]) * b)
+    return s, table, jax.tree_util.tree_map(np.asarray, moved)
+
+
+def _case(name, numpy_fn, *, robots, numpy_robots, numpy_scenes=None):
     task, setup, params, worlds, starts, key = _task_batch(name, robots)
     compile_s, best = _time_simulate(task, setup, params, worlds, starts, key, 3)
     b = float(np.asarray(params.peering.baseline))
-    scenes = [_np_scene(worlds.scenes, i) for i in range(numpy_robots)]  # NumPy arrays, before timing
+    prep = numpy_scenes or (lambda w, i, b: _np_scene(w.scenes, i))
+    scenes = [prep(worlds, i, b) for i in range(numpy_robots)]  # NumPy arrays, before timing
     t0 = time.perf_counter()
     outs = [numpy_fn(*sc, setup, b) for sc in scenes]
     t_np = (time.perf_counter() - t0) / numpy_robots
@@ -487,6 +515,7 @@ def run(quick: bool = False) -> dict:
     jax.config.update("jax_numpy_rank_promotion", "raise")
     n, m = (32, 1) if quick else (64, 3)
     return {"peering": _case("peering", _peering_numpy, robots=n, numpy_robots=m),
+            "locust": _case("locust", _locust_numpy, robots=n, numpy_robots=m, numpy_scenes=_locust_scenes),
             "surface": _case("surface", _surface_numpy, robots=n, numpy_robots=m),
             "path_integration": _path_case(robots=n, numpy_robots=m)}
 
