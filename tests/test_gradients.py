@@ -96,6 +96,22 @@ def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about a minute: 6 robots' 40-step paths, 6 values
+def test_path_integration_gradients_match_differences():
+    """The path-integration task (random rooms, four path shapes) by the rings' blur and the
+    rotation step: within 5 % of central differences (or 1e-4). Measured: blur 0.5 / 1 / 4
+    0.2 / 0.1 / 0.1 %; rotation step 0.035 / 0.1 0.3 / 0.0 %. With the coarse rotation's
+    derivative cut (``coarse_motion`` under ``stop_gradient``, as before) the blur was 21
+    and 4.8 % off at 0.5 and 1: two interpolation iterations do not forget their start.
+    (The rotation step at 0.01 reads 11 % off a 1 % difference, whose signal, 8e-8, is
+    within twenty times the loss's float32 scatter, 4e-9; a line through 41 losses over
+    +-2 % agrees within 0.6 % in the egomotion task.)"""
+    task = tasks.get("path_integration")
+    for name, values in {"rings.blur": [0.5, 1.0, 4.0], "egomotion.rotation_step": [0.035, 0.1]}.items():
+        for p in gradcheck.sweep(task, name, values, robots=6, floor=1e-4, samples=4):
+            assert p.error < 0.05, (name, p)
+
+
 @pytest.mark.slow  # about 2 minutes: the peering task's forward-mode program through two renders and two maps
 def test_peering_baseline_sweep_matches_finite_differences():
     """The peering task's loss (4 worlds of six panels from 0.3 to 3 m) by the baseline,

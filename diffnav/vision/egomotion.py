@@ -64,10 +64,11 @@ def ring_flow(f0, f1, *, width: float = 16.0, iterations: int = 3, levels: int =
 
 def coarse_rotation(f0, f) -> jax.Array:
     """Rotation (rad, CCW) maximising the circular correlation of ``f`` with ``f0``, to
-    about a tenth of a unit (parabolic peak). Used to start the interpolation; no gradient.
+    about a tenth of a unit (parabolic peak). Its derivative is the parabola's (zero where
+    the best whole-unit shift changes).
     """
     n = f0.shape[-1]
-    a, b = jax.lax.stop_gradient(f0 - jnp.mean(f0)), jax.lax.stop_gradient(f - jnp.mean(f))
+    a, b = f0 - jnp.mean(f0), f - jnp.mean(f)
     corr = jnp.fft.irfft(jnp.conj(jnp.fft.rfft(a)) * jnp.fft.rfft(b), n=n)  # corr[k] ~ f0 moved by k
     return _peak_rotation(corr)
 
@@ -92,9 +93,13 @@ def coarse_motion(f0, f1, f) -> jax.Array:
     correlations (turning both references keeps their inner products); the smallest
     residual, refined by a parabola. ``coarse_rotation`` (the correlation of ``f`` with
     ``f0`` alone) reads a near object's parallax as rotation: measured, 0.15-0.23 m from a
-    large cylinder 3 deg turns read 10-14 deg. Used to start the interpolation; no gradient."""
+    large cylinder 3 deg turns read 10-14 deg. Used to start the interpolation; its
+    derivative (the parabola's, between changes of the best whole-unit turn) flows on:
+    two interpolation iterations do not forget their start, and with the start's
+    derivative cut the path-integration task's gradient by the ring's blur was 21 % off
+    a central difference at blur 0.5 and 4.8 % at 1 (6 robots); with it 0.2 and 0.1 %."""
     n = f0.shape[-1]
-    a0, a1, b = (jax.lax.stop_gradient(x - jnp.mean(x)) for x in (f0, f1, f))
+    a0, a1, b = (x - jnp.mean(x) for x in (f0, f1, f))
     d = a1 - a0
     fb = jnp.fft.rfft(b)
     corr = lambda u: jnp.fft.irfft(jnp.conj(jnp.fft.rfft(u)) * fb, n=n)  # noqa: E731  [k]: <f, u moved by k>
