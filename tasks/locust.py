@@ -42,7 +42,8 @@ def _ranges(setup, params, scene, m):
     pose1 = jnp.stack([0.0, b, 0.0])
     still = R.render(scene, cam, pose1).intensity
     moving = R.render(_moved(scene, m * b), cam, pose1).intensity
-    kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, blur=setup.blur)
+    kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
+              blur=setup.blur)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
     return peering_range(f0, still, **kw).depth, peering_range(f0, moving, **kw).depth, true
 
@@ -74,10 +75,14 @@ class Locust(OpenLoopTask):
                       Bundle(box=jnp.asarray(box, jnp.float32), motion=jnp.asarray(m, jnp.float32)))
 
     def robot(self):
-        """The peering rangefinder with images low-passed 1.5 px (the box's texture is 2.7 px a
-        period; unfiltered, the judged ranges at m = 0.5 were 17 % short of 1 / (1 - m)),
-        one peer (no pre-peers: the target's motion during the peer is the experiment)."""
-        return (peering.PeeringRangefinder(width=64, height=48, iterations=8, levels=1, blur=1.5, step=1.0,
+        """The peering rangefinder (128 x 96 px, two pyramid levels) with images low-passed
+        1.5 px (at 64 x 48 px the box's texture was 2.7 px a period and, unfiltered, the
+        judged ranges at m = 0.5 were 17 % short of 1 / (1 - m)), one peer (no pre-peers:
+        the target's motion during the peer is the experiment). At 64 x 48 px and one
+        level only two 8 px patches saw a 0.5 m box away from its silhouette and the
+        gradient by the baseline was 15 / 0.7 / 19 % off central differences at 0.5 / 1 /
+        2 cm; here 4.3 / 0.3 / 0.6 % (the worst factor error 2.8 -> 1.1 %)."""
+        return (peering.PeeringRangefinder(width=128, height=96, iterations=8, levels=2, blur=1.5, step=1.0,
                                            prepeer=0.0),  # one peer: the target moves with it
                 Bundle(peering=PeeringParams()))
 

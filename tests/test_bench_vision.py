@@ -84,7 +84,7 @@ def test_numpy_surface_and_egomotion_match():
 
 
 def test_numpy_locust_matches():
-    """The bench's NumPy locust loop (three renders, two one-level range maps, the box moved
+    """The bench's NumPy locust loop (three renders, two two-level range maps, the box moved
     during the peer) reads the task's factors within 3 % (measured: 0.1-2 %)."""
     task, setup, params, worlds, starts, key = V._task_batch("locust", 4)
     sig = task.simulate(setup, params, worlds, starts, key)

@@ -112,6 +112,17 @@ def test_path_integration_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about a minute: 8 worlds, three renders and two maps each
+def test_locust_baseline_sweep_matches_finite_differences():
+    """The locust test's loss (8 worlds, the box moved during the peer) by the baseline,
+    0.5 to 2 cm: within 5 % of central differences (measured 4.3 / 0.3 / 0.6 %; at 64 x 48
+    px and one level, where two patches saw the box away from its silhouette, 15 / 0.7 /
+    19 %)."""
+    task = tasks.get("locust")
+    for p in gradcheck.sweep(task, "peering.baseline", [0.005, 0.01, 0.02], robots=8, samples=4, floor=1e-4):
+        assert p.error < 0.05, p
+
+
 @pytest.mark.slow  # about 2 minutes: the peering task's forward-mode program through two renders and two maps
 def test_peering_baseline_sweep_matches_finite_differences():
     """The peering task's loss (4 worlds of six panels from 0.3 to 3 m) by the baseline,

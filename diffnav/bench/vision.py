@@ -11,8 +11,8 @@ looped over robots), in the same run:
   true depth) and two range maps (``peering_range``: Gaussian prefilter, per-patch I2A
   of the horizontal motion at one level, 3 iterations, for the pre-peers at a ninth and
   a third of the baseline and the peer, each started from the last);
-- ``locust`` (Section 2): three 64 x 48 images (the reference, the peer's end with the
-  box still and with the box moved during the peer) and two one-level range maps;
+- ``locust`` (Section 2): three 128 x 96 images (the reference, the peer's end with the
+  box still and with the box moved during the peer) and two two-level range maps;
 - ``surface`` (Fig. 3): two 128 x 96 images of a textured plane and its range, slope and
   tilt (``surface_orientation``: global 3-parameter I2A, 2 levels, 5 iterations);
 - ``path_integration`` (Fig. 9; robot-steps per second over its 40-step paths): two
@@ -461,14 +461,13 @@ def _depth_error(scene, i, setup, np_depth):
 
 
 def _locust_numpy(s, table, moved, setup, b):
-    """``tasks.locust``: the box's range with the box still and moved during the peer (one
-    level each, as the task's setup)."""
+    """``tasks.locust``: the box's range with the box still and moved during the peer."""
     rays, F = _np_rays(setup.width, setup.height, math.radians(setup.fov_deg))
     f0, depth = _np_render(s, table, rays, F, (0.0, 0.0, 0.0))
     still, _ = _np_render(s, table, rays, F, (0.0, b, 0.0))
     moving, _ = _np_render(moved, table, rays, F, (0.0, b, 0.0))
-    kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=1, blur=setup.blur,
-              step=1.0)
+    kw = dict(baseline=b, focal=F, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
+              blur=setup.blur, step=1.0)
     return _np_peering_range(f0, still, **kw), _np_peering_range(f0, moving, **kw), depth
 
 
