@@ -83,6 +83,7 @@ def test_numpy_surface_and_egomotion_match():
     np.testing.assert_allclose([a, r], [0.015, 0.03], atol=2e-3)
 
 
+@pytest.mark.slow  # 43 s on a clean checkout (compiling the locust task), like its quick run
 def test_numpy_locust_matches():
     """The bench's NumPy locust loop (three renders, two two-level range maps, the box moved
     during the peer) reads the task's factors within 3 % (measured: 0.1-2 %)."""

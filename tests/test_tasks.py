@@ -124,6 +124,7 @@ def test_surface_holds_for_three_texture_scales(period):
     assert r.passed, r.metrics
 
 
+@pytest.mark.slow  # a minute on a clean checkout (compiling the pre-peer chain), like the peering quick run
 def test_peering_fine_texture_with_pre_peers():
     """Texture of 1.8 px a period under the task's 3 cm peer: motions of 0.9 to 9 px, up to
     five periods, alias with a single peer (``task.run(n=4)``'s worlds: the 0.3 and 0.5 m
