@@ -525,13 +525,16 @@ def test_flow_field_median_filters_coarse_levels():
     0.5 px 3.8 / 4.9 / 11.8 % without at 9 / 12 / 15 px, 1.8 / 1.3 / 6.8 % with."""
     import cv2
 
+    # compiled once a setting (op by op, the 16 calls took 32 s on a clean checkout)
+    field = jax.jit(lambda a, b, cm: dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3, levels=4,
+                                                    coarse_median=cm), static_argnums=2)
     bad = {False: [], True: []}
     for shift in (9, 15):
         for seed in range(4):
             big = cv2.GaussianBlur(np.random.default_rng(seed).random((136, 188)).astype(np.float32), (0, 0), 0.875)
             a, b = jnp.asarray(big[20:-20, 20:148]), jnp.asarray(big[20:-20, 20 + shift:148 + shift])
             for cm in (False, True):
-                e = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=3, levels=4, coarse_median=cm)
+                e = field(a, b, cm)
                 bad[cm].append(float(np.mean(np.abs(np.asarray(e.value[..., 0]) + shift) > 0.5)))
     assert np.mean(bad[True][:4]) < 0.03 and np.mean(bad[True]) < 0.6 * np.mean(bad[False]), bad
     with pytest.raises(ValueError, match="coarse_median must be a bool"):
