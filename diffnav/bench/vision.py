@@ -478,8 +478,7 @@ def _locust_scenes(worlds, i, b):
     from tasks.locust import _moved
 
     s, table = _np_scene(worlds.scenes, i)
-    one = jax.tree_util.tree_map(lambda a: a[i:i + 1], worlds.scenes)
-    moved = _moved(jax.tree_util.tree_map(lambda a: a[0], one), float(worlds.info.motion[i]) * b)
+    moved = _moved(jax.tree_util.tree_map(lambda a: a[i], worlds.scenes), float(worlds.info.motion[i]) * b)
     return s, table, jax.tree_util.tree_map(np.asarray, moved)
 
 
