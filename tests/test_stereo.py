@@ -21,7 +21,7 @@ def _texture(H, W, seed, sigma=1.2):
 
 
 @functools.lru_cache(maxsize=None)
-def _layered():
+def _layered(levels=2):
     """A background at disparity 8 and a nearer square at 30 (px): the right image is the
     left one's layers moved left by their disparities; the square hides background
     that only the left image sees (occlusion)."""
@@ -38,12 +38,16 @@ def _layered():
     # background the square hides in the right image: left columns whose match lies under it
     hidden = ~inside_l & (np.arange(H)[:, None] >= 16) & (np.arange(H)[:, None] < 48) & (xs[None] - 8 >= 50) & (
         xs[None] - 8 < 90)
-    res = jax.jit(lambda a, b: stereo.disparity(a, b, max_disparity=48))(jnp.asarray(left), jnp.asarray(right))
+    res = jax.jit(lambda a, b: stereo.disparity(a, b, max_disparity=48, levels=levels))(jnp.asarray(left),
+                                                                                          jnp.asarray(right))
     return left, right, truth, hidden, np.asarray(res.disparity), np.asarray(res.confidence)
 
 
-def test_disparities_of_tens_of_pixels_are_found_and_occlusions_flagged():
-    left, right, truth, hidden, disp, conf = _layered()
+@pytest.mark.parametrize("levels", [1, 2], ids=lambda v: f"levels{v}")
+def test_disparities_of_tens_of_pixels_are_found_and_occlusions_flagged(levels):
+    """Every disparity matched at full size (``levels=1``), or coarse to fine: the
+    half-size match refined in a band (``levels=2``)."""
+    left, right, truth, hidden, disp, conf = _layered(levels)
     seen = conf > 0
     # away from the borders and the square's edges
     core = np.zeros_like(seen)
@@ -82,6 +86,13 @@ def test_bad_options_are_refused_naming_them(kw, name):
     opts = dict(max_disparity=16) | kw
     with pytest.raises(ValueError, match=name):
         stereo.disparity(a, a, **opts)
+
+
+@pytest.mark.parametrize("kw", [dict(levels=0), dict(levels=2.0), dict(levels=4), dict(radius=0), dict(radius=True)])
+def test_bad_levels_and_radius_are_refused_naming_them(kw):
+    a = jnp.zeros((64, 96))  # four levels would leave 8 x 12 px, under the census window's 9
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        stereo.disparity(a, a, max_disparity=32, **kw)
 
 
 def test_images_of_different_shapes_are_refused():

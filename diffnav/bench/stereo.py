@@ -10,7 +10,8 @@ share of the pixels with ground truth), and the time per pair (best of 5, compil
 apart), of
 
 - ``diffnav.vision.stereo.disparity`` (census, semi-global aggregation along four
-  scanlines, left-right check);
+  scanlines, left-right check; its default coarse to fine: half size, then a band of five
+  disparities a pixel at full size);
 - OpenCV's ``StereoSGBM`` (5x5 blocks, P1 = 8 * 25, P2 = 32 * 25, uniqueness 10,
   left-right check 1 px, speckle filter) and ``StereoBM`` (15x15 blocks), with OpenCV's
   own threads;
