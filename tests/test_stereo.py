@@ -95,6 +95,21 @@ def test_bad_levels_and_radius_are_refused_naming_them(kw):
         stereo.disparity(a, a, max_disparity=32, **kw)
 
 
+def test_virtual_peering_by_census_is_the_disparitys_range():
+    import diffnav as dn
+
+    left, right, truth, *_ = _layered()
+    views = jnp.stack([jnp.asarray(left), jnp.asarray(right)])
+    r = jax.jit(lambda v: dn.virtual_peering(v, baseline=0.1, focal=100.0, method="census", max_disparity=48))(views)
+    d = stereo.disparity(views[0], views[1], max_disparity=48)
+    ok = np.asarray(d.confidence) > 0
+    np.testing.assert_allclose(np.asarray(r.motion), np.asarray(d.disparity), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(r.depth)[ok], 10.0 / np.asarray(d.disparity)[ok], rtol=1e-5)
+    assert np.array_equal(np.asarray(r.confidence) > 0, ok & (np.asarray(d.disparity) > 0.1))
+    with pytest.raises(ValueError, match="method"):
+        dn.virtual_peering(views, baseline=0.1, focal=100.0, method="sgbm")
+
+
 def test_images_of_different_shapes_are_refused():
     with pytest.raises(ValueError, match="same shape"):
         stereo.disparity(jnp.zeros((16, 64)), jnp.zeros((16, 60)), max_disparity=16)

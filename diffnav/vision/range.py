@@ -23,6 +23,7 @@ from ._kernels import Estimate, flag_non_finite
 from .affine import COMPRESSION, SHEAR, TX, i2a
 from .dense import flow_field
 from .filters import blur_image
+from .stereo import disparity
 
 
 class RangeMap(NamedTuple):
@@ -101,11 +102,25 @@ def _prefilter(f0, f, blur):
 
 
 @flag_non_finite(1)
-def virtual_peering(views, *, baseline, focal, **kwargs) -> RangeMap:
-    """Depth map from two paraxial views (2, H, W), left view first, ``baseline`` apart."""
+def virtual_peering(views, *, baseline, focal, method: str = "i2a", **kwargs) -> RangeMap:
+    """Depth map from two paraxial views (2, H, W), left view first, ``baseline`` apart.
+
+    ``method``: ``"i2a"`` (default) measures the image motion per patch by I2A
+    (``peering_range``, which takes ``kwargs``; differentiable; exact for motions of about
+    a pixel, and of a few coarse to fine); ``"census"`` matches every pixel
+    (``stereo.disparity``, which takes ``kwargs`` but ``max_range``; disparities of tens
+    of pixels, a confidence of 0 at occlusions; not differentiable): the maps are (H, W).
+    """
+    if method not in ("i2a", "census"):
+        raise ValueError(f"method must be 'i2a' or 'census', got {method!r}")
     views = check_image("views", views, ndim=(3,))
     if views.shape[0] != 2:
         raise ValueError(f"views must hold 2 images (left, right), got {views.shape[0]}")
+    if method == "census":
+        max_range = kwargs.pop("max_range", 100.0)
+        d = disparity(views[0], views[1], **kwargs)
+        rng = range_from_motion(d.disparity, baseline=baseline, focal=focal, max_range=max_range)
+        return RangeMap(rng.value, d.confidence * rng.confidence, d.disparity)
     return peering_range(views[1], views[0], baseline=baseline, focal=focal, **kwargs)
 
 
