@@ -29,12 +29,12 @@ gives zeros); ``peering_range``'s I2A is the differentiable estimate of small mo
 
 Coarse to fine (``levels``, default 2): the pair is matched at half size, then at full
 size only in a band of a few disparities about each pixel's coarse one (per-pixel
-census costs, the same four-path aggregation with each path's band re-indexed as it
-moves), which passes over a volume a thirteenth of the full one's.
+census costs, aggregated along the rows with each path's band re-indexed as it moves),
+which passes over a volume a thirteenth of the full one's.
 
 Measured (``diffnav bench stereo``; the motorcycle pair at full size, 64 disparities):
 ``levels=1`` 0.80 px mean error and 4.2 % of pixels off by more than 2 px over the 90 %
-it matches, 231 ms; ``levels=2`` 0.94 px, 5.1 % over 87 %, 38-52 ms; SGBM 1.09 px, 6.2 %
+it matches, 231 ms; ``levels=2`` 0.92 px, 5.0 % over 86 %, 28-34 ms; SGBM 1.09 px, 6.2 %
 over 87 %, 39-63 ms (its own threads).
 """
 
@@ -199,7 +199,7 @@ def _band_costs(cl, cr, base, B, D):
 _BIG = 16000  # int16: "no such disparity in this pixel's band"
 
 
-def _band_paths(vol, base, acc, p1, p2, *, reach: int = 2):
+def _band_paths(vol, base, acc, p1, p2, *, reach: int = 1):
     """``_paths`` for costs in per-pixel bands (N, B, M) of disparities ``base + k``
     (``base`` (N, M)): the previous pixel's costs are first re-indexed to the present
     pixel's band (an offset of its base by up to ``reach``; a larger jump of the band keeps
@@ -245,7 +245,7 @@ def _census_pair(left, right, size):
 def _refine(left, right, coarse, conf, *, max_disparity, radius, census_size, p1, p2):
     """The disparity (H, W) of a pair from ``coarse`` (the half-size pair's, (H // 2, W // 2)):
     per-pixel census costs in a band of ``2 radius + 1`` disparities about twice the
-    coarse one, aggregated along the four scanlines. Confidence: the coarse one's where the
+    coarse one, aggregated along the rows (both directions). Confidence: the coarse one's where the
     best disparity lies inside the band (a minimum at its edge may lie beyond it) and the
     band lies inside the right image."""
     H, W = left.shape
@@ -255,9 +255,11 @@ def _refine(left, right, coarse, conf, *, max_disparity, radius, census_size, p1
     base = jnp.round(2.0 * grow(coarse)).astype(jnp.int32) - radius
     cl, cr = _census_pair(left, right, census_size)
     vol = _band_costs(cl, cr, base, B, max_disparity)
-    cols = jnp.transpose(vol, (2, 1, 0))
-    acc = jnp.transpose(_band_paths(cols, base.T, jnp.zeros_like(cols), p1, p2), (2, 1, 0))
-    S = _band_paths(vol, base, acc, p1, p2)
+    # along the rows only (left to right and back): the coarse level's four paths carry the
+    # smoothness across rows (measured, the motorcycle pair: 0.924 px, 5.0 % bad-2px, 86 %
+    # matched in 26 ms, against 0.936 px, 5.1 %, 87 % in 35 ms with all four here)
+    S = _band_paths(jnp.transpose(vol, (2, 1, 0)), base.T, jnp.zeros((W, B, H), jnp.int16), p1, p2)
+    S = jnp.transpose(S, (2, 1, 0))
     k = jnp.argmin(S, 1)
     disp = base.astype(jnp.float32) + _subpixel(S, k)
     # trusted: where the coarse level was, the band's minimum lies inside it, and the whole
@@ -333,14 +335,14 @@ def disparity(left, right, *, max_disparity: int = 64, census_size=(5, 5), windo
     ``levels`` (static): 1 matches every disparity at full size (the cost volume above);
     ``L > 1`` matches the pair at half size (``L - 1`` levels, ``max_disparity`` halved),
     then at full size only the ``2 radius + 1`` disparities about twice the half-size one
-    for each pixel, from per-pixel census costs (``window`` and the uniqueness and
+    for each pixel, from per-pixel census costs aggregated along the rows (``window`` and the uniqueness and
     left-right checks act on the coarsest level; the penalties there per box, here per
     pixel: ``p1 / window**2``, ``p2 / window**2``). Confidence at a finer level: the
     coarser one's where the best disparity lies inside the band.
 
     Measured (the motorcycle pair, full size, 741 x 500 px, 64 disparities; ``diffnav
     bench stereo``): ``levels=1`` 0.80 px, 4.2 % of pixels off by more than 2 px, 231 ms;
-    ``levels=2`` (default) 0.94 px, 5.1 %, 38-52 ms; SGBM 1.09 px, 6.2 %, 39-63 ms.
+    ``levels=2`` (default) 0.92 px, 5.0 %, 28-34 ms; SGBM 1.09 px, 6.2 %, 39-63 ms.
     """
     left = check_image("left", left, ndim=(2,))
     right = check_image("right", right, ndim=(2,))
