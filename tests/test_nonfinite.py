@@ -33,6 +33,9 @@ IMAGES = {
     "peering_range": lambda a, b: dn.peering_range(a, b, baseline=0.01, focal=50.0),
     "virtual_peering": lambda a, b: dn.virtual_peering(jnp.stack([b, a]), baseline=0.01, focal=50.0),
     "surface_orientation": lambda a, b: dn.surface_orientation(a, b, baseline=0.01, focal=50.0),
+    "disparity": lambda a, b: dn.vision.disparity(a, b, max_disparity=2 if a.shape[1] < 8 else 8),
+    "virtual_peering_census": lambda a, b: dn.virtual_peering(jnp.stack([a, b]), baseline=0.01, focal=50.0,
+                                                             method="census", max_disparity=8),
 }
 CASES = [(n, f, RING) for n, f in RINGS.items()] + [(n, f, IMG) for n, f in IMAGES.items()]
 
@@ -54,7 +57,7 @@ def test_a_non_finite_pixel_gives_a_flagged_zero_estimate(name, fn, img):
     assert float(jnp.max(jnp.abs(out.confidence))) == 0.0
 
 
-@pytest.mark.slow  # a gradient's compilation for each of 12 methods
+@pytest.mark.slow  # a gradient's compilation for each of 14 methods
 @pytest.mark.parametrize(("name", "fn", "img"), CASES, ids=[c[0] for c in CASES])
 def test_an_infinite_pixel_too_and_no_nan_gradient(name, fn, img):
     out = jax.jit(fn)(img, _broken(img, float("inf")))
@@ -83,7 +86,7 @@ def test_a_non_finite_start_or_command_stops_the_robot_flagged():
 
 
 @pytest.mark.parametrize("name", ["i2a", "i2a_translation", "flow_translation", "flow_field", "gradient_flow",
-                                  "peering_range", "surface_orientation"])
+                                  "peering_range", "surface_orientation", "disparity"])
 def test_images_smaller_than_the_method_needs_are_refused_before_compiling(name):
     tiny = jnp.asarray(_rng.random((3, 2)), jnp.float32)
     with pytest.raises(ValueError, match="small|exceed|larger"):

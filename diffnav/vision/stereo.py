@@ -360,7 +360,10 @@ def disparity(left, right, *, max_disparity: int = 64, census_size=(5, 5), windo
         raise ValueError(f"consistency must be >= 0 px, got {consistency!r}")
     if isinstance(radius, bool) or not isinstance(radius, int) or not 1 <= radius <= 8:
         raise ValueError(f"radius must be an integer in [1, 8] disparities, got {radius!r}")
-    _census_size(census_size)
+    ch, cw = _census_size(census_size)
+    if left.shape[0] < ch or left.shape[1] < cw:
+        raise ValueError(f"left and right ({left.shape[0]} x {left.shape[1]} px) are smaller than the census window "
+                         f"{census_size}")
     levels = _levels_of(left.shape, max_disparity, levels, census_size)
     p1 = float(window * window) if p1 is None else p1
     p2 = 8.0 * window * window if p2 is None else p2
