@@ -166,6 +166,42 @@ def test_cameras_over_under_and_beside_every_box_and_cylinder_match_mj_ray():
     assert checked > 1500
 
 
+def test_cameras_over_under_and_beside_spheres_quads_and_walls_match_mj_ray():
+    """The same for the other primitives: pinholes over and under each floating sphere and
+    quad and beside it, over each wall's top and beside it, at heights up to above the
+    tallest object (a camera inside a sphere, box or cylinder is skipped)."""
+    scene = random_scene(0)
+    model, data, to_ours = _model(scene)
+    rng = np.random.default_rng(8)
+    fov = math.radians(100)
+    top = max([float(z) for z in np.asarray(scene.walls.z)[np.asarray(scene.walls.mask), 1]] +
+              [float(c[2] + r) for c, r in zip(np.asarray(scene.spheres.center), np.asarray(scene.spheres.radius))])
+    places = []
+    for c, r, m in zip(np.asarray(scene.spheres.center), np.asarray(scene.spheres.radius), np.asarray(scene.spheres.mask)):
+        if m:
+            places += [(c[:2], c[2] + r + 0.05), (c[:2], top + 0.1), (c[:2] + np.array([r + 0.08, 0.0]), c[2])]
+            if c[2] - r > 0.05:
+                places.append((c[:2], c[2] - r - 0.03))
+    for c, m in zip(np.asarray(scene.quads.center), np.asarray(scene.quads.mask)):
+        if m:
+            places += [(c[:2], c[2] + 0.15), (c[:2], max(0.03, c[2] - 0.08))]
+    for p0, p1, z, m in zip(*(np.asarray(a) for a in (scene.walls.p0, scene.walls.p1, scene.walls.z, scene.walls.mask))):
+        if m:
+            mid, d = 0.5 * (p0 + p1), (p1 - p0) / np.linalg.norm(p1 - p0)
+            inward = -np.sign(np.dot(mid, [-d[1], d[0]])) * np.array([-d[1], d[0]])
+            places += [(mid, z[1] + 0.1), (mid + 0.1 * inward, 0.5 * z[1]), (mid + 0.1 * inward, z[1] + 0.05)]
+    checked = 0
+    for xy, h in places:
+        in_sphere = any(m and np.linalg.norm(np.r_[xy, h] - c) <= r for c, r, m in
+                        zip(np.asarray(scene.spheres.center), np.asarray(scene.spheres.radius), np.asarray(scene.spheres.mask)))
+        if in_sphere or _inside_other(scene, xy, h):
+            continue
+        pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+        checked += _compare(scene, model, data, to_ours, R.Pinhole(width=16, height=12, fov=fov, mount_height=float(h)),
+                            pose, h)
+    assert checked > 3000, checked
+
+
 def test_round_trip_keeps_geometry_and_textures():
     scene = random_scene(7)
     back = mjcf.load(mjcf.dump(scene), capacity=CAP)
