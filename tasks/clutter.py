@@ -7,6 +7,14 @@ view, a map of obstacle points with confidences from each segment's image motion
 smooth choice among safe directions (``diffnav.robot.clutter``). Collisions stop the robot
 and are counted, never hidden. Reference (the issue's targets for Section 4): at least
 95 % reach the goal without collision, paths at most 1.3 times the straight line.
+
+Gradients: right in sign but not in size. The map carries no pathwise derivative through
+what the ring saw (``ObstacleMap(detach=True)``: through 1/range it grows without bound
+along the loop), and the loss's differences are dominated by the direction choice's
+switches between ways round an obstacle, which no pathwise gradient sees (margins
+0.07-0.13 m: 0.05 against 0.87 to 0.11 against 5.1); ``segment.length`` acts only
+through such switches (zero gradient). Tuning still helps on held-out fields
+(``tests/test_clutter.py``).
 """
 
 from __future__ import annotations

@@ -5,6 +5,14 @@ The corridor robot maps obstacles from its ring's image motion and steers round 
 ahead (``corridor_robot(avoid=True)``; without it, an obstacle reaching the midline is hit
 head-on at its corner). Reference: the robot's lateral position beside the obstacle is
 within 10 % of the gap's width from the gap's middle, with no collision.
+
+Gradients: not reliable here. The loss is rough at 1 % steps of the centring gain (the
+spread of the slopes between neighbouring 1 % steps is 8-11 times their trend over
++-5 %, four robots): at the obstacle's ends the rate term turns an occlusion edge moving
+through a lateral window into a step-to-step flutter held by the turn limit, and the
+avoidance's map-based choices are rough in the parameters by themselves. Pathwise
+gradients (``diffnav.tune``) follow that micro-structure; tune the centring gains on the
+``centring`` or ``cruise`` tasks, or search this one (grid or random).
 """
 
 from __future__ import annotations
