@@ -199,9 +199,10 @@ def _band_costs(cl, cr, base, B, D):
 _BIG = 16000  # int16: "no such disparity in this pixel's band"
 
 
-def _band_paths(vol, base, acc, p1, p2, *, reach: int = 1):
-    """``_paths`` for costs in per-pixel bands (N, B, M) of disparities ``base + k``
-    (``base`` (N, M)): the previous pixel's costs are first re-indexed to the present
+def _band_paths(vol, base, p1, p2, *, reach: int = 1):
+    """The costs of ``vol`` (N, B, M) aggregated along the first axis in both directions
+    (as ``_paths``, summed) for per-pixel bands of disparities ``base + k`` (``base``
+    (N, M)): the previous pixel's costs are first re-indexed to the present
     pixel's band (an offset of its base by up to ``reach``; a larger jump of the band keeps
     only the ``p2`` transition)."""
     N, B, M = vol.shape
@@ -230,7 +231,7 @@ def _band_paths(vol, base, acc, p1, p2, *, reach: int = 1):
         return acc.at[i].add(out[0]).at[j].add(out[1]), out, bc
 
     c0, b0 = jnp.stack([vol[0], vol[N - 1]]), jnp.stack([base[0], base[N - 1]])
-    acc = acc.at[0].add(c0[0]).at[N - 1].add(c0[1])
+    acc = jnp.zeros_like(vol).at[0].add(c0[0]).at[N - 1].add(c0[1])
     return jax.lax.fori_loop(1, N, body, (acc, c0, b0))[0]
 
 
@@ -258,7 +259,7 @@ def _refine(left, right, coarse, conf, *, max_disparity, radius, census_size, p1
     # along the rows only (left to right and back): the coarse level's four paths carry the
     # smoothness across rows (measured, the motorcycle pair: 0.924 px, 5.0 % bad-2px, 86 %
     # matched in 26 ms, against 0.936 px, 5.1 %, 87 % in 35 ms with all four here)
-    S = _band_paths(jnp.transpose(vol, (2, 1, 0)), base.T, jnp.zeros((W, B, H), jnp.int16), p1, p2)
+    S = _band_paths(jnp.transpose(vol, (2, 1, 0)), base.T, p1, p2)
     S = jnp.transpose(S, (2, 1, 0))
     k = jnp.argmin(S, 1)
     disp = base.astype(jnp.float32) + _subpixel(S, k)
