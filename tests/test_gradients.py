@@ -67,6 +67,28 @@ def test_cruise_gradients_by_every_tuned_parameter_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about a minute and a half: 4 robots, 11 values
+def test_moving_grating_and_centring_damping_sweeps_match_differences():
+    """The moving-grating task (4 robots, 300 steps) by the centring gain and damping, and
+    the centring task by its damping over the useful range (below 1.5 s the robots weave
+    into the walls: the loss is 0.078 at 1 s and 0.12 at 0.5 s against 0.0033 at 1.5 s):
+    within 5 % of central differences. The grating's loss (the settled ratios' squared
+    error, 1.4e-5) hardly depends on the gain: at 1 % steps its differences are float32
+    scatter (1e-9 between neighbouring 0.1 % steps; the gradient at gain 1 agrees with a
+    line through 21 losses over +-2 % within 1.4 % but with the 1 % difference only within
+    7 %), so the gain is checked at 10 % steps and the damping at 3 %. Measured: gain 0.5 /
+    1 / 2 within 1.1 / 0.1 / 2.5 %; damping 0.5-6 within 3.6 %; the centring damping 1.5-10
+    within 1.8 %. Above a gain of 2 the loss is flat (it changes by 3 % of itself over the
+    gain's whole value) and the gradient and the 10 % difference differ by 1e-8 of it (12
+    and 8 % at gains 3 and 5): not checked there."""
+    sweeps = [("moving_grating", "centring.gain", [0.5, 1.0, 2.0], 0.1, 8),
+              ("moving_grating", "centring.damping", [0.5, 1.0, 3.0, 6.0], 0.03, 4),
+              ("centring", "centring.damping", [1.5, 2.0, 6.0, 10.0], 0.01, 4)]
+    for tname, name, values, step, samples in sweeps:
+        for p in gradcheck.sweep(tasks.get(tname), name, values, rel_step=step, samples=samples):
+            assert p.error < 0.05, (tname, name, p)
+
+
 @pytest.mark.slow  # about a minute
 def test_speed_task_gradients_match_differences():
     """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its
