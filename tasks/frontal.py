@@ -1,5 +1,14 @@
 """A wall across the corridor (Section 3): virtual peering measures its range ahead and
-the robot stops at a set distance. Reference: within 10 % of the set distance."""
+the robot stops at a set distance. Reference: within 10 % of the set distance.
+
+Each robot's stop distance is its world's (``per_robot_params``), so tuning
+``stop.stop_distance`` changes nothing. Gradients: not reliable here. With the frontal
+range's low-pass (``FrontalRange``, ``frontal.blur``) the robot no longer slows on
+aliased readings 1.7-2 m from the wall, but the stop's loss is still rough in its
+parameters (2 robots, 1 % steps, gradient averaged over the interval): the softness
+within 0.5 % at 0.3 m, 83 % off at the default 0.15, 12-105x at 0.05-0.1 and 125 % at
+0.5; the blur 50-100 % off at 0.8-3 px (the loss 1.4e-4 to 1.6e-4, its slopes 1e-4 to
+7e-4): search these (grid or random) rather than descend them."""
 
 from __future__ import annotations
 

@@ -142,15 +142,31 @@ class Odometer(Part):
         return (d1, d2), {"distance1": d1, "distance2": d2}
 
 
+@params_dataclass
+class FrontalParams:
+    blur: float = param(1.5, low=0.0, high=8.0, unit="px",
+                        doc="Gaussian low-pass of both views before I2A (traced: at least 0.1)")
+
+
 @part
 class FrontalRange(Part):
     """Range ahead (m) by virtual peering of the ``paraxial`` views: the median depth of
-    the central 2 x 2 patches (``patch`` px, ``iterations`` of I2A). Writes ``frontal_range``."""
+    the central 2 x 2 patches (``patch`` px, ``iterations`` of I2A), both views low-passed
+    by ``blur`` px first. Writes ``frontal_range``.
+
+    Why the low-pass: texture near the pixel's period aliases. The frontal task's
+    checkered end wall seen by the 32 x 24 px pair: beyond 1.1 m its squares are under
+    1.5 px and, unfiltered, the wall 2 m away read 0.44-0.56 m (0.68 m at 1.5 m, 0.86 at
+    1.2), while 0.25 m away read 1.12 m; the robot slowed on such readings 1.7-2 m from
+    the wall and the task's loss was chaotic in its parameters (the stop's softness:
+    gradient 2.6e4 against a difference of 0.0034). With 1.5 px: 1.2 m reads 0.88, beyond
+    it 3.3 m and more, 1 m to 0.25 m within 2 % (measured at 13 distances)."""
 
     patch: int = 8
     iterations: int = 3
 
     name = "frontal"
+    Params = FrontalParams
     reads = ("paraxial", "paraxial_baseline", "paraxial_focal")
     writes = ("frontal_range",)
 
@@ -159,7 +175,7 @@ class FrontalRange(Part):
 
     def step(self, params, state, bus):
         rm = virtual_peering(bus["paraxial"], baseline=bus["paraxial_baseline"], focal=bus["paraxial_focal"],
-                             patch=self.patch, iterations=self.iterations, levels=1)
+                             patch=self.patch, iterations=self.iterations, levels=1, blur=params.blur)
         h, w = rm.depth.shape[0] // 2, rm.depth.shape[1] // 2
         return (), {"frontal_range": jnp.median(rm.depth[h - 1:h + 1, w - 1:w + 1])}
 
