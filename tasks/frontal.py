@@ -34,6 +34,7 @@ class Frontal(Task):
                  "collisions": Ref.at_most(0, "the wall is not touched")}
     n_default, n_quick = 2, 2
     horizon = 260
+    tunable = ("stop.softness", "frontal.blur")  # the stop distance is each world's
 
     def __init__(self, *, stop_distances=(0.3, 0.5), length: float = 3.0):
         self.stop_distances, self.length = tuple(stop_distances), length

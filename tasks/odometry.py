@@ -44,7 +44,17 @@ def _key(name):
 
 class Odometry(Task):
     """Robot 0 is the calibration run (noise-free, on the midline); robots 1.. are the
-    trials, ``runs`` per condition, with image and actuator noise."""
+    trials, ``runs`` per condition, with image and actuator noise.
+
+    Gradients: not reliable here (the quick run's 13 robots, measured). The loss, the
+    odometers' spread, is rough at fine scales: at 1 % steps the reference step is 13-49 %
+    off at 0.5-1.5; at 10 % steps (the gradient averaged over 8 or 16 points of each
+    interval) it is within 0.8 % at 0.5 and 1 but 3-11 % off at 1.5, and the ring blur
+    within 0.2-3.5 % at 0.8-1.2 but 5-13 % off at the default 1.5 (its point gradient
+    there 0.38, its mean over +-10 % 0.075-0.089, the difference 0.079). The centring gain
+    is within 1.3 % at 0.3-0.7 at 1 % steps, but explodes at 1.5 (1.6e9 against 1.3), as
+    does the blur at 3 (134 against 0.065); a damping of 1.5 s instead of 3 did not help
+    (gain 1.5 33 % off, 3 exploding). Search these (grid or random)."""
 
     name = "odometry"
     description = "Visual odometry (Table 1): Distance2 is more consistent than Distance1 off-centre"
@@ -52,6 +62,8 @@ class Odometry(Task):
                  "slower_sd2_over_sd1": Ref.at_most(1.0, "Table 1: also off-centre at a lower speed")}
     n_quick = 13
     horizon = 480  # the slower runs' 300 steps at 0.12 m/s
+    # the speed is each condition's (``per_robot_params``) and the noise is the experiment's
+    tunable = ("ring.blur", "lateral.ref_step", "centring.gain")
     runs = 8
 
     def __init__(self, *, target: float = 2.0, width: float = 0.6, offset: float = 0.18, centring_gain: float = 0.7,

@@ -38,6 +38,7 @@ def test_protocol_is_complete(name):
         setup.check_params(params)
     P.check(params)
     assert P.flatten(params)  # every task has tunable numbers
+    assert set(t.tunable or ()) <= set(P.flatten(params)), t.tunable
 
 
 # measured (seed 0, no collision): quick (6 robots, 30 steps) median 2.6 % of the path, 0.40 deg, 5 of 6
