@@ -22,7 +22,8 @@ Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
 time, compilation included on both sides) and the parameters found. ``gradient_check``:
 the largest relative error of the tasks' gradients against central differences (1 %
 steps, errors relative to max(|fd|, 1e-4)) over sweeps of each tuned parameter of both
-tasks (``sweeps``, keyed ``task/parameter``; cruise 32 robots, egomotion 16):
+tasks (``sweeps``, keyed ``task/parameter``; cruise 32 robots, egomotion 16; the
+egomotion rotation step at 3 % steps, where 1 % differences are float32 scatter):
 ``max_relative_error`` for the gradient averaged over 8 points of the difference's
 interval (``gradcheck.sweep(samples=8)``), ``max_point_error`` for the gradient at each
 value alone.
@@ -114,16 +115,18 @@ def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, se
 
 
 def _gradient_check(cases, *, samples):
-    """``cases``: (task name, task, params, {parameter: values}, robots). The sweeps of
-    each, keyed ``task/parameter``."""
+    """``cases``: (task name, task, params, {parameter: values}, robots, {parameter:
+    relative step}); steps not given are 1 %. The sweeps of each, keyed ``task/parameter``."""
     from diffnav.gradcheck import sweep
 
     worst, rows = 0.0, {}
-    for tname, task, base, values, robots in cases:
+    for tname, task, base, values, robots, steps in cases:
         for nm, vals in values.items():
-            pts = sweep(task, nm, vals, robots=robots, seed=0, params=base, floor=1e-4, samples=samples)
-            rows[f"{tname}/{nm}"] = [dict(value=p.value, gradient=p.gradient, point_gradient=p.point, fd=p.fd,
-                                          error=p.error, point_error=abs(p.point - p.fd) / max(abs(p.fd), 1e-4))
+            step = steps.get(nm, 0.01)
+            pts = sweep(task, nm, vals, robots=robots, seed=0, params=base, floor=1e-4, samples=samples, rel_step=step)
+            rows[f"{tname}/{nm}"] = [dict(value=p.value, rel_step=step, gradient=p.gradient, point_gradient=p.point,
+                                          fd=p.fd, error=p.error,
+                                          point_error=abs(p.point - p.fd) / max(abs(p.fd), 1e-4))
                                      for p in pts]
             worst = max(worst, max(p.error for p in pts))
             _log(f"gradient check {tname} {nm}: worst relative error {max(p.error for p in pts):.3g}")
@@ -188,7 +191,12 @@ def run(quick: bool = False) -> dict:
                "egomotion.rotation_step": [0.01, 0.03, 0.1]}
     if quick:
         esweeps = {n: v[::2] for n, v in esweeps.items()}
-    out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 32), ("egomotion", ego, e0, esweeps, 16)],
+    # the rotation step's 1 % differences are float32 scatter: at 0.01 the loss (1e-3)
+    # changes by 8e-8 over the interval; measured (16 robots, the gradient averaged over 8
+    # points): 8.8 % off the 1 % difference, 0.9 % off the 3 % one, 1.6 % off the 5 % one,
+    # the averaged gradient the same to 1e-4 over all three intervals
+    out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 32, {}),
+                                             ("egomotion", ego, e0, esweeps, 16, {"egomotion.rotation_step": 0.03})],
                                             samples=2 if quick else 8)
     return out
 
