@@ -194,3 +194,34 @@ def test_egomotion_gradient_and_batching():
     curs = jnp.stack([cur, 0.25 * base + 0.75 * front])
     batched = jax.jit(jax.vmap(dist))(curs)
     np.testing.assert_allclose(np.asarray(batched), [float(dist(c)) for c in curs], atol=1e-5)
+
+
+def test_frontal_range_does_not_read_an_aliased_far_wall_as_near():
+    """The frontal task's checkered end wall through the robot's 32 x 24 px paraxial pair
+    (``FrontalRange``, batched over distances under jit): beyond 1.1 m the squares are
+    under 1.5 px; unfiltered the wall 2 m away read 0.44-0.56 m and 0.25 m read 1.12 m.
+    With the part's low-pass (1.5 px) no far wall reads nearer than 0.8 m, and 0.25-1 m
+    read within 3 %."""
+    from diffnav.robot import FrontalRange, ParaxialSensor
+    from diffnav.robot.sensors import look
+    from tasks.frontal import world
+
+    scene = world(3.0)
+    sensor, part = ParaxialSensor(), FrontalRange()
+    cam = R.paraxial_pair(sensor.baseline, R.Pinhole(width=sensor.width, height=sensor.height,
+                                                     fov=math.radians(sensor.fov_deg)))
+    focal = (sensor.width / 2) / math.tan(math.radians(sensor.fov_deg) / 2)
+    ranges = np.array([2.5, 2.0, 1.75, 1.5, 1.2, 1.0, 0.7, 0.5, 0.4, 0.3, 0.25])
+    poses = jnp.asarray([[3.0 - r, 0.0, 0.0] for r in ranges], jnp.float32)
+    params = part.default_params()
+
+    @jax.jit
+    def read(pose):
+        views = look(scene, cam, pose, 0.0)[0]
+        bus = {"paraxial": views, "paraxial_baseline": sensor.baseline, "paraxial_focal": focal}
+        return part.step(params, (), bus)[1]["frontal_range"]
+
+    got = np.asarray(jax.vmap(read)(poses))
+    far = ranges > 1.1
+    assert np.all(got[far] > 0.8), dict(zip(ranges, got))
+    assert np.allclose(got[~far], ranges[~far], rtol=0.03), dict(zip(ranges, got))
