@@ -32,6 +32,9 @@ class BeeTunnel(Task):
                  "stripes_fraction": Ref.at_most(0.05, "axial stripes: the odometer gathers < 5 %"),
                  "stripes_stopped": Ref.at_most(0, "axial stripes: the robot does not stop")}
     horizon = 900
+    # the centring gain is flat here (0.5-4 change the loss by under 1e-7 of its 5e-5);
+    # gradients: right at 10 % steps, 1 % differences are float32 scatter (tests/test_gradients.py)
+    tunable = ("ring.blur", "lateral.ref_step")
 
     def __init__(self, *, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, target: float = 0.6,
                  speed: float = 0.02, texture_seeds=(6, 7, 8, 9)):

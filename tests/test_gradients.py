@@ -89,6 +89,21 @@ def test_moving_grating_and_centring_damping_sweeps_match_differences():
             assert p.error < 0.05, (tname, name, p)
 
 
+@pytest.mark.slow  # about nine minutes (the tests' XLA level 0; two at the default): 13 robots' 900-step runs, 6 values
+def test_bee_tunnel_gradients_match_differences_at_10_percent_steps():
+    """The bee-tunnel task (13 robots, 900 steps) by its tunable parameters: its loss (the
+    stop ratios' squared error, 5e-5) changes by 1e-9 to 1e-8 over 1 % steps, where
+    differences are float32 scatter (ring blur 0.8 10 % off, reference step 1 11 %), so
+    both are checked at 10 % steps, the gradient averaged over 8 points of each interval
+    (no floor). Measured: blur 0.8 / 1.5 / 3 within 3.1 / 0.1 / 0.0 %; reference step 0.5
+    / 1 / 1.5 within 0.1 / 1.1 / 0.2 %. (The centring gain is flat: 0.5-4 change the loss
+    by under 1e-7 of its 5e-5, the robots staying centred in the narrow tunnels.)"""
+    task = tasks.get("bee_tunnel")
+    for name, values in (("ring.blur", [0.8, 1.5, 3.0]), ("lateral.ref_step", [0.5, 1.0, 1.5])):
+        for p in gradcheck.sweep(task, name, values, rel_step=0.1, samples=8):
+            assert p.error < 0.05, (name, p)
+
+
 @pytest.mark.slow  # about a minute
 def test_speed_task_gradients_match_differences():
     """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its
