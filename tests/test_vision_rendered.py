@@ -203,22 +203,17 @@ def test_frontal_range_does_not_read_an_aliased_far_wall_as_near():
     With the part's low-pass (1.5 px) no far wall reads nearer than 0.8 m, and 0.25-1 m
     read within 3 %."""
     from diffnav.robot import FrontalRange, ParaxialSensor
-    from diffnav.robot.sensors import look
     from tasks.frontal import world
 
     scene = world(3.0)
     sensor, part = ParaxialSensor(), FrontalRange()
-    cam = R.paraxial_pair(sensor.baseline, R.Pinhole(width=sensor.width, height=sensor.height,
-                                                     fov=math.radians(sensor.fov_deg)))
-    focal = (sensor.width / 2) / math.tan(math.radians(sensor.fov_deg) / 2)
     ranges = np.array([2.5, 2.0, 1.75, 1.5, 1.2, 1.0, 0.7, 0.5, 0.4, 0.3, 0.25])
     poses = jnp.asarray([[3.0 - r, 0.0, 0.0] for r in ranges], jnp.float32)
     params = part.default_params()
 
     @jax.jit
     def read(pose):
-        views = look(scene, cam, pose, 0.0)[0]
-        bus = {"paraxial": views, "paraxial_baseline": sensor.baseline, "paraxial_focal": focal}
+        bus = sensor.step((), (), {"scene": scene, "pose": pose, "t": 0.0})[1]
         return part.step(params, (), bus)[1]["frontal_range"]
 
     got = np.asarray(jax.vmap(read)(poses))
