@@ -6,13 +6,25 @@ ahead (``corridor_robot(avoid=True)``; without it, an obstacle reaching the midl
 head-on at its corner). Reference: the robot's lateral position beside the obstacle is
 within 10 % of the gap's width from the gap's middle, with no collision.
 
-Gradients: not reliable here. The loss is rough at 1 % steps of the centring gain (the
-spread of the slopes between neighbouring 1 % steps is 8-11 times their trend over
-+-5 %, four robots): at the obstacle's ends the rate term turns an occlusion edge moving
-through a lateral window into a step-to-step flutter held by the turn limit, and the
-avoidance's map-based choices are rough in the parameters by themselves. Pathwise
-gradients (``diffnav.tune``) follow that micro-structure; tune the centring gains on the
-``centring`` or ``cruise`` tasks, or search this one (grid or random).
+The centring's rate term is low-passed here (``centring.rate_filter`` 0.5 s): at the
+obstacle's ends the image speeds step from one control period to the next as the depth
+edge passes through a lateral window, and the unfiltered rate term turned those steps
+into turn commands at the body's limit (the pathwise gradient by the centring gain at 2
+and 3, eight robots: -4.5 and -121 unfiltered, 7e-4 and -0.15 filtered; the loss 0.051
+both ways, and the task's reference met both ways: the offset in the gap 1.9 % of its
+width, no collision).
+
+Gradients: still not reliable here, measured. The loss is rough at sub-per-cent steps of
+the centring gain: over gains 1.9-2.1 in steps of 0.005 (no avoidance, the 0.2 m
+obstacle, filtered) each robot's loss jitters by 1-3 % from one step to the next, one
+step by 33 %, around a trend of under 1 % over the whole interval: the closed loop past
+the depth edge is chaotic. With the avoidance, the map's points are placed at segment
+ends (a discrete event in time) and the map is detached from the pathwise derivative (see
+``clutter.ObstacleMap``): the pathwise gradient, averaged over four points of each
+interval (eight robots), is 92-1450 % off the 1 % difference at gains 0.5-4 and 108-221 %
+at damping 1-6, of the opposite sign at 7 of the 8 points.
+Tune the centring gains on the ``centring`` or ``cruise`` tasks, or search this one
+(grid or random).
 """
 
 from __future__ import annotations
@@ -61,7 +73,9 @@ class Obstacle(Task):
 
     def robot(self):
         robot = rb.corridor_robot(avoid=self.avoid)
-        return robot, robot.default_params()
+        p = robot.default_params()
+        # the rate term low-passed (0.5 s): the obstacle's ends step the image speeds
+        return robot, p.replace(centring=p.centring.replace(rate_filter=0.5))
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

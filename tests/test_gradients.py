@@ -104,6 +104,20 @@ def test_bee_tunnel_gradients_match_differences_at_10_percent_steps():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about two minutes: 4 robots, 330 steps, four rollouts
+def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
+    """Not a match (the obstacle task's loss is chaotic at sub-per-cent steps; its module
+    says so), a bound: with the rate term low-passed (0.5 s, the task's default) the
+    pathwise gradient by the centring gain at 2 and 3 stays the size of the loss's
+    trend. Measured, four robots: 1.1e-3 and -0.051 filtered (differences 8e-3 and
+    -0.014); -0.32 and -4.4e3 unfiltered (eight robots: -4.5 and -121)."""
+    import numpy as np
+
+    task = tasks.get("obstacle")
+    for p in gradcheck.sweep(task, "centring.gain", [2.0, 3.0]):
+        assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
+
+
 @pytest.mark.slow  # about a minute
 def test_speed_task_gradients_match_differences():
     """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its

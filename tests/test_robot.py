@@ -42,6 +42,40 @@ def test_controllers_signs_and_fixed_points():
     assert float(C.frontal_stop(0.1, 0.1, stop_distance=0.2)) == 0.0
 
 
+@pytest.mark.parametrize("tau", [0.0, 0.5, 2.0])
+def test_filtered_rate_is_a_first_order_low_pass_of_the_difference(tau):
+    dt = 0.1
+    # a unit step of the imbalance: one spike 1 / dt without the filter, else a rate of
+    # 1 / (tau + dt) decaying by tau / (tau + dt) a step, whose sum times dt is the step
+    rates, prev_imb, prev_rate = [], 0.0, 0.0
+    for imb in [0.0, 1.0] + [1.0] * 200:
+        r = float(C.filtered_rate(imb, prev_imb, prev_rate, time_constant=tau, dt=dt))
+        rates.append(r)
+        prev_imb, prev_rate = imb, r
+    assert rates[1] == pytest.approx(1.0 / (tau + dt), rel=1e-6)
+    assert rates[2] == pytest.approx(rates[1] * tau / (tau + dt), rel=1e-5, abs=1e-7)
+    assert sum(rates) * dt == pytest.approx(1.0, rel=1e-4)
+    assert float(C.centring(0.2, 0.1, gain=2.0, damping=1.0, dt=dt, rate=rates[1])) == pytest.approx(
+        -2.0 * (0.2 + rates[1]), rel=1e-6)
+    # traced and differentiable in the time constant
+    g = jax.grad(lambda t: C.filtered_rate(1.0, 0.0, 0.0, time_constant=t, dt=dt))(jnp.float32(tau))
+    assert float(g) == pytest.approx(-1.0 / (tau + dt) ** 2, rel=1e-5)
+
+
+def test_rate_filter_damps_the_centring_commands_step(corridor):
+    robot = rb.corridor_robot(horizon=30)
+    base = robot.default_params()
+    turns = {}
+    for tau in (0.0, 0.5):
+        p = _with(base, "centring.rate_filter", tau)
+        _, sig = jax.jit(rb.rollout)(robot, p, corridor, jax.random.PRNGKey(0), jnp.array([0.3, 0.12, 0.0]))
+        turns[tau] = np.asarray(sig["turn_command"])
+    assert np.all(np.isfinite(turns[0.5]))
+    # off the midline the unfiltered rate term's first difference kicks the command; the
+    # filtered one is gentler step to step
+    assert np.abs(np.diff(turns[0.5])).max() < np.abs(np.diff(turns[0.0])).max()
+
+
 def _with(params, path, value):
     return P.replace(params, {path: value})
 

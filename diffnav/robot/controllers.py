@@ -15,8 +15,8 @@ from rendering.checks import safe_div
 from .params import param, params_dataclass
 from .part import Part, part
 
-__all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedControl", "WeavingTurn", "centring", "frontal_stop", "imbalance",
-           "speed_control"]
+__all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedControl", "WeavingTurn", "centring", "filtered_rate", "frontal_stop",
+           "imbalance", "speed_control"]
 
 
 def imbalance(omega_left, omega_right):
@@ -25,13 +25,26 @@ def imbalance(omega_left, omega_right):
     return safe_div(omega_left - omega_right, omega_left + omega_right, eps=1e-6)
 
 
-def centring(imb, previous_imbalance, *, gain, damping, dt):
+def centring(imb, previous_imbalance, *, gain, damping, dt, rate=None):
     """Turn-rate command (rad/s, CCW positive) that balances the lateral image speeds.
 
     Turns away from the faster side: ``-gain * (imb + damping * d imb / dt)``; the rate
-    term (``damping`` in s) damps the weaving a purely proportional law produces.
+    term (``damping`` in s) damps the weaving a purely proportional law produces. ``rate``
+    (1/s): the imbalance's rate of change to use instead of the one-step difference (a
+    ``filtered_rate``).
     """
-    return -gain * (imb + damping * (imb - previous_imbalance) / dt)
+    if rate is None:
+        rate = (imb - previous_imbalance) / dt
+    return -gain * (imb + damping * rate)
+
+
+def filtered_rate(imb, previous_imbalance, previous_rate, *, time_constant, dt):
+    """The imbalance's rate of change (1/s) through a first-order low-pass of
+    ``time_constant`` s (backward Euler of ``s / (1 + T s)``):
+    ``(T * previous_rate + imb - previous_imbalance) / (T + dt)``; ``T = 0``: the
+    one-step difference. A step of the imbalance then turns into a rate that decays over
+    ``T`` instead of one spike of ``step / dt``."""
+    return (time_constant * previous_rate + imb - previous_imbalance) / (time_constant + dt)
 
 
 def speed_control(speed, omega_left, omega_right, *, setpoint, gain):
@@ -57,13 +70,24 @@ def frontal_stop(speed_command, frontal_range, *, stop_distance, softness=0.02):
 class CentringParams:
     gain: float = param(2.0, low=0.0, high=20.0, unit="rad/s", doc="turn rate per unit normalised imbalance")
     damping: float = param(3.0, low=0.0, high=20.0, unit="s", doc="rate term of the centring law")
+    rate_filter: float = param(0.0, low=0.0, high=10.0, unit="s",
+                               doc="time constant of the rate term's first-order low-pass (0: the one-step "
+                                   "difference)")
 
 
 @part
 class Centring(Part):
-    """Corridor centring: ``turn_command = centring(imbalance, ...)``. The first step sees no
+    """Corridor centring: ``turn_command = centring(imbalance, ...)`` with the rate term
+    low-passed by ``params.rate_filter`` s (``filtered_rate``). The first step sees no
     motion yet (no imbalance), the second has no previous imbalance to differentiate.
-    Writes ``turn_command`` and ``imbalance``."""
+    State: the previous imbalance and rate. Writes ``turn_command`` and ``imbalance``.
+
+    Why the filter: where the scene's depth steps (an obstacle's end passing through a
+    lateral window) the image speeds step from one control period to the next (0.02-0.12
+    rad/s, the obstacle task), and the one-step difference times ``gain * damping / dt``
+    (60 at the defaults) turned each step into a turn command at the body's limit. With
+    0.5 s, the obstacle task's pathwise gradient by the centring gain at 3 is -0.15
+    instead of -121 (eight robots; its loss 0.051 both ways)."""
 
     name = "centring"
     Params = CentringParams
@@ -72,15 +96,18 @@ class Centring(Part):
     signals = ("turn_command",)
 
     def init(self, params, bus):
-        return jnp.zeros((), jnp.float32), {}
+        z = jnp.zeros((), jnp.float32)
+        return (z, z), {}
 
-    def step(self, params, prev_imb, bus):
+    def step(self, params, state, bus):
+        prev_imb, prev_rate = state
         t, dt = bus["t"], bus["dt"]
         imb = imbalance(bus["omega_left"], bus["omega_right"])
         imb = jnp.where(t > dt / 2, imb, 0.0)
         prev = jnp.where(t > 1.5 * dt, prev_imb, imb)
-        cmd = centring(imb, prev, gain=params.gain, damping=params.damping, dt=dt)
-        return imb, {"turn_command": cmd, "imbalance": imb}
+        rate = filtered_rate(imb, prev, prev_rate, time_constant=params.rate_filter, dt=dt)
+        cmd = centring(imb, prev, gain=params.gain, damping=params.damping, dt=dt, rate=rate)
+        return (imb, rate), {"turn_command": cmd, "imbalance": imb}
 
 
 @params_dataclass
