@@ -2,13 +2,22 @@
 the robot stops at a set distance. Reference: within 10 % of the set distance.
 
 Each robot's stop distance is its world's (``per_robot_params``), so tuning
-``stop.stop_distance`` changes nothing. Gradients: not reliable here. With the frontal
-range's low-pass (``FrontalRange``, ``frontal.blur``) the robot no longer slows on
-aliased readings 1.7-2 m from the wall, but the stop's loss is still rough in its
-parameters (2 robots, 1 % steps, gradient averaged over the interval): the softness
-within 0.5 % at 0.3 m, 83 % off at the default 0.15, 12-105x at 0.05-0.1 and 125 % at
-0.5; the blur 50-100 % off at 0.8-3 px (the loss 1.4e-4 to 1.6e-4, its slopes 1e-4 to
-7e-4): search these (grid or random) rather than descend them."""
+``stop.stop_distance`` changes nothing. The centring's imbalance fades to 0 below 0.1
+rad/s of image speed (``centring.motion_floor``; at cruise the sum is about 0.8 rad/s):
+once a robot stands at the wall both lateral image speeds are noise and their plain
+ratio kept it turning (its yaw drifted to 0.2 rad), so the pathwise derivative of the
+heading grew without bound (d yaw / d softness -30 to -337 over the standing steps).
+Gradients, measured with the floor (2 robots, 1 % steps, the gradient averaged over
+the interval at 4 points; ``-m slow`` test): the softness 0.05-0.3 m within 3 % (before:
+12-105x off at 0.05-0.1, 83 % at the default 0.15), the blur 0.8-3 px
+within 2.4 % or 6e-8 at the loss's minimum near 2 px (slope 3e-7 against 1e-5 to 3e-4
+elsewhere; before: 50-100 % off). Randomised worlds without the floor did not help
+(eight robots, noise textures, stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3).
+Not at a softness of 0.5: 1.9-2 m from the wall the frontal range still reads false
+values (0.87-1.2 m, with 53-100 m between), to which a 0.5 m ramp's speed law responds;
+the loss jumps by 4 % between 0.500 and 0.501 (XLA's level 0: the gradient averaged over
+the interval 0.51 against the difference's 0.12; at level 2 within 1 % by the samples'
+luck). A confidence for the frontal range is what it lacks."""
 
 from __future__ import annotations
 
@@ -46,7 +55,9 @@ class Frontal(Task):
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)
-        return robot, robot.default_params()
+        p = robot.default_params()
+        # the imbalance fades to 0 below 0.1 rad/s of image speed: a standing robot's is noise
+        return robot, p.replace(centring=p.centring.replace(motion_floor=0.1))
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -46,15 +46,24 @@ class Odometry(Task):
     """Robot 0 is the calibration run (noise-free, on the midline); robots 1.. are the
     trials, ``runs`` per condition, with image and actuator noise.
 
-    Gradients: not reliable here (the quick run's 13 robots, measured). The loss, the
-    odometers' spread, is rough at fine scales: at 1 % steps the reference step is 13-49 %
-    off at 0.5-1.5; at 10 % steps (the gradient averaged over 8 or 16 points of each
-    interval) it is within 0.8 % at 0.5 and 1 but 3-11 % off at 1.5, and the ring blur
-    within 0.2-3.5 % at 0.8-1.2 but 5-13 % off at the default 1.5 (its point gradient
-    there 0.38, its mean over +-10 % 0.075-0.089, the difference 0.079). The centring gain
-    is within 1.3 % at 0.3-0.7 at 1 % steps, but explodes at 1.5 (1.6e9 against 1.3), as
-    does the blur at 3 (134 against 0.065); a damping of 1.5 s instead of 3 did not help
-    (gain 1.5 33 % off, 3 exploding). Search these (grid or random)."""
+    The centring's rate term is low-passed here (``centring.rate_filter`` 0.5 s): the
+    slower runs (0.075 m/s, so a damping of 4.8 s by the curvature law) amplified the
+    one-step difference of noisy image speeds, and their pathwise derivative grew by
+    about 1e3 every 4 s (d pose / d gain 2.6e9 at gain 1.5 by the end) while the robots
+    stayed centred. Table 1 holds as before (SD % off-centre, Distance1 / Distance2:
+    1.23 / 0.27 against 1.40 / 0.25 unfiltered; slower 0.95 / 0.29 against 1.10 / 0.28;
+    on the photographs Distance2 0.30-0.48; no wall touched).
+
+    Gradients, measured (the full run's 25 robots, 3 % steps, the gradient averaged over
+    8 points of each interval; ``-m slow`` test; 1 % differences are float32 scatter
+    here, 9 % apart between XLA's optimisation levels at gain 0.3): the centring gain
+    0.3-1 within 3.1 %, 1.5-2 within 5.5 %, 2.5 9.5 % off (unfiltered: 1.6e9 against 1.3
+    at 1.5); the ring blur 0.8-3 within 1.2 %, or 1.2e-4 at the loss's flat minimum near
+    2. Above a gain of 2.5 the robots weave at 0.12 m/s (the loss 1.4 against 0.22 at the
+    default 0.7) and the derivative grows again (gains 3 and 4: 15-18x off): search
+    there. The reference step is not tuned: the loss changes by under 0.2 % over 0.5-1.5
+    (slopes under 1.2e-3 against a loss of 0.22), below the roughness of its differences
+    (gradients within 3e-4 of them, 15-140 % relative)."""
 
     name = "odometry"
     description = "Visual odometry (Table 1): Distance2 is more consistent than Distance1 off-centre"
@@ -63,7 +72,7 @@ class Odometry(Task):
     n_quick = 13
     horizon = 480  # the slower runs' 300 steps at 0.12 m/s
     # the speed is each condition's (``per_robot_params``) and the noise is the experiment's
-    tunable = ("ring.blur", "lateral.ref_step", "centring.gain")
+    tunable = ("ring.blur", "centring.gain")  # the reference step: the loss is flat in it
     runs = 8
 
     def __init__(self, *, target: float = 2.0, width: float = 0.6, offset: float = 0.18, centring_gain: float = 0.7,
@@ -94,8 +103,9 @@ class Odometry(Task):
         # 1.5 (the default) 5 collisions and Distance2 SD 2.8 % started centred; 1.0: one
         # collision; 0.8: none, 0.06 % (brick, grass: none, 0.05 and 0.12 %)
         ring = p.ring.replace(image_noise=0.005, **({} if self.photograph is None else {"blur": 0.8}))
+        # the rate term low-passed (0.5 s): the slower runs' 4.8 s damping amplified noise
         p = p.replace(ring=ring, body=p.body.replace(actuator_noise=0.05),
-                      centring=p.centring.replace(gain=self.centring_gain))
+                      centring=p.centring.replace(gain=self.centring_gain, rate_filter=0.5))
         return robot, p
 
     def starts(self, key, n, worlds):

@@ -118,6 +118,39 @@ def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
         assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
 
 
+@pytest.mark.slow  # about nine minutes: 2 robots' 260-step runs with virtual peering in the loop, 10 values
+def test_frontal_stop_gradients_match_differences():
+    """The frontal stop by its tuned parameters, within 5 % of central differences (the
+    blur's: or 3e-6, 1 % of its largest slope, at the loss's flat minimum near 2 px).
+    Measured: softness 0.05-0.3 m within 3 %, blur 0.8-3 px within 2.4 % or 6e-8. Before the
+    centring's motion floor (0.1 rad/s) a robot standing at the wall kept turning on the
+    ratio of two noises: 12-105x off at softness 0.05-0.1, 83 % at the default 0.15. Not
+    at 0.5 (the module's docstring): there the speed law reacts to false ranges read
+    1.9-2 m from the wall, and the loss jumps by 4 % between 0.500 and 0.501."""
+    task = tasks.get("frontal")
+    sweeps = {"stop.softness": ([0.05, 0.1, 0.15, 0.3], 0.0), "frontal.blur": ([0.8, 1.2, 1.6, 2.0, 2.5, 3.0], 3e-6)}
+    for name, (values, floor) in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, samples=4, floor=floor, quick=False):
+            assert p.error < 0.05, (name, p)
+
+
+@pytest.mark.slow  # about ten minutes: 25 robots' 480-step runs, 8 values, each 11 forward-mode rollouts
+def test_odometry_gradients_match_differences():
+    """The odometers' spread by its tuned parameters, within 5 % of central differences at
+    3 % steps (1 % differences are float32 scatter here: at gain 0.3, -0.0444 at XLA's
+    level 2 and -0.0408 at level 0, the gradient -0.0447 at both), the gradient averaged
+    over 8 points of each interval (the blur's error: or 3e-3 at the loss's flat minimum
+    near 2, slope 1.3e-3 against 8e-3 to 2.5e-2 elsewhere). Measured: centring gain 0.3-1
+    within 3.1 %, ring blur 0.8-3 within 1.2 % or 1.2e-4; before the rate filter the gain
+    exploded at 1.5 (1.6e9 against 1.3). Gains 1.5-2: 4.2-5.5 %, 2.5: 9.5 %, 3-4: 15-18x
+    (the robots weave; the module's docstring)."""
+    task = tasks.get("odometry")
+    sweeps = {"centring.gain": ([0.3, 0.7, 1.0], 0.0), "ring.blur": ([0.8, 1.2, 1.5, 2.0, 3.0], 3e-3)}
+    for name, (values, floor) in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, rel_step=0.03, samples=8, floor=floor, quick=False):
+            assert p.error < 0.05, (name, p)
+
+
 @pytest.mark.slow  # about a minute
 def test_speed_task_gradients_match_differences():
     """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its

@@ -42,6 +42,30 @@ def test_controllers_signs_and_fixed_points():
     assert float(C.frontal_stop(0.1, 0.1, stop_distance=0.2)) == 0.0
 
 
+def test_imbalance_with_a_motion_floor_fades_to_zero_at_a_standstill():
+    # floor 0: exactly the plain ratio; a floor: the plain ratio where the image speeds'
+    # sum is far above it, a smooth fall to 0 where the robot stands and both are noise
+    for wl, wr in [(2.0, 1.0), (0.3, 0.5), (0.0, 0.0), (1e-3, -2e-3)]:
+        assert float(C.imbalance(wl, wr, floor=0.0)) == float(C.imbalance(wl, wr))
+    assert float(C.imbalance(0.5, 0.3, floor=0.1)) == pytest.approx(0.25 / (1 + 0.1**2 / 0.8**2), rel=1e-6)
+    assert abs(float(C.imbalance(3e-3, -1e-3, floor=0.1))) < 1e-3  # the plain ratio: 2
+    assert float(C.imbalance(0.0, 0.0, floor=0.1)) == 0.0
+    # smooth and finite in the speeds and the floor, traced, at a standstill too
+    f = jax.jit(jax.grad(lambda w, fl: C.imbalance(w, 0.0, floor=fl), argnums=(0, 1)))
+    for w in (0.0, 1e-3, 0.5):
+        assert all(np.isfinite(float(g)) for g in f(jnp.float32(w), jnp.float32(0.1)))
+    assert float(f(jnp.float32(0.0), jnp.float32(0.1))[0]) == 0.0
+    # the centring part: a standing robot's imbalance (plain ratio 3) fades with the floor
+    bus = {"t": jnp.float32(1.0), "dt": 0.1, "omega_left": jnp.float32(2e-3), "omega_right": jnp.float32(-1e-3)}
+    part = C.Centring()
+    imbs = {}
+    for fl in (0.0, 0.1):
+        params = C.CentringParams(motion_floor=fl)
+        state, _ = part.init(params, bus)
+        imbs[fl] = float(part.step(params, state, bus)[1]["imbalance"])
+    assert imbs[0.0] == pytest.approx(3.0, rel=1e-4) and abs(imbs[0.1]) < 1e-3
+
+
 @pytest.mark.parametrize("tau", [0.0, 0.5, 2.0])
 def test_filtered_rate_is_a_first_order_low_pass_of_the_difference(tau):
     dt = 0.1

@@ -19,10 +19,16 @@ __all__ = ["Centring", "ConstantTurn", "CruiseSpeed", "FrontalStop", "SpeedContr
            "imbalance", "speed_control"]
 
 
-def imbalance(omega_left, omega_right):
+def imbalance(omega_left, omega_right, *, floor=0.0):
     """Normalised difference of the lateral image speeds, ``(wL - wR) / (wL + wR)``
-    (0 when both are zero). Independent of speed and of the corridor's scale."""
-    return safe_div(omega_left - omega_right, omega_left + omega_right, eps=1e-6)
+    (0 when both are zero). Independent of speed and of the corridor's scale.
+
+    ``floor`` (rad/s): the regularised ratio ``(wL - wR) S / (S^2 + floor^2)`` with ``S =
+    wL + wR``: the plain ratio where ``|S| >> floor`` and a smooth fall to 0 where the
+    robot hardly moves and the ratio is one of two noises (a standing robot's)."""
+    diff, total = omega_left - omega_right, omega_left + omega_right
+    plain = safe_div(diff, total, eps=1e-6)  # floor 0: exactly the plain ratio
+    return jnp.where(floor > 0, safe_div(diff * total, total * total + floor * floor, eps=1e-12), plain)
 
 
 def centring(imb, previous_imbalance, *, gain, damping, dt, rate=None):
@@ -73,6 +79,8 @@ class CentringParams:
     rate_filter: float = param(0.0, low=0.0, high=10.0, unit="s",
                                doc="time constant of the rate term's first-order low-pass (0: the one-step "
                                    "difference)")
+    motion_floor: float = param(0.0, low=0.0, high=10.0, unit="rad/s",
+                                doc="image speed sum below which the imbalance fades to 0 (``imbalance``'s floor)")
 
 
 @part
@@ -102,7 +110,7 @@ class Centring(Part):
     def step(self, params, state, bus):
         prev_imb, prev_rate = state
         t, dt = bus["t"], bus["dt"]
-        imb = imbalance(bus["omega_left"], bus["omega_right"])
+        imb = imbalance(bus["omega_left"], bus["omega_right"], floor=params.motion_floor)
         imb = jnp.where(t > dt / 2, imb, 0.0)
         prev = jnp.where(t > 1.5 * dt, prev_imb, imb)
         rate = filtered_rate(imb, prev, prev_rate, time_constant=params.rate_filter, dt=dt)
