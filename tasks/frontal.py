@@ -7,17 +7,18 @@ rad/s of image speed (``centring.motion_floor``; at cruise the sum is about 0.8 
 once a robot stands at the wall both lateral image speeds are noise and their plain
 ratio kept it turning (its yaw drifted to 0.2 rad), so the pathwise derivative of the
 heading grew without bound (d yaw / d softness -30 to -337 over the standing steps).
-Gradients, measured with the floor (2 robots, 1 % steps, the gradient averaged over
-the interval at 4 points; ``-m slow`` test): the softness 0.05-0.3 m within 3 % (before:
-12-105x off at 0.05-0.1, 83 % at the default 0.15), the blur 0.8-3 px
-within 2.4 % or 6e-8 at the loss's minimum near 2 px (slope 3e-7 against 1e-5 to 3e-4
-elsewhere; before: 50-100 % off). Randomised worlds without the floor did not help
-(eight robots, noise textures, stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3).
-Not at a softness of 0.5: 1.9-2 m from the wall the frontal range still reads false
-values (0.87-1.2 m, with 53-100 m between), to which a 0.5 m ramp's speed law responds;
-the loss jumps by 4 % between 0.500 and 0.501 (XLA's level 0: the gradient averaged over
-the interval 0.51 against the difference's 0.12; at level 2 within 1 % by the samples'
-luck). A confidence for the frontal range is what it lacks."""
+Gradients, measured with the floor and the frontal range's agreement check
+(``FrontalRange``: where the central patches disagree, beyond about 1.1 m, it reads
+nothing near) (2 robots, 1 % steps, the gradient averaged over the interval at 4 points,
+XLA's level 0 as in the tests; ``-m slow`` test): the softness 0.05-0.5 m within 1.6 %
+(before: 12-105x off at 0.05-0.1, 83 % at the default 0.15), the blur 0.8-3 px within
+3.7 % (before: 50-100 % off). A 1 m ramp slows from 1.3 m, where the range is
+unresolved and partly confident: 47 % off (with an agreement of 0.1: 0.3 %, but the blur
+17 % off at 0.8 px). Without the agreement check a 0.5 m ramp's speed law
+responded to false ranges read 1.9-2 m from the wall (0.87-1.2 m, with 53-100 m
+between): the loss jumped by 4 % between 0.500 and 0.501, and the gradient was 330 %
+off. Randomised worlds without the floor did not help (eight robots, noise textures,
+stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3)."""
 
 from __future__ import annotations
 

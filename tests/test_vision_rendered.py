@@ -220,3 +220,35 @@ def test_frontal_range_does_not_read_an_aliased_far_wall_as_near():
     far = ranges > 1.1
     assert np.all(got[far] > 0.8), dict(zip(ranges, got))
     assert np.allclose(got[~far], ranges[~far], rtol=0.03), dict(zip(ranges, got))
+
+
+def test_frontal_range_reads_nothing_near_where_its_patches_disagree():
+    """Beyond about 1.1 m the end wall's squares are unresolved and the four central
+    patches disagree: without the agreement check, 2 cm off the midline, the wall 2.2-2.7 m
+    away read 0.87-0.95 m (the median of 0.29-0.93 m and 100 m). With it (``agreement``
+    0.2), off the midline and turned, no wall at 1.2 m or beyond reads nearer than 1.05 m
+    (measured: 1.11 m at 1.2 m, else 1.5 m and more), and 0.25-1 m still read within 3 % at
+    a confidence of at least 0.9; the check off (``agreement`` 0) gives the plain median,
+    confidence 1."""
+    from diffnav.robot import FrontalRange, ParaxialSensor
+    from tasks.frontal import world
+
+    scene = world(3.0)
+    sensor, part = ParaxialSensor(), FrontalRange()
+    ranges = np.array([2.7, 2.5, 2.2, 2.0, 1.9, 1.75, 1.5, 1.3, 1.2, 1.0, 0.7, 0.5, 0.3, 0.25])
+    offsets = [(0.0, 0.0), (0.02, 0.0), (0.0, 0.03), (-0.03, -0.02)]
+    poses = jnp.asarray([[3.0 - r, dy, yaw] for dy, yaw in offsets for r in ranges], jnp.float32)
+
+    @jax.jit
+    def read(pose, agreement):
+        bus = sensor.step((), (), {"scene": scene, "pose": pose, "t": 0.0})[1]
+        out = part.step(part.default_params().replace(agreement=agreement), (), bus)[1]
+        return out["frontal_range"], out["frontal_confidence"]
+
+    got, conf = (np.asarray(a).reshape(len(offsets), -1) for a in jax.vmap(read, (0, None))(poses, 0.2))
+    far, near = ranges >= 1.2, ranges <= 1.0
+    assert np.all(got[:, far] > 1.05), got
+    assert np.allclose(got[:, near], ranges[near], rtol=0.03), got
+    assert np.all(conf[:, near] >= 0.9) and np.mean(conf[:, ranges >= 1.3]) < 0.2, conf
+    plain, c0 = (np.asarray(a).reshape(len(offsets), -1) for a in jax.vmap(read, (0, None))(poses, 0.0))
+    assert np.all(c0 == 1.0) and np.min(plain[1, ranges >= 2.2]) < 1.0  # the false near reading, unchecked

@@ -146,6 +146,9 @@ class Odometer(Part):
 class FrontalParams:
     blur: float = param(1.5, low=0.0, high=8.0, unit="px",
                         doc="Gaussian low-pass of both views before I2A (traced: at least 0.1)")
+    agreement: float = param(0.2, low=0.0, high=10.0,
+                             doc="spread of the central patches' log depths at which the confidence falls to "
+                                 "1/e (0: no check, confidence 1)")
 
 
 @part
@@ -160,7 +163,19 @@ class FrontalRange(Part):
     1.2), while 0.25 m away read 1.12 m; the robot slowed on such readings 1.7-2 m from
     the wall and the task's loss was chaotic in its parameters (the stop's softness:
     gradient 2.6e4 against a difference of 0.0034). With 1.5 px: 1.2 m reads 0.88, beyond
-    it 3.3 m and more, 1 m to 0.25 m within 2 % (measured at 13 distances)."""
+    it 3.3 m and more, 1 m to 0.25 m within 2 % (measured at 13 distances).
+
+    Why the agreement check: beyond about 1.1 m the squares are unresolved and the four
+    central patches disagree (log depths spread by 0.15 to over 1 at 1.2-2.7 m, 0.87-0.95
+    m read at 2.2-2.7 m by three of them 2 cm off the midline), while at 0.25-1.1 m they
+    agree within 2 % (spread under 0.02). ``frontal_confidence`` is ``exp(-(s /
+    agreement)^2)`` of that spread ``s``, and the range blends nearness, ``1 / range = c /
+    median + (1 - c) / MAX_RANGE``: a disagreeing reading reads as nothing near. With 0.2,
+    up to 3 cm off the midline and 0.03 rad turned, no wall at 1.2 m or beyond reads
+    nearer than 1.1 m, and 0.25-1 m within 3 % at a confidence of at least 0.9; it made
+    the frontal task's loss smooth in the stop's softness up to 0.5 m (there: 330 % off
+    unchecked, 0.07 % checked). 0.1 rejected more but left the blur's gradient rough at
+    0.8 px (17 % off; 0.8 % at 0.2)."""
 
     patch: int = 8
     iterations: int = 3
@@ -168,16 +183,25 @@ class FrontalRange(Part):
     name = "frontal"
     Params = FrontalParams
     reads = ("paraxial", "paraxial_baseline", "paraxial_focal")
-    writes = ("frontal_range",)
+    writes = ("frontal_range", "frontal_confidence")
 
     def init(self, params, bus):
-        return (), {"frontal_range": jnp.asarray(R.MAX_RANGE, jnp.float32)}
+        return (), {"frontal_range": jnp.asarray(R.MAX_RANGE, jnp.float32),
+                    "frontal_confidence": jnp.zeros((), jnp.float32)}
 
     def step(self, params, state, bus):
         rm = virtual_peering(bus["paraxial"], baseline=bus["paraxial_baseline"], focal=bus["paraxial_focal"],
                              patch=self.patch, iterations=self.iterations, levels=1, blur=params.blur)
         h, w = rm.depth.shape[0] // 2, rm.depth.shape[1] // 2
-        return (), {"frontal_range": jnp.median(rm.depth[h - 1:h + 1, w - 1:w + 1])}
+        centre = rm.depth[h - 1:h + 1, w - 1:w + 1]
+        median = jnp.median(centre)
+        logs = jnp.log(jnp.clip(centre, 1e-3, R.MAX_RANGE))
+        spread2 = jnp.mean((logs - jnp.mean(logs)) ** 2)
+        k = params.agreement
+        on = k > 0
+        c = jnp.where(on, jnp.exp(-spread2 / jnp.where(on, k * k, 1.0)), 1.0)
+        near = c / jnp.maximum(median, 1e-3) + (1.0 - c) / R.MAX_RANGE
+        return (), {"frontal_range": jnp.where(on, 1.0 / near, median), "frontal_confidence": c}
 
 
 @params_dataclass
