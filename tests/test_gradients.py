@@ -195,6 +195,21 @@ def test_path_integration_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about five minutes under load: 4 planes' 128 x 96 px peers, 6 values, each 10 forward-mode estimates
+def test_surface_baseline_sweep_matches_finite_differences():
+    """The surface task (four planes, the default 128 x 96 px and two pyramid levels) by
+    the peering baseline over its useful range, 1 mm to 1 cm: within 5 % of central
+    differences, the gradient averaged over 4 points of each interval. Measured: 0.1,
+    0.07, 0.2, 0.5, 1.0 and 0.5 % at 1, 2, 3, 5, 7.5 and 10 mm. Beyond it the 1 cm texture
+    moves by more than its period and the estimate fails (the loss 2.2 at 1.5 cm, 76 at 3
+    cm, 8300 at 8 cm, against under 0.07 within it): 2 % at 1.5 cm, 4.4 % at 2 cm, 12 % at
+    3 cm, 81 % at 8 cm."""
+    task = tasks.get("surface")
+    for p in gradcheck.sweep(task, "peering.baseline", [0.001, 0.002, 0.003, 0.005, 0.0075, 0.01], samples=4,
+                             quick=False):
+        assert p.error < 0.05, p
+
+
 @pytest.mark.slow  # about a minute: 8 worlds, three renders and two maps each
 def test_locust_baseline_sweep_matches_finite_differences():
     """The locust test's loss (8 worlds, the box moved during the peer) by the baseline,
