@@ -22,7 +22,13 @@ the depth edge is chaotic. With the avoidance, the map's points are placed at se
 ends (a discrete event in time) and the map is detached from the pathwise derivative (see
 ``clutter.ObstacleMap``): the pathwise gradient, averaged over four points of each
 interval (eight robots), is 92-1450 % off the 1 % difference at gains 0.5-4 and 108-221 %
-at damping 1-6, of the opposite sign at 7 of the 8 points.
+at damping 1-6, of the opposite sign at 7 of the 8 points. Averaging over more noise does not help: 64
+robots at 5 % steps (the gradient averaged over 4 points of each interval) gave
+differences of 4.2e-3, -2.3e-3 and -3.9e-3 at gains 1, 2 and 3 against gradients of
+-9e-4, -0.010 and -0.093 (at the points alone -8.8e-4, -6.6e-4 and +0.066): the loss is
+nearly flat in the gain (0.0529 at 1, 0.0516 at 3): beside the obstacle the robot is within
+1.9 % of the gap's middle (3.6e-4 squared), so nearly all of it is the approach and the
+departure in the Gaussian's tails, where the robot keeps to the corridor's middle.
 Tune the centring gains on the ``centring`` or ``cruise`` tasks, or search this one
 (grid or random).
 """

@@ -61,9 +61,12 @@ class Odometry(Task):
     at 1.5); the ring blur 0.8-3 within 1.2 %, or 1.2e-4 at the loss's flat minimum near
     2. Above a gain of 2.5 the robots weave at 0.12 m/s (the loss 1.4 against 0.22 at the
     default 0.7) and the derivative grows again (gains 3 and 4: 15-18x off): search
-    there. The reference step is not tuned: the loss changes by under 0.2 % over 0.5-1.5
-    (slopes under 1.2e-3 against a loss of 0.22), below the roughness of its differences
-    (gradients within 3e-4 of them, 15-140 % relative)."""
+    there. The loss by the gain (the 25 robots, seed 0): 0.220, 0.219, 0.272, 0.482, 0.643,
+    0.768, 1.42 and 1.38 at 0.3, 0.7, 1, 1.5, 2, 2.5, 3 and 4, so a descent from anywhere up
+    to 2.5 moves down toward the minimum near 0.3-0.7, where the gradient holds. The
+    reference step is not tuned: the loss changes by under 0.2 % over 0.5-1.5 (slopes under
+    1.2e-3 against a loss of 0.22), below the roughness of its differences (gradients within
+    3e-4 of them, 15-140 % relative)."""
 
     name = "odometry"
     description = "Visual odometry (Table 1): Distance2 is more consistent than Distance1 off-centre"
