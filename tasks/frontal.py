@@ -10,11 +10,12 @@ heading grew without bound (d yaw / d softness -30 to -337 over the standing ste
 Gradients, measured with the floor and the frontal range's agreement check
 (``FrontalRange``: where the central patches disagree, beyond about 1.1 m, it reads
 nothing near) (2 robots, 1 % steps, the gradient averaged over the interval at 4 points,
-XLA's level 0 as in the tests; ``-m slow`` test): the softness 0.05-0.5 m within 1.6 %
-(before: 12-105x off at 0.05-0.1, 83 % at the default 0.15), the blur 0.8-3 px within
-3.7 % (before: 50-100 % off). A 1 m ramp slows from 1.3 m, where the range is
-unresolved and partly confident: 47 % off (with an agreement of 0.1: 0.3 %, but the blur
-17 % off at 0.8 px). Without the agreement check a 0.5 m ramp's speed law
+XLA's level 0 as in the tests; ``-m slow`` test), with the agreement at its default 0.15:
+the softness 0.05-1 m within 1.4 % (before: 12-105x off at 0.05-0.1, 83 % at the default
+0.15), the blur 0.8-3 px within 2.7 % (before: 50-100 % off). With an agreement of 0.2 a
+1 m ramp, slowing from 1.3 m where the range is unresolved and partly confident, was 47 %
+off (softness 0.05-0.5 within 1.6 %, blur within 3.7 %); with 0.1 the blur was 17 % off
+at 0.8 px. Without the agreement check a 0.5 m ramp's speed law
 responded to false ranges read 1.9-2 m from the wall (0.87-1.2 m, with 53-100 m
 between): the loss jumped by 4 % between 0.500 and 0.501, and the gradient was 330 %
 off. Randomised worlds without the floor did not help (eight robots, noise textures,

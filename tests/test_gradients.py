@@ -118,16 +118,18 @@ def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
         assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
 
 
-@pytest.mark.slow  # about 26 minutes (measured, quiet): 2 robots' 260-step runs with virtual peering in the loop, 11 values
+@pytest.mark.slow  # about 30 minutes (measured, quiet): 2 robots' 260-step runs with virtual peering in the loop, 13 values
 def test_frontal_stop_gradients_match_differences():
     """The frontal stop by its tuned parameters, within 5 % of central differences (the
     blur's: or 1e-5, a tenth of its largest slope, at the loss's flat minimum near 2 px).
-    Measured: softness 0.05-0.5 m within 1.6 %, blur 0.8-3 px within 3.7 % (a 1 m ramp: 47 %).
+    Measured (the frontal range's agreement 0.15): softness 0.05 / 0.1 / 0.15 / 0.3 / 0.5 /
+    0.75 / 1 m within 0.17 / 0.42 / 0.17 / 0.08 / 0.05 / 1.34 / 0.27 %, blur 0.8 / 1.2 / 1.6 /
+    2 / 2.5 / 3 px within 0.65 / 0.57 / 1.44 / 2.7 / 0.41 / 0.27 % (with 0.2: a 1 m ramp 47 %).
     Before the centring's motion floor (0.1 rad/s) a robot standing at the wall kept turning on the
     ratio of two noises: 12-105x off at softness 0.05-0.1, 83 % at the default 0.15; before
     the frontal range's agreement check, 330 % at 0.5."""
     task = tasks.get("frontal")
-    sweeps = {"stop.softness": ([0.05, 0.1, 0.15, 0.3, 0.5], 0.0), "frontal.blur": ([0.8, 1.2, 1.6, 2.0, 2.5, 3.0], 1e-5)}
+    sweeps = {"stop.softness": ([0.05, 0.1, 0.15, 0.3, 0.5, 0.75, 1.0], 0.0), "frontal.blur": ([0.8, 1.2, 1.6, 2.0, 2.5, 3.0], 1e-5)}
     for name, (values, floor) in sweeps.items():
         for p in gradcheck.sweep(task, name, values, samples=4, floor=floor, quick=False):
             assert p.error < 0.05, (name, p)

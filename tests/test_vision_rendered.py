@@ -226,8 +226,8 @@ def test_frontal_range_reads_nothing_near_where_its_patches_disagree():
     """Beyond about 1.1 m the end wall's squares are unresolved and the four central
     patches disagree: without the agreement check, 2 cm off the midline, the wall 2.2-2.7 m
     away read 0.87-0.95 m (the median of 0.29-0.93 m and 100 m). With it (``agreement``
-    0.2), off the midline and turned, no wall at 1.2 m or beyond reads nearer than 1.05 m
-    (measured: 1.11 m at 1.2 m, else 1.5 m and more), and 0.25-1 m still read within 3 % at
+    0.15, the default), off the midline and turned, no wall at 1.2 m or beyond reads nearer
+    than 1.05 m (measured at 0.2: 1.11 m at 1.2 m, else 1.5 m and more), and 0.25-1 m still read within 3 % at
     a confidence of at least 0.9; the check off (``agreement`` 0) gives the plain median,
     confidence 1."""
     from diffnav.robot import FrontalRange, ParaxialSensor
@@ -245,7 +245,7 @@ def test_frontal_range_reads_nothing_near_where_its_patches_disagree():
         out = part.step(part.default_params().replace(agreement=agreement), (), bus)[1]
         return out["frontal_range"], out["frontal_confidence"]
 
-    got, conf = (np.asarray(a).reshape(len(offsets), -1) for a in jax.vmap(read, (0, None))(poses, 0.2))
+    got, conf = (np.asarray(a).reshape(len(offsets), -1) for a in jax.vmap(read, (0, None))(poses, 0.15))
     far, near = ranges >= 1.2, ranges <= 1.0
     assert np.all(got[:, far] > 1.05), got
     assert np.allclose(got[:, near], ranges[near], rtol=0.03), got

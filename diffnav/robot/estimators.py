@@ -146,7 +146,7 @@ class Odometer(Part):
 class FrontalParams:
     blur: float = param(1.5, low=0.0, high=8.0, unit="px",
                         doc="Gaussian low-pass of both views before I2A (traced: at least 0.1)")
-    agreement: float = param(0.2, low=0.0, high=10.0,
+    agreement: float = param(0.15, low=0.0, high=10.0,
                              doc="spread of the central patches' log depths at which the confidence falls to "
                                  "1/e (0: no check, confidence 1)")
 
@@ -172,10 +172,12 @@ class FrontalRange(Part):
     agreement)^2)`` of that spread ``s``, and the range blends nearness, ``1 / range = c /
     median + (1 - c) / MAX_RANGE``: a disagreeing reading reads as nothing near. With 0.2,
     up to 3 cm off the midline and 0.03 rad turned, no wall at 1.2 m or beyond reads
-    nearer than 1.1 m, and 0.25-1 m within 3 % at a confidence of at least 0.9; it made
-    the frontal task's loss smooth in the stop's softness up to 0.5 m (there: 330 % off
-    unchecked, 0.07 % checked). 0.1 rejected more but left the blur's gradient rough at
-    0.8 px (17 % off; 0.8 % at 0.2)."""
+    nearer than 1.1 m, and 0.25-1 m within 3 % at a confidence of at least 0.9 (the same
+    bounds hold at the default 0.15); it made the frontal task's loss smooth in the stop's
+    softness up to 0.5 m (there: 330 % off unchecked, 0.07 % checked), but a 1 m ramp,
+    slowing from 1.3 m, was 47 % off. 0.15 makes softness 0.05-1 m within 1.4 % and keeps
+    the blur 0.8-3 within 2.7 %; 0.1 rejected more but left the blur's gradient rough at
+    0.8 px (17 % off)."""
 
     patch: int = 8
     iterations: int = 3
