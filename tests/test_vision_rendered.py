@@ -1,5 +1,6 @@
 """The vision algorithms on images from the renderer (the paper's Fig. 3 and Fig. 9 cases)."""
 
+import functools
 import math
 
 import jax
@@ -196,27 +197,37 @@ def test_egomotion_gradient_and_batching():
     np.testing.assert_allclose(np.asarray(batched), [float(dist(c)) for c in curs], atol=1e-5)
 
 
+@functools.cache
+def _frontal_read():
+    """The frontal task's end wall 3 m ahead through ``ParaxialSensor`` and ``FrontalRange``:
+    a jitted ``read(pose, agreement) -> (frontal_range, frontal_confidence)`` (one program
+    for both frontal-range tests)."""
+    from diffnav.robot import FrontalRange, ParaxialSensor
+    from tasks.frontal import world
+
+    scene = world(3.0)
+    sensor, part = ParaxialSensor(), FrontalRange()
+
+    @jax.jit
+    def read(pose, agreement):
+        bus = sensor.step((), (), {"scene": scene, "pose": pose, "t": 0.0})[1]
+        out = part.step(part.default_params().replace(agreement=agreement), (), bus)[1]
+        return out["frontal_range"], out["frontal_confidence"]
+
+    return read
+
+
 def test_frontal_range_does_not_read_an_aliased_far_wall_as_near():
     """The frontal task's checkered end wall through the robot's 32 x 24 px paraxial pair
     (``FrontalRange``, batched over distances under jit): beyond 1.1 m the squares are
     under 1.5 px; unfiltered the wall 2 m away read 0.44-0.56 m and 0.25 m read 1.12 m.
     With the part's low-pass (1.5 px) no far wall reads nearer than 0.8 m, and 0.25-1 m
     read within 3 %."""
-    from diffnav.robot import FrontalRange, ParaxialSensor
-    from tasks.frontal import world
+    from diffnav.robot import FrontalRange
 
-    scene = world(3.0)
-    sensor, part = ParaxialSensor(), FrontalRange()
     ranges = np.array([2.5, 2.0, 1.75, 1.5, 1.2, 1.0, 0.7, 0.5, 0.4, 0.3, 0.25])
     poses = jnp.asarray([[3.0 - r, 0.0, 0.0] for r in ranges], jnp.float32)
-    params = part.default_params()
-
-    @jax.jit
-    def read(pose):
-        bus = sensor.step((), (), {"scene": scene, "pose": pose, "t": 0.0})[1]
-        return part.step(params, (), bus)[1]["frontal_range"]
-
-    got = np.asarray(jax.vmap(read)(poses))
+    got = np.asarray(jax.vmap(_frontal_read(), (0, None))(poses, FrontalRange().default_params().agreement)[0])
     far = ranges > 1.1
     assert np.all(got[far] > 0.8), dict(zip(ranges, got))
     assert np.allclose(got[~far], ranges[~far], rtol=0.03), dict(zip(ranges, got))
@@ -227,24 +238,13 @@ def test_frontal_range_reads_nothing_near_where_its_patches_disagree():
     patches disagree: without the agreement check, 2 cm off the midline, the wall 2.2-2.7 m
     away read 0.87-0.95 m (the median of 0.29-0.93 m and 100 m). With it (``agreement``
     0.15, the default), off the midline and turned, no wall at 1.2 m or beyond reads nearer
-    than 1.05 m (measured at 0.2: 1.11 m at 1.2 m, else 1.5 m and more), and 0.25-1 m still read within 3 % at
-    a confidence of at least 0.9; the check off (``agreement`` 0) gives the plain median,
-    confidence 1."""
-    from diffnav.robot import FrontalRange, ParaxialSensor
-    from tasks.frontal import world
-
-    scene = world(3.0)
-    sensor, part = ParaxialSensor(), FrontalRange()
+    than 1.05 m (measured at 0.2: 1.11 m at 1.2 m, else 1.5 m and more), and 0.25-1 m still
+    read within 3 % at a confidence of at least 0.9; the check off (``agreement`` 0) gives
+    the plain median, confidence 1."""
+    read = _frontal_read()
     ranges = np.array([2.7, 2.5, 2.2, 2.0, 1.9, 1.75, 1.5, 1.3, 1.2, 1.0, 0.7, 0.5, 0.3, 0.25])
     offsets = [(0.0, 0.0), (0.02, 0.0), (0.0, 0.03), (-0.03, -0.02)]
     poses = jnp.asarray([[3.0 - r, dy, yaw] for dy, yaw in offsets for r in ranges], jnp.float32)
-
-    @jax.jit
-    def read(pose, agreement):
-        bus = sensor.step((), (), {"scene": scene, "pose": pose, "t": 0.0})[1]
-        out = part.step(part.default_params().replace(agreement=agreement), (), bus)[1]
-        return out["frontal_range"], out["frontal_confidence"]
-
     got, conf = (np.asarray(a).reshape(len(offsets), -1) for a in jax.vmap(read, (0, None))(poses, 0.15))
     far, near = ranges >= 1.2, ranges <= 1.0
     assert np.all(got[:, far] > 1.05), got

@@ -201,7 +201,7 @@ class FrontalRange(Part):
         spread2 = jnp.mean((logs - jnp.mean(logs)) ** 2)
         k = params.agreement
         on = k > 0
-        c = jnp.where(on, jnp.exp(-spread2 / jnp.where(on, jnp.maximum(k * k, 1e-12), 1.0)), 1.0)  # k^2 may underflow
+        c = jnp.where(on, jnp.exp(-spread2 / jnp.maximum(k * k, 1e-12)), 1.0)  # k^2 may underflow; 0: no check
         near = c / jnp.maximum(median, 1e-3) + (1.0 - c) / R.MAX_RANGE
         return (), {"frontal_range": jnp.where(on, 1.0 / near, median), "frontal_confidence": c}
 
