@@ -9,7 +9,7 @@ Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
 - ``egomotion`` (``tasks.get("egomotion", randomise=True)``: random rooms, poses and
   steps): the rings' blur, the software rotation step and the rings' separation (the
   translation reference step), from half the default blur, three times the default step
-  and 0.3 times the default separation, against an 8 x 8 x 8 grid (80 iterations of 16
+  and 0.3 times the default separation, against an 8 x 8 x 8 grid (80 iterations of 8
   robots). (With the blur and
   step alone the landscape has two basins and a grid of 64 costs 12 s: less than the
   tuning step's compilation.)
@@ -153,8 +153,11 @@ def run(quick: bool = False) -> dict:
     axes = {"centring.gain": np.geomspace(0.2, 6.4, k), "ring.blur": np.geomspace(0.5, 6.0, k),
             "speed.setpoint": np.geomspace(0.5, 2.0, k)}
     vr = 32 if quick else 256
-    out["cruise"] = _case_grid("cruise", cruise, poor, axes, iterations=30 if quick else 40, robots=8,
-                               val_robots=vr, lr=0.2, seed=seed, val_every=5)
+    # 30 iterations, validated every 10: the validation loss (256 robots) was 0.0103, 0.0037,
+    # 0.0061 after 10, 20, 30, and 0.0036 at best over 40 validated every 5 (1.6 s more);
+    # the grid's best is 0.0094
+    out["cruise"] = _case_grid("cruise", cruise, poor, axes, iterations=30, robots=8,
+                               val_robots=vr, lr=0.2, seed=seed, val_every=10)
 
     ego = tasks.get("egomotion", randomise=True)
     _, e0 = ego.setup()
@@ -166,9 +169,12 @@ def run(quick: bool = False) -> dict:
              "ring.separation": np.geomspace(0.01, 0.1, k)}
     # 80 iterations: with soft-edged rings the landscape's best lies at a wider blur (3.6)
     # than with hard edges, and 40 iterations of 16 robots stopped on the way there
-    # (measured with 32 validation robots: 1.27x the grid's loss after 40, 1.03x after 80)
+    # (measured with 32 validation robots: 1.27x the grid's loss after 40, 1.03x after 80).
+    # 8 robots at a learning rate of 0.15: an iteration costs 0.19 s against 0.29 s with 16
+    # (forward mode's three tangents all pass the ray caster: 12x the forward rollout), and
+    # the best validation loss (256 robots) was 4.05e-4 against 4.16e-4 with 16 at 0.1
     out["egomotion"] = _case_grid("egomotion", ego, epoor, eaxes, iterations=20 if quick else 80,
-                                  robots=8 if quick else 16, val_robots=32 if quick else 256, lr=0.1, seed=seed)
+                                  robots=8, val_robots=32 if quick else 256, lr=0.15, seed=seed)
 
     many = ("centring.gain", "centring.damping", "speed.setpoint", "speed.gain", "speed.initial", "ring.blur",
             "lateral.ref_step", "lateral.min_texture")
