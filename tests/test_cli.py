@@ -66,6 +66,9 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["render", "--out", "v.xyz"], "--out must end in one of"),
     (["--devices", "0", "tasks"], "--devices"),
     (["bench", "nothing"], "invalid choice"),
+    (["bench", "step", "--robots", "0"], "--robots must be an integer >= 1"),
+    (["bench", "step", "--tasks", "centring,maze"], "--tasks: unknown task 'maze'"),
+    (["bench", "tune", "--fast"], "unrecognized arguments: --fast"),
 ])
 def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):
     import re

@@ -51,6 +51,19 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
 
 
+def test_bench_step_times_the_program_tune_compiles():
+    from diffnav.bench.step import measure
+
+    before = dict(T.TRACES)
+    # the step and validation programs of the tuning tests beside it (one compilation each
+    # through the persistent cache)
+    row = measure(_surface(), names=("peering.baseline",), robots=2, learning_rate=0.3, rounds=1, reps=1)
+    assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
+    assert row["parameters"] == ["peering.baseline"] and row["gradient"] == "forward" and row["robots"] == 2
+    assert min(row["trace_s"], row["compile_s"], row["forward_compile_s"], row["step_s"], row["forward_s"]) > 0
+    assert row["cost"] == pytest.approx(row["step_s"] / row["forward_s"])
+
+
 def test_validation_is_the_loss_tuning_validates_on_and_val_every():
     task = _surface()
     res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=3,

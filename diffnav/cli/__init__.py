@@ -36,7 +36,7 @@ def _parser() -> Parser:
     sub.add_parser("tasks", help="list the paper's experiments")
     render.add_parser(sub, BUILDERS)
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    b.add_argument("what", choices=["render", "flow", "rollout", "tune", "clutter", "stereo", "vision"])
+    b.add_argument("what", choices=["render", "flow", "rollout", "tune", "step", "clutter", "stereo", "vision"])
     b.add_argument("rest", nargs="...")
     return ap
 
