@@ -65,7 +65,7 @@ def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, r
             for _ in range(reps):
                 jax.block_until_ready(c(*a))
             best[k] = min(best[k], (time.perf_counter() - t) / reps)
-    return dict(robots=robots, parameters=list(names), gradient=gradient, horizon=setup.horizon, trace_s=t1 - t0,
+    return dict(robots=robots, parameters=list(names), gradient=gradient, horizon=getattr(setup, "horizon", None), trace_s=t1 - t0,
                 compile_s=t2 - t1, forward_compile_s=t3 - t2, step_s=best["step"], forward_s=best["forward"],
                 cost=best["step"] / best["forward"])
 
