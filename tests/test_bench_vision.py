@@ -35,6 +35,7 @@ def test_numpy_caster_matches_the_renderer(panels):
     assert np.corrcoef(img[ok], np.asarray(want.intensity)[ok])[0, 1] > 0.95
 
 
+@pytest.mark.slow  # 11 s (the default run's 10-minute budget): the bench's NumPy baseline, not the library
 def test_numpy_peering_range_matches(panels):
     setup, scene = panels
     one = jax.tree_util.tree_map(lambda a: a[0], scene)
@@ -61,6 +62,7 @@ def test_numpy_peering_range_matches(panels):
     assert np.median(np.abs(d0[ok] - d[ok]) / d[ok]) > 0.05
 
 
+@pytest.mark.slow  # 12 s (the default run's 10-minute budget): the bench's NumPy baseline, not the library
 def test_numpy_surface_and_egomotion_match():
     rng = np.random.default_rng(0)
     big = np.asarray(dn.blur_image(jnp.asarray(rng.random((60, 90)), jnp.float32), 1.5), np.float64)
