@@ -2,17 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-
-
-class _Parser(argparse.ArgumentParser):
-    """Errors in one line on stderr, exit status 2 (as ``diffnav``'s own commands)."""
-
-    def error(self, message):
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        sys.exit(2)
 
 
 def bench_main(name: str, doc: str, run, argv=None, *, summary=None, options=None) -> int:
@@ -21,7 +11,9 @@ def bench_main(name: str, doc: str, run, argv=None, *, summary=None, options=Non
     Progress lines go to stderr as each benchmark runs; with ``--json`` stdout is JSON only.
     ``options``: more arguments, ``{"--flag": add_argument keywords}``, passed to ``run``.
     """
-    ap = _Parser(prog=f"diffnav bench {name}", description=doc.split("\n\n")[0])
+    from diffnav.cli._common import Parser  # errors in one line, exit status 2
+
+    ap = Parser(prog=f"diffnav bench {name}", description=doc.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter timing")
     for flag, kw in (options or {}).items():

@@ -70,7 +70,7 @@ def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, r
                 cost=best["step"] / best["forward"])
 
 
-def run(quick: bool = False, tasks: str | None = None, robots: int = 8) -> dict:
+def run(quick: bool = False, tasks: list[str] | None = None, robots: int = 8) -> dict:
     import jax
 
     import tasks as T
@@ -109,25 +109,15 @@ def _task_list(text: str) -> list[str]:
     return names
 
 
-def _robots(text: str) -> int:
-    import argparse
-
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"--robots must be an integer >= 1, got {text!r}")
-    return n
-
-
 def main(argv=None) -> int:
+    from diffnav.cli._common import positive_int
+
     from ._cli import bench_main
 
     return bench_main("step", __doc__, run, argv, summary=_summary,
                       options={"--tasks": dict(type=_task_list, default=None, metavar="A,B",
                                                help="tasks to measure (default: all)"),
-                               "--robots": dict(type=_robots, default=8, metavar="N", help="robots in the batch (8)")})
+                               "--robots": dict(type=positive_int("--robots"), default=8, metavar="N", help="robots in the batch (8)")})
 
 
 if __name__ == "__main__":
