@@ -232,6 +232,32 @@ def _load(path: str, fingerprint: str) -> dict:
     return state
 
 
+class _Plan(NamedTuple):
+    """What a tuning step needs besides its batch (``_plan``)."""
+
+    names: tuple[str, ...]
+    ranges: tuple  # ((name, Range), ...): hashable, a static argument of ``_step``
+    z: dict  # name -> the starting point's unconstrained coordinates
+    opt: optax.GradientTransformation  # the gradient's global norm clipped, then the optimiser
+    opt_name: str
+    opt_state: object
+    gradient: str  # "forward" or "reverse"
+
+
+def _plan(base, names, setup, *, optimizer, learning_rate, clip_norm, gradient) -> _Plan:
+    """The tuned ``names`` (None: every parameter) of ``base``, their ranges and
+    unconstrained starting point, the clipped optimiser and its state, and the gradient
+    mode: what ``tune`` and ``diffnav bench step`` compile ``_step`` with."""
+    names = _subset(base, names)
+    ranges_all = P.ranges(base)
+    ranges = tuple((n, ranges_all[n]) for n in names)
+    inner, opt_name = _optimizer(optimizer, learning_rate)
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
+    flat = P.flatten(base)
+    z = {n: to_unconstrained(flat[n], ranges_all[n]) for n in names}
+    return _Plan(names, ranges, z, opt, opt_name, opt.init(z), _resolve_gradient(gradient, z, setup))
+
+
 def _optimizer(optimizer, learning_rate):
     """(transformation, name for the checkpoint's fingerprint)."""
     if optimizer is None or optimizer == "adam":
@@ -284,19 +310,12 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     setup, default = task.setup(quick=quick, horizon=horizon)
     base = P.as_arrays(default if params is None else params)
     P.check(base)
-    names = _subset(base, names)
-    ranges_all = P.ranges(base)
-    ranges = tuple((n, ranges_all[n]) for n in names)
+    names, ranges, z, opt, opt_name, opt_state, gradient = _plan(
+        base, names, setup, optimizer=optimizer, learning_rate=learning_rate, clip_norm=clip_norm, gradient=gradient)
     robots = robots or (task.n_quick if quick else task.n_default)
     val_robots = val_robots or robots
-    inner, opt_name = _optimizer(optimizer, learning_rate)
-    opt = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
-    flat = P.flatten(base)
-    z = {n: to_unconstrained(flat[n], dict(ranges)[n]) for n in names}
-    gradient = _resolve_gradient(gradient, z, setup)
     fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick, outlier, val_every, gradient),
                       robots, val_robots, seed, base)
-    opt_state = opt.init(z)
     statics = dict(task=task, setup=setup, names=names, ranges=ranges)
     history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": [],
                "params": []}

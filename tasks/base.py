@@ -217,6 +217,7 @@ class Task:
     closed_loop: bool = True
     n_default: int = 8  # robots (worlds) of the full experiment
     n_quick: int = 2  # and of ``run(quick=True)``
+    fixed_robots: bool = False  # True: ``worlds`` takes exactly ``n_default`` robots, no other number
     horizon: int = 200  # steps of the full experiment's rollouts
     horizon_quick: int | None = None  # and of the quick one (None: the same)
     tunable: tuple[str, ...] | None = None  # what ``diffnav tune`` tunes by default (None: every parameter)

@@ -48,6 +48,7 @@ class BeeTunnel(Task):
         return len(self.widths) * len(self.seeds) + 1
 
     n_quick = property(lambda self: self.n_default)
+    fixed_robots = True
 
     def worlds(self, key, n):
         if n != self.n_default:

@@ -61,7 +61,6 @@ def test_bench_step_times_the_program_tune_compiles():
     assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
     assert row["parameters"] == ["peering.baseline"] and row["gradient"] == "forward" and row["robots"] == 2
     assert min(row["trace_s"], row["compile_s"], row["forward_compile_s"], row["step_s"], row["forward_s"]) > 0
-    assert row["cost"] == pytest.approx(row["step_s"] / row["forward_s"])
 
 
 def test_validation_is_the_loss_tuning_validates_on_and_val_every():

@@ -26,30 +26,23 @@ def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, r
     import jax
     import jax.numpy as jnp
     import numpy as np
-    import optax
 
     from diffnav import tune as T
     from diffnav.robot import params as P
 
     setup, p0 = task.setup(quick=True)
     p0 = P.as_arrays(p0)
-    flat, ranges_all = P.flatten(p0), P.ranges(p0)
-    names = tuple(names or task.tunable or flat)
-    ranges = tuple((n, ranges_all[n]) for n in names)
-    z = {n: T.to_unconstrained(flat[n], ranges_all[n]) for n in names}
-    opt = optax.chain(optax.clip_by_global_norm(1.0), T._optimizer(None, learning_rate)[0])  # as ``tune``'s
-    state = opt.init(z)
+    plan = T._plan(p0, names or task.tunable, setup, optimizer=None, learning_rate=learning_rate, clip_norm=1.0,
+                   gradient="auto")  # as ``tune``'s defaults
+    names, z, state, gradient = plan.names, plan.z, plan.opt_state, plan.gradient
     key = jax.random.PRNGKey(0)
-    try:
-        w, s = task.batch(key, robots, setup)
-    except ValueError:  # a task of a fixed number of robots (the bee tunnel's 13)
-        robots = task.n_quick
-        w, s = task.batch(key, robots, setup)
-    gradient = T._resolve_gradient("auto", z, setup)
+    if task.fixed_robots:  # the bee tunnel's 13
+        robots = task.n_default
+    w, s = task.batch(key, robots, setup)
     args = (z, state, p0, w.scenes, w.info, s, key, jnp.float32(np.inf))
     t0 = time.perf_counter()
-    lowered = T._step.trace(*args, opt=opt, gradient=gradient, task=task, setup=setup, names=names,
-                            ranges=ranges).lower()
+    lowered = T._step.trace(*args, opt=plan.opt, gradient=gradient, task=task, setup=setup, names=names,
+                            ranges=plan.ranges).lower()
     t1 = time.perf_counter()
     step = lowered.compile()
     t2 = time.perf_counter()
