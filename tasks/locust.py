@@ -35,17 +35,21 @@ def _moved(scene: R.Scene, dy) -> R.Scene:
 
 
 def _ranges(setup, params, scene, m):
-    """Box-range maps with the box still and moving ``m`` peers, and the true depth."""
+    """Box-range maps with the box still and moving ``m`` peers, and the true depth.
+
+    The three renders (before the peer; after it, the box still and moved) are one
+    vmapped render, and the two range readings one vmapped ``peering_range``: one copy of
+    each program to compile (measured, one tuning step: compile 38.6 s with them apart)."""
     cam = setup.camera()
     b = params.peering.baseline
-    f0 = R.render(scene, cam, jnp.zeros(3)).intensity
-    pose1 = jnp.stack([0.0, b, 0.0])
-    still = R.render(scene, cam, pose1).intensity
-    moving = R.render(_moved(scene, m * b), cam, pose1).intensity
+    scenes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), scene, scene, _moved(scene, m * b))
+    poses = jnp.stack([jnp.zeros(3), jnp.stack([0.0, b, 0.0]), jnp.stack([0.0, b, 0.0])])
+    f0, still, moving = jax.vmap(lambda sc, p: R.render(sc, cam, p).intensity)(scenes, poses)
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
               blur=setup.blur)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
-    return peering_range(f0, still, **kw).depth, peering_range(f0, moving, **kw).depth, true
+    depth = jax.vmap(lambda f1: peering_range(f0, f1, **kw).depth)(jnp.stack([still, moving]))
+    return depth[0], depth[1], true
 
 
 @jax.jit
