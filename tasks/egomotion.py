@@ -10,6 +10,7 @@ steps of 3/4 and one separation. Reference: distance within 3.5 % and rotation w
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -62,13 +63,50 @@ _MAX_SEPARATION = P.ranges(RigParams())["separation"].high  # m: starts are chec
 _BLUR_RADIUS = 18  # ring units: 3 x the largest blur
 
 
-def _step(setup, params, scene, p0, p1):
-    rig = setup.rig(params.ring.separation)
-    blur = params.ring.blur
+def _render_views(setup, scene, separation, poses):
     # both poses in one render (its rear ring at p1 is the current view; p1's front ring is
     # unused): one copy of the ray caster in the compiled code, not two (forward-mode
     # gradient by the separation, 8 robots: compile 38 -> 18 s)
-    views = jax.vmap(lambda p: R.render(scene, rig, p).intensity)(jnp.stack([p0, p1]))
+    rig = setup.rig(separation)
+    return jax.vmap(lambda p: R.render(scene, rig, p).intensity)(poses)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _views(setup, scene, separation, poses):
+    """``_render_views``, whose derivative by the (scalar) separation is one tangent
+    through the ray caster, scaled: tuning's forward mode carries every parameter's tangent
+    (blur, rotation step, separation) through the whole program, and only the
+    separation's reaches the cameras (measured, 8 robots, one tuning step: 11.6x the
+    forward rollouts with the three tangents through the ray caster)."""
+    return _render_views(setup, scene, separation, poses)
+
+
+def _views_jvp(setup, primals, tangents):
+    scene, sep, poses = primals
+    dscene, dsep, dposes = tangents
+    zero = jax.custom_derivatives.SymbolicZero
+    if not (isinstance(dscene, zero) or all(isinstance(t, zero) for t in jax.tree_util.tree_leaves(
+            dscene, is_leaf=lambda t: isinstance(t, zero)))) or not isinstance(dposes, zero):
+        # the scene's or the poses' tangents too: the plain derivative
+        def inst(t):
+            if not isinstance(t, zero):
+                return t
+            return np.zeros(t.shape, t.dtype) if t.dtype == jax.dtypes.float0 else jnp.zeros(t.shape, t.dtype)
+
+        dscene = jax.tree_util.tree_map(inst, dscene, is_leaf=lambda t: isinstance(t, zero))
+        return jax.jvp(lambda a, b, c: _render_views(setup, a, b, c), primals, (dscene, inst(dsep), inst(dposes)))
+    out, d = jax.jvp(lambda s: _render_views(setup, scene, s, poses), (sep,), (jnp.ones_like(sep),))
+    if isinstance(dsep, zero):
+        return out, jnp.zeros_like(out)
+    return out, d * dsep
+
+
+_views.defjvp(_views_jvp, symbolic_zeros=True)
+
+
+def _step(setup, params, scene, p0, p1):
+    blur = params.ring.blur
+    views = _views(setup, scene, params.ring.separation, jnp.stack([p0, p1]))
     views = blur_ring(views, blur, radius=_BLUR_RADIUS)
     refs, cur = views[0], views[1, 0]
     return ego.egomotion(refs[0], refs[1], cur, separation=params.ring.separation,

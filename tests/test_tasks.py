@@ -151,3 +151,35 @@ def test_peering_fine_texture_with_pre_peers():
     for bad in (0, 9, 1.5):
         with pytest.raises(ValueError, match="prepeers must be an integer"):
             PeeringRangefinder(prepeers=bad)
+
+
+@pytest.mark.slow  # 23 s: four forward-mode programs through the soft-edged ray caster
+def test_egomotion_views_derivative_by_the_separation_is_one_tangent_scaled():
+    """``tasks.egomotion._views``' rule (one tangent of the separation through the ray
+    caster, scaled per lane) against the plain derivative of the same renders: by the
+    separation in three batched lanes, as tuning's forward mode runs it, and by the poses
+    (the plain rule)."""
+    import jax.numpy as jnp
+
+    import rendering as R
+    from tasks import egomotion as E
+
+    setup = E.RingPairRig(n_units=48)
+    scene = R.worlds.corridor(2.0, 0.5, left=R.textures.noise(0.05, seed=1), right=R.textures.noise(0.05, seed=2),
+                              capacity=R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0,
+                                                  textures=3))
+    poses = jnp.asarray([[0.6, 0.05, 0.3], [0.63, 0.07, 0.35]], jnp.float32)
+    sep = jnp.float32(0.04)
+    lanes = jnp.asarray([1.0, 0.0, -2.5], jnp.float32)
+    plain = lambda s, p: E._render_views(setup, scene, s, p)  # noqa: E731
+    ours = lambda s, p: E._views(setup, scene, s, p)  # noqa: E731
+    f = jax.jit(lambda fn: jax.vmap(lambda t: jax.jvp(lambda s: fn(s, poses), (sep,), (t,)), out_axes=(None, 0))(lanes),
+                static_argnums=0)
+    (v0, d0), (v1, d1) = f(plain), f(ours)
+    np.testing.assert_allclose(v1, v0, atol=1e-6)
+    np.testing.assert_allclose(d1, d0, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(d0))))
+    assert float(jnp.max(jnp.abs(d0[0]))) > 0 and float(jnp.max(jnp.abs(d1[1]))) == 0
+    dp = jnp.ones_like(poses) * jnp.asarray([[0.01, -0.02, 0.05]])
+    _, e0 = jax.jvp(lambda p: plain(sep, p), (poses,), (dp,))
+    _, e1 = jax.jvp(lambda p: ours(sep, p), (poses,), (dp,))
+    np.testing.assert_allclose(e1, e0, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(e0))))
