@@ -39,7 +39,10 @@ def _ranges(setup, params, scene, m):
 
     The three renders (before the peer; after it, the box still and moved) are one
     vmapped render, and the two range readings one vmapped ``peering_range``: one copy of
-    each program to compile (measured, one tuning step: compile 38.6 s with them apart)."""
+    each program to compile (measured back to back, one tuning step of 8 robots from an
+    empty cache: compile 32.4 s against 43.0 s with them apart; it runs 7-18 % slower, 0.77
+    against 0.65 s; the issue's targets are compile under 20 s and cost at most 4x, and
+    the cost is 2.1x against 1.9x)."""
     cam = setup.camera()
     b = params.peering.baseline
     scenes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), scene, scene, _moved(scene, m * b))
