@@ -76,8 +76,9 @@ def _views(setup, scene, separation, poses):
     """``_render_views``, whose derivative by the (scalar) separation is one tangent
     through the ray caster, scaled: tuning's forward mode carries every parameter's tangent
     (blur, rotation step, separation) through the whole program, and only the
-    separation's reaches the cameras (measured, 8 robots, one tuning step: 11.6x the
-    forward rollouts with the three tangents through the ray caster)."""
+    separation's reaches the cameras (measured, 8 robots, one tuning step from an empty
+    cache: 11.6x the forward rollouts and compiled in 31.2 s with the three tangents
+    through the ray caster; 4.27x and 21.0 s with this rule)."""
     return _render_views(setup, scene, separation, poses)
 
 
