@@ -86,19 +86,20 @@ def _views_jvp(setup, primals, tangents):
     scene, sep, poses = primals
     dscene, dsep, dposes = tangents
     zero = jax.custom_derivatives.SymbolicZero
-    if not (isinstance(dscene, zero) or all(isinstance(t, zero) for t in jax.tree_util.tree_leaves(
-            dscene, is_leaf=lambda t: isinstance(t, zero)))) or not isinstance(dposes, zero):
+    is_zero = lambda t: isinstance(t, zero)  # noqa: E731
+    if not all(map(is_zero, jax.tree_util.tree_leaves(dscene, is_leaf=is_zero))) or not is_zero(dposes):
         # the scene's or the poses' tangents too: the plain derivative
         def inst(t):
-            if not isinstance(t, zero):
+            if not is_zero(t):
                 return t
             return np.zeros(t.shape, t.dtype) if t.dtype == jax.dtypes.float0 else jnp.zeros(t.shape, t.dtype)
 
-        dscene = jax.tree_util.tree_map(inst, dscene, is_leaf=lambda t: isinstance(t, zero))
+        dscene = jax.tree_util.tree_map(inst, dscene, is_leaf=is_zero)
         return jax.jvp(lambda a, b, c: _render_views(setup, a, b, c), primals, (dscene, inst(dsep), inst(dposes)))
-    out, d = jax.jvp(lambda s: _render_views(setup, scene, s, poses), (sep,), (jnp.ones_like(sep),))
-    if isinstance(dsep, zero):
+    if is_zero(dsep):
+        out = _render_views(setup, scene, sep, poses)
         return out, jnp.zeros_like(out)
+    out, d = jax.jvp(lambda s: _render_views(setup, scene, s, poses), (sep,), (jnp.ones_like(sep),))
     return out, d * dsep
 
 

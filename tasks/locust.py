@@ -46,7 +46,8 @@ def _ranges(setup, params, scene, m):
     cam = setup.camera()
     b = params.peering.baseline
     scenes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), scene, scene, _moved(scene, m * b))
-    poses = jnp.stack([jnp.zeros(3), jnp.stack([0.0, b, 0.0]), jnp.stack([0.0, b, 0.0])])
+    pose1 = jnp.stack([0.0, b, 0.0])  # after the peer: the camera moved to its left
+    poses = jnp.stack([jnp.zeros(3), pose1, pose1])
     f0, still, moving = jax.vmap(lambda sc, p: R.render(sc, cam, p).intensity)(scenes, poses)
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
               blur=setup.blur)

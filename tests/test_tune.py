@@ -57,7 +57,7 @@ def test_bench_step_times_the_program_tune_compiles():
     before = dict(T.TRACES)
     # the step and validation programs of the tuning tests beside it (one compilation each
     # through the persistent cache)
-    row = measure(_surface(), names=("peering.baseline",), robots=2, learning_rate=0.3, rounds=1, reps=1)
+    row = measure(_surface(), names=("peering.baseline",), robots=2, learning_rate=0.3, rounds=1, min_time=0.01)
     assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
     assert row["parameters"] == ["peering.baseline"] and row["gradient"] == "forward" and row["robots"] == 2
     assert min(row["trace_s"], row["compile_s"], row["forward_compile_s"], row["step_s"], row["forward_s"]) > 0

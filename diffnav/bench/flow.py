@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 
 import numpy as np
+
+from ._timing import _time_interleaved
 
 
 def _texture(shape, seed, sigma=2.0):
@@ -40,25 +41,6 @@ def _shift(img, dx, dy=0.0):
     ky = np.fft.fftfreq(H)[:, None]
     kx = np.fft.fftfreq(W)[None, :]
     return np.real(np.fft.ifft2(np.fft.fft2(img) * np.exp(-2j * np.pi * (kx * dx + ky * dy)))).astype(np.float32)
-
-
-def _time(fn, min_time=0.2):
-    fn()
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < min_time:
-        fn()
-        n += 1
-    return (time.perf_counter() - t0) / max(n, 1)
-
-
-def _time_interleaved(fns: dict, rounds: int = 3, min_time: float = 0.1) -> dict:
-    """Best time of each function over ``rounds`` interleaved windows (this machine's speed
-    drifts by 2x over seconds: interleaving keeps the ratios between methods honest)."""
-    best = {k: float("inf") for k in fns}
-    for _ in range(rounds):
-        for k, fn in fns.items():
-            best[k] = min(best[k], _time(fn, min_time))
-    return best
 
 
 def _opencv_methods():

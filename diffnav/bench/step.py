@@ -18,11 +18,15 @@ from __future__ import annotations
 import sys
 import time
 
+from ._timing import _time_interleaved
 
-def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, rounds: int = 5, reps: int = 3) -> dict:
+
+def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, rounds: int = 5,
+            min_time: float = 0.2) -> dict:
     """The step's and the forward program's compile and run times for ``task``, tuning
     ``names`` (default: the task's ``tunable``, else every parameter) with ``tune``'s
-    default optimiser at ``learning_rate``."""
+    default optimiser at ``learning_rate``; run times the best over ``rounds`` interleaved
+    windows of at least ``min_time`` s each (``_timing``)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -49,15 +53,9 @@ def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, r
     fargs = (p0, w.scenes, w.info, s, key)
     forward = T._loss.trace(*fargs, task=task, setup=setup).lower().compile()
     t3 = time.perf_counter()
-    progs = {"step": (step, args), "forward": (forward, fargs)}
-    best = {k: float("inf") for k in progs}
-    for _ in range(rounds):
-        for k, (c, a) in progs.items():
-            jax.block_until_ready(c(*a))
-            t = time.perf_counter()
-            for _ in range(reps):
-                jax.block_until_ready(c(*a))
-            best[k] = min(best[k], (time.perf_counter() - t) / reps)
+    best = _time_interleaved({"step": lambda: jax.block_until_ready(step(*args)),
+                              "forward": lambda: jax.block_until_ready(forward(*fargs))},
+                             rounds=rounds, min_time=min_time)
     return dict(robots=robots, parameters=list(names), gradient=gradient, horizon=getattr(setup, "horizon", None), trace_s=t1 - t0,
                 compile_s=t2 - t1, forward_compile_s=t3 - t2, step_s=best["step"], forward_s=best["forward"],
                 cost=best["step"] / best["forward"])
