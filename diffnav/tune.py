@@ -190,8 +190,20 @@ def validation(task, *, robots: int | None = None, seed: int = 0, quick: bool = 
     return lambda params: float(_loss(P.as_arrays(params), w.scenes, w.info, s, key, task=task, setup=setup))
 
 
+def _option(v) -> str:
+    """A task option as text that is the same in every process (an array by its bytes)."""
+    if isinstance(v, (np.ndarray, jax.Array)):
+        a = np.asarray(v)
+        return f"array{a.shape}{a.dtype}:{hashlib.sha256(a.tobytes()).hexdigest()[:16]}"
+    return repr(v)
+
+
 def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) -> str:
-    desc = json.dumps({"task": task.name, "names": list(names), "optimizer": optimizer_name, "robots": robots,
+    # the task's options too (a checkpoint of ``surface`` with ``levels=2`` is not one of ``levels=1``)
+    options = {k: _option(v) for k, v in sorted(vars(task).items()) if not k.startswith("_")}
+    options["dynamics"] = repr(getattr(task, "dynamics", "kinematic"))  # set by tasks.get, or the default
+    desc = json.dumps({"task": task.name, "options": options, "names": list(names), "optimizer": optimizer_name,
+                       "robots": robots,
                        "val_robots": val_robots, "seed": seed,
                        "base": {k: np.asarray(v).tolist() for k, v in P.flatten(base).items()}}, sort_keys=True)
     return hashlib.sha256(desc.encode()).hexdigest()[:16]
@@ -227,7 +239,8 @@ def _load(path: str, fingerprint: str) -> dict:
     if not isinstance(state, dict) or state.get("format") != 1:
         raise ValueError(f"checkpoint {path!r} is not a diffnav tuning checkpoint; it is left as it is")
     if state.get("fingerprint") != fingerprint:
-        raise ValueError(f"checkpoint {path!r} belongs to another run (task, parameters, optimiser, sizes or seed "
+        raise ValueError(f"checkpoint {path!r} belongs to another run (task or its options, parameters, optimiser, "
+                         f"sizes or seed "
                          f"differ); it is left as it is: resume with the same settings or choose another directory")
     return state
 

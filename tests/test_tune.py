@@ -26,9 +26,12 @@ def test_unconstrained_coordinates_stay_inside_the_range(i, z):
         assert float(T.to_unconstrained(x, r)) == pytest.approx(z, abs=1e-3 * (1 + abs(z)))
 
 
+SURFACE = dict(cases=((-60.0, 0.0), (25.0, 15.0)), levels=1)  # one level: compiles faster
+
+
 def _surface():
     # a cheap open-loop task: tune the peering baseline of the surface experiment
-    return tasks.get("surface", cases=((-60.0, 0.0), (25.0, 15.0)), levels=1)  # one level: compiles faster
+    return tasks.get("surface", **SURFACE)
 
 
 def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
@@ -106,7 +109,7 @@ def test_ctrl_c_leaves_a_checkpoint_that_resumes(tmp_path):
 
     d = str(tmp_path / "ctrl-c")
     with pytest.raises(KeyboardInterrupt):
-        T.tune(Interrupted(cases=((-60.0, 0.0), (25.0, 15.0))), iterations=4, checkpoint=d, **kw)
+        T.tune(Interrupted(**SURFACE), iterations=4, checkpoint=d, **kw)
     resumed = T.tune(_surface(), iterations=4, checkpoint=d, resume=True, **kw)
     timing = lambda h: {k: v for k, v in h.items() if k != "seconds"}  # noqa: E731
     assert timing(resumed.history) == timing(full.history)
@@ -135,6 +138,11 @@ def test_corrupt_or_mismatched_checkpoints_are_refused_and_kept(tmp_path):
     before = os.path.getmtime(tmp_path / "e" / "checkpoint.pkl")
     with pytest.raises(ValueError, match="belongs to another run"):
         T.tune(task, checkpoint=str(tmp_path / "e"), seed=2, resume=True, **kw)
+    # the same task name with other options (two pyramid levels): another run, refused
+    # before anything compiles
+    other = tasks.get("surface", **{**SURFACE, "levels": 2})
+    with pytest.raises(ValueError, match="task or its options"):
+        T.tune(other, checkpoint=str(tmp_path / "e"), seed=1, resume=True, **kw)
     assert os.path.getmtime(tmp_path / "e" / "checkpoint.pkl") == before
 
 
