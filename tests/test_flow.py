@@ -395,8 +395,10 @@ def test_flow_translation_hard_input_gradient_and_batching():
     est = dn.flow_translation(flat, flat)
     assert np.all(np.asarray(est.value) == 0) and np.all(np.asarray(est.confidence) == 0)
     assert np.isfinite(float(jax.jit(jax.grad(lambda c: jnp.sum(dn.flow_translation(flat, flat + c).value)))(0.0)))
-    with pytest.raises(ValueError, match="divisible"):
-        dn.flow_translation(flat, flat, patch=6, levels=3)
+    # patches need not divide by 2**(levels-1) (e16822e); a coarsest level under 8 px is refused
+    assert dn.flow_translation(flat, flat, patch=6, levels=3).value.shape[-1] == 2
+    with pytest.raises(ValueError, match="levels=4 is too many"):
+        dn.flow_translation(flat, flat, patch=6, levels=4)
     with pytest.raises(ValueError, match="patch"):
         dn.flow_translation(flat, flat, patch=64)
     with pytest.raises(TypeError, match="post"):
