@@ -291,7 +291,10 @@ class Task:
         return self.worlds(key, n)
 
     def batch(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:
-        """Worlds and checked starts for ``n`` robots."""
+        """Worlds and checked starts for ``n`` robots (a ``fixed_robots`` task: ``n_default``
+        and no other number)."""
+        if self.fixed_robots and n != self.n_default:
+            raise ValueError(f"{self.name} runs exactly {self.n_default} robots, got {n}")
         kw, ks = jax.random.split(key)
         worlds = self.worlds_for(kw, n, setup)
         starts = np.asarray(self.starts(ks, n, worlds), np.float32)

@@ -48,11 +48,9 @@ class BeeTunnel(Task):
         return len(self.widths) * len(self.seeds) + 1
 
     n_quick = property(lambda self: self.n_default)
-    fixed_robots = True
+    fixed_robots = True  # widths x texture seeds + the stripes
 
-    def worlds(self, key, n):
-        if n != self.n_default:
-            raise ValueError(f"bee_tunnel runs exactly {self.n_default} robots (widths x texture seeds + stripes), got {n}")
+    def worlds(self, key, n):  # n is n_default (fixed_robots: Task.batch refuses any other)
         scenes, width, seed = [], [], []
         for w in self.widths:
             for s in self.seeds:

@@ -229,7 +229,18 @@ def test_jit_needs_no_wrapper_and_batches_trace_once(corridor):
     looped = np.stack([np.asarray(one(corridor, keys[i], poses[i])) for i in range(3)])
     np.testing.assert_allclose(batched, looped, atol=2e-4)
     assert len(traces) == 2  # one trace for the batch, one for the single robot
-    # (``jax.jit(rb.rollout)`` on the robot itself, no wrapper: the README's first snippet)
+
+
+@pytest.mark.slow  # a third compilation of the rollout (the default run's budget)
+def test_jit_of_rollout_itself_matches_the_wrapped_rollout(corridor):
+    """``jax.jit(rb.rollout)`` on the robot itself, no wrapper (the README's first snippet):
+    the robot is a static, hashable pytree with no leaves, so it jits as an argument."""
+    robot = rb.corridor_robot(horizon=6)
+    p = robot.default_params()
+    key, pose = jax.random.PRNGKey(1), jnp.array([0.3, 0.1, 0.0])
+    direct = jax.jit(rb.rollout)(robot, p, corridor, key, pose)[1].pose
+    wrapped = jax.jit(lambda s, k, x: rb.rollout(robot, p, s, k, x)[1].pose)(corridor, key, pose)
+    np.testing.assert_allclose(direct, wrapped, atol=2e-4)
 
 
 def test_noise_gives_variability(corridor):

@@ -89,6 +89,13 @@ def test_verdict_marks_failures():
     assert not tasks.Ref.at_most(1.0).passes(float("nan"))
 
 
+def test_a_fixed_robot_count_is_refused_otherwise_before_any_world_is_built():
+    t = tasks.get("bee_tunnel")
+    assert t.fixed_robots and t.n_default == 13
+    with pytest.raises(ValueError, match="bee_tunnel runs exactly 13 robots, got 5"):
+        t.batch(jax.random.PRNGKey(0), 5, t.robot()[0])
+
+
 def test_first_crossing_interpolates_and_extrapolates():
     from tasks.base import first_crossing
 
