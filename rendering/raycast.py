@@ -86,6 +86,28 @@ def render(scene: Scene, camera: Ring | Pinhole | Rig, pose, t=0.0) -> Render:
         raise ValueError(f"t must be finite, got {t!r}")
     return _render(scene, camera, jnp.asarray(pose, jnp.float32), jnp.asarray(t, jnp.float32))
 
+def render_each(scene: Scene, camera: Ring | Pinhole | Rig, poses, t=0.0) -> Render:
+    """``render`` at each of ``poses`` (V, 3) in turn: a ``Render`` of ``(V, *image_shape)``.
+
+    One compiled copy of the ray caster for any number of views (a ``lax.map``), where V
+    separate ``render`` calls compile V copies and ``vmap`` over poses compiles a batched
+    one. Measured, 8 robots, a 128 x 96 px pinhole at 8 poses: compile 5.5 s against
+    23.1 s for separate renders (forward-mode derivative: 17.4 s against 97.5 s), running
+    17 % (derivative: 50 %) slower. Works under ``jit``, ``vmap`` and ``grad``.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
+    if not isinstance(camera, (Ring, Pinhole, Rig)):
+        raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
+    if jnp.ndim(poses) != 2 or jnp.shape(poses)[-1] != 3:
+        raise ValueError(f"poses must have shape (V, 3) = (x, y, yaw) per view, got {jnp.shape(poses)}")
+    if is_concrete(poses) and not np.all(np.isfinite(np.asarray(poses))):
+        raise ValueError("poses must be finite")
+    if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
+        raise ValueError(f"t must be finite, got {t!r}")
+    t = jnp.asarray(t, jnp.float32)
+    return jax.lax.map(lambda p: _render(scene, camera, p, t), jnp.asarray(poses, jnp.float32))
+
 def _check_inputs(scene, camera, pose) -> None:
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")

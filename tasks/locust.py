@@ -48,7 +48,7 @@ def _ranges(setup, params, scene, m):
     scenes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), scene, scene, _moved(scene, m * b))
     pose1 = jnp.stack([0.0, b, 0.0])  # after the peer: the camera moved to its left
     poses = jnp.stack([jnp.zeros(3), pose1, pose1])
-    f0, still, moving = jax.vmap(lambda sc, p: R.render(sc, cam, p).intensity)(scenes, poses)
+    f0, still, moving = jax.lax.map(lambda a: R.render(a[0], cam, a[1]).intensity, (scenes, poses))
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
               blur=setup.blur)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth

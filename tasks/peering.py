@@ -131,18 +131,23 @@ def box_before_wall(wall: float = 1.0, box: float = 0.5) -> R.Scene:
     return b.build()
 
 
-def _chain(setup, kw, b, view, f0, f1):
+def _offsets(setup) -> list[float]:
+    """The pre-peers' fractions of the baseline, shortest first (none for one peer)."""
+    if setup.prepeer <= 1:
+        return []
+    return [setup.prepeer ** -j for j in range(setup.prepeers, 0, -1)]
+
+
+def _chain(setup, kw, b, views, f0, f1):
     """The range map of reference ``f0`` against ``f1`` (``b`` apart), with the setup's
-    pre-peers: ``view(t)`` renders the view ``t * b`` from the reference; the shortest
-    pre-peer runs ``prepeer_levels`` levels from zero, each longer one (and the full
-    peer) one level, started from the previous motion times ``prepeer``."""
+    pre-peers: ``views[j]`` is the view ``_offsets(setup)[j] * b`` from the reference; the
+    shortest pre-peer runs ``prepeer_levels`` levels from zero, each longer one (and the
+    full peer) one level, started from the previous motion times ``prepeer``."""
     if setup.prepeer <= 1:
         return peering_range(f0, f1, **kw)
-    k, n = setup.prepeer, setup.prepeers
+    k = setup.prepeer
     motion, levels = None, setup.prepeer_levels or setup.levels
-    for j in range(n, -1, -1):  # baselines b / k**n, ..., b / k, b
-        t = k ** -j
-        f = f1 if j == 0 else view(t)
+    for t, f in zip(_offsets(setup) + [1.0], list(views) + [f1]):  # baselines b / k**n, ..., b / k, b
         est = peering_range(f0, f, **{**kw, "baseline": b * t, "levels": levels},
                             initial=None if motion is None else motion * k)
         motion, levels = est.motion, 1
@@ -154,13 +159,21 @@ def _map(setup, params, scene):
     b = params.peering.baseline
     kw = dict(baseline=b, focal=cam.focal, patch=setup.patch, iterations=setup.iterations, levels=setup.levels,
               blur=setup.blur, step=setup.step)
-    at = lambda y: R.render(scene, cam, jnp.stack([0.0, y, 0.0])).intensity  # noqa: E731
-    f0 = at(0.0)
-    peer = _chain(setup, kw, b, lambda t: at(t * b), f0, at(b))
-    # virtual peering: the left and right views at once, b / 2 either side (the right one
-    # the reference); pre-peers are further views between them (a multi-view rig)
-    views = R.render(scene, R.paraxial_pair(b, cam), jnp.zeros(3)).intensity
-    virt = _chain(setup, kw, b, lambda t: at((t - 0.5) * b), views[1], views[0])
+    ts = _offsets(setup)
+    n = len(ts)
+    # every view is the pinhole moved sideways: per chain, its reference, its peer and
+    # the pre-peers on the way; peering from 0 to b, virtual peering from the right view
+    # (-b / 2, the reference) to the left one (b / 2), its pre-peers between them (a
+    # multi-view rig). Rendered one after another (``render_each``: one compiled copy of
+    # the ray caster for all 2 n + 4 views). Measured, one tuning step of 8 robots from an
+    # empty cache (``diffnav bench step --tasks peering``): compile 13.8 s against 36-57 s
+    # with a render per view, cost 2.03x against 1.84x the forward rollouts (the step
+    # 0.44 s against 0.39 s). The two chains of range maps one after the other as well
+    # (lax.map) compiled slower and ran 1.8x slower: 18.5 s, 0.78 s a step.
+    ys = jnp.stack([jnp.zeros_like(b), b] + [t * b for t in ts] + [-b / 2, b / 2] + [(t - 0.5) * b for t in ts])
+    views = R.render_each(scene, cam, jnp.stack([jnp.zeros_like(ys), ys, jnp.zeros_like(ys)], axis=-1)).intensity
+    views = views.reshape(2, n + 2, *views.shape[1:])  # (chain, [reference, peer, pre-peers...], H, W)
+    peer, virt = (_chain(setup, kw, b, v[2:], v[0], v[1]) for v in views)
     true = R.render_depth(scene, cam, jnp.zeros(3)).depth
     return peer.depth, peer.confidence, virt.depth, virt.confidence, true
 

@@ -60,6 +60,31 @@ def test_vmap_over_poses_matches_loop(corridor, small_ring):
         np.testing.assert_allclose(batched.depth[i], one.depth, rtol=1e-6)
 
 
+def test_render_each_matches_separate_renders_and_batches(corridor, small_ring, small_pinhole):
+    poses = jnp.stack([jnp.linspace(20, 21, 4), jnp.linspace(-0.1, 0.1, 4), jnp.linspace(-0.3, 0.3, 4)], 1)
+    for cam in (small_ring, small_pinhole, R.lateral_pair(small_pinhole)):
+        each = R.render_each(corridor, cam, poses)
+        assert each.intensity.shape == (4, *cam.image_shape)
+        for i in range(4):
+            one = R.render(corridor, cam, poses[i])
+            np.testing.assert_allclose(each.intensity[i], one.intensity, atol=5e-4)  # float32 phases at u ~ 20 m
+            np.testing.assert_allclose(each.depth[i], one.depth, rtol=1e-6)
+    # batched over scenes, differentiable in the poses, like render
+    scenes = R.stack([corridor, corridor])
+    b = jax.jit(jax.vmap(R.render_each, (0, None, None)))(scenes, small_ring, poses).intensity
+    np.testing.assert_allclose(b[1], R.render_each(corridor, small_ring, poses).intensity, atol=5e-4)
+    g = jax.grad(lambda y: jnp.sum(R.render_each(corridor, small_ring, poses.at[:, 1].set(y)).depth))(0.05)
+    e = 1e-3
+    fd = [jnp.sum(R.render_each(corridor, small_ring, poses.at[:, 1].set(y)).depth) for y in (0.05 + e, 0.05 - e)]
+    assert float(g) == pytest.approx(float(fd[0] - fd[1]) / (2 * e), rel=0.02)
+    with pytest.raises(ValueError, match=r"poses must have shape \(V, 3\)"):
+        R.render_each(corridor, small_ring, jnp.zeros(3))
+    with pytest.raises(ValueError, match="poses must be finite"):
+        R.render_each(corridor, small_ring, poses.at[1, 0].set(jnp.inf))
+    with pytest.raises(ValueError, match="camera must be"):
+        R.render_each(corridor, "ring", poses)
+
+
 def test_vmap_over_scenes_matches_loop(small_pinhole):
     cap = R.Capacity(walls=3, boxes=1, cylinders=2, planes=1, spheres=0, quads=0, textures=6)
     scenes = [R.worlds.corridor(width=0.5, capacity=cap),
