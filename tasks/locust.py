@@ -37,12 +37,12 @@ def _moved(scene: R.Scene, dy) -> R.Scene:
 def _ranges(setup, params, scene, m):
     """Box-range maps with the box still and moving ``m`` peers, and the true depth.
 
-    The three renders (before the peer; after it, the box still and moved) are one
-    vmapped render, and the two range readings one vmapped ``peering_range``: one copy of
-    each program to compile (measured back to back, one tuning step of 8 robots from an
-    empty cache: compile 32.4 s against 43.0 s with them apart; it runs 7-18 % slower, 0.77
-    against 0.65 s; the issue's targets are compile under 20 s and cost at most 4x, and
-    the cost is 2.1x against 1.9x)."""
+    The three renders (before the peer; after it, the box still and moved) run one after
+    another (``lax.map``: one compiled copy of the ray caster), and the two range readings
+    are one vmapped ``peering_range``. Measured, one tuning step of 8 robots from an empty
+    cache (``diffnav bench step --tasks locust``): compile 18.0 s, the step 0.50 s, cost
+    1.87x the forward rollouts; with the renders vmapped 32.4 s, 0.77 s, 2.1x; with them
+    apart 43.0 s, 0.65 s, 1.9x."""
     cam = setup.camera()
     b = params.peering.baseline
     scenes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), scene, scene, _moved(scene, m * b))
