@@ -138,7 +138,12 @@ def _render(scene, camera, pose, t):
     """A ``Render``, or a ``Range`` for ``t=None`` (a pytree without leaves: its own trace)."""
     if isinstance(camera, Rig):
         cam = camera.camera
-        return jax.vmap(lambda m: _render_view(scene, cam, pose, m, t))(camera.mounts)
+        # the views one after another (lax.map), not vmapped over the mounts: measured, one
+        # tuning step of 8 robots from an empty cache (diffnav bench step), the frontal
+        # task's paraxial pair: forward rollouts 0.38 s against 1.89 s, the step 3.8 s
+        # against 12.1 s, compile 25.1 s against 30.9 s; egomotion's ring pair: the step
+        # 0.037 s against 0.052 s, compile 14.2 s against 18.1 s
+        return jax.lax.map(lambda m: _render_view(scene, cam, pose, m, t), camera.mounts)
     return _render_view(scene, camera, pose, jnp.zeros(3, jnp.float32), t)
 
 def _render_view(scene, cam, pose, mount, t):
