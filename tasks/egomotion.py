@@ -64,11 +64,16 @@ _BLUR_RADIUS = 18  # ring units: 3 x the largest blur
 
 
 def _render_views(setup, scene, separation, poses):
-    # both poses in one render (its rear ring at p1 is the current view; p1's front ring is
-    # unused): one copy of the ray caster in the compiled code, not two (forward-mode
-    # gradient by the separation, 8 robots: compile 38 -> 18 s)
+    """(2, 2, n_units): the rig's (rear, front) rings at ``poses`` (2, 3); the second
+    pose's front ring is not rendered (zeros): its rear ring is the current view."""
+    # the three rings one after another (render_each: one copy of the ray caster in the
+    # compiled code for any number of views)
     rig = setup.rig(separation)
-    return jax.vmap(lambda p: R.render(scene, rig, p).intensity)(poses)
+    c, s = jnp.cos(poses[:, 2]), jnp.sin(poses[:, 2])
+    at = lambda i, m: poses[i] + jnp.stack([c[i] * m[0] - s[i] * m[1], s[i] * m[0] + c[i] * m[1], m[2]])  # noqa: E731
+    three = jnp.stack([at(0, rig.mounts[0]), at(0, rig.mounts[1]), at(1, rig.mounts[0])])
+    img = R.render_each(scene, rig.camera, three).intensity
+    return jnp.stack([img[:2], jnp.stack([img[2], jnp.zeros_like(img[2])])])
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))

@@ -172,12 +172,15 @@ def test_egomotion_gradients_by_every_tuned_parameter_match_differences():
     averaged over the 1 % interval). Measured: separation 0.015-0.08 within 0.2 %, blur
     0.5-4 and rotation step 0.01-0.1 within 1 %. Before soft edges (``Ring(soft_edges=True)``): separation 20, 205,
     7 and 119 % off at 0.015, 0.03, 0.05, 0.08 (silhouettes, box corners, wall corners and
-    texture seams crossing rays made the loss jump)."""
+    texture seams crossing rays made the loss jump). The rotation step at 3 % steps: at 0.01
+    a 1 % step (1e-4 rad) is float32 scatter (the difference read 0.000367 and 0.000442 as
+    the renders' order of operations changed, the gradient 0.0004183 both times; at 3 % and
+    10 % steps 0.000421 and 0.000415)."""
     task = tasks.get("egomotion", randomise=True)
-    sweeps = {"ring.separation": [0.015, 0.03, 0.05, 0.08], "ring.blur": [0.5, 1.0, 2.0, 4.0],
-              "egomotion.rotation_step": [0.01, 0.03, 0.1]}
-    for name, values in sweeps.items():
-        for p in gradcheck.sweep(task, name, values, robots=16, floor=1e-4, samples=8):
+    sweeps = {"ring.separation": ([0.015, 0.03, 0.05, 0.08], 0.01), "ring.blur": ([0.5, 1.0, 2.0, 4.0], 0.01),
+              "egomotion.rotation_step": ([0.01, 0.03, 0.1], 0.03)}
+    for name, (values, step) in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, robots=16, floor=1e-4, samples=8, rel_step=step):
             assert p.error < 0.05, (name, p)
 
 
