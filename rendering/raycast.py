@@ -91,9 +91,10 @@ def render_each(scene: Scene, camera: Ring | Pinhole | Rig, poses, t=0.0) -> Ren
 
     One compiled copy of the ray caster for any number of views (a ``lax.map``), where V
     separate ``render`` calls compile V copies and ``vmap`` over poses compiles a batched
-    one. Measured, 8 robots, a 128 x 96 px pinhole at 8 poses: compile 5.5 s against
-    23.1 s for separate renders (forward-mode derivative: 17.4 s against 97.5 s), running
-    17 % (derivative: 50 %) slower. Works under ``jit``, ``vmap`` and ``grad``.
+    one. Measured, 8 robots, a 128 x 96 px pinhole at 8 poses, back to back on a loaded
+    host: compile 5.5 s against 23.1 s for separate renders (forward-mode derivative:
+    17.4 s against 97.5 s), running 17 % (derivative: 50 %) slower; in the peering task's
+    tuning step, alone, 0.44 s against 0.39 s. Works under ``jit``, ``vmap`` and ``grad``.
     """
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
@@ -105,8 +106,13 @@ def render_each(scene: Scene, camera: Ring | Pinhole | Rig, poses, t=0.0) -> Ren
         raise ValueError("poses must be finite")
     if is_concrete(t) and not np.all(np.isfinite(np.asarray(t))):
         raise ValueError(f"t must be finite, got {t!r}")
-    t = jnp.asarray(t, jnp.float32)
-    return jax.lax.map(lambda p: _render(scene, camera, p, t), jnp.asarray(poses, jnp.float32))
+    return _render_each(scene, camera, jnp.asarray(poses, jnp.float32), jnp.asarray(t, jnp.float32))
+
+@jax.jit
+def _render_each(scene, camera, poses, t):
+    """Compiled once per scene structure, camera and number of views (called eagerly, a
+    bare ``lax.map`` of a new closure compiled again at every call)."""
+    return jax.lax.map(lambda p: _render(scene, camera, p, t), poses)
 
 def _check_inputs(scene, camera, pose) -> None:
     if not isinstance(scene, Scene):

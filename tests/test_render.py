@@ -60,29 +60,39 @@ def test_vmap_over_poses_matches_loop(corridor, small_ring):
         np.testing.assert_allclose(batched.depth[i], one.depth, rtol=1e-6)
 
 
-def test_render_each_matches_separate_renders_and_batches(corridor, small_ring, small_pinhole):
-    poses = jnp.stack([jnp.linspace(20, 21, 4), jnp.linspace(-0.1, 0.1, 4), jnp.linspace(-0.3, 0.3, 4)], 1)
-    for cam in (small_ring, small_pinhole, R.lateral_pair(small_pinhole)):
+def test_render_each_matches_separate_renders_and_compiles_once(corridor, small_ring, small_pinhole):
+    from rendering.raycast import _render_each
+
+    poses = jnp.stack([jnp.linspace(20, 21, 3), jnp.linspace(-0.1, 0.1, 3), jnp.linspace(-0.3, 0.3, 3)], 1)
+    for cam in (small_ring, R.lateral_pair(small_pinhole)):  # a ring; pinholes in a rig
         each = R.render_each(corridor, cam, poses)
-        assert each.intensity.shape == (4, *cam.image_shape)
-        for i in range(4):
+        assert each.intensity.shape == (3, *cam.image_shape)
+        for i in range(3):
             one = R.render(corridor, cam, poses[i])
             np.testing.assert_allclose(each.intensity[i], one.intensity, atol=5e-4)  # float32 phases at u ~ 20 m
             np.testing.assert_allclose(each.depth[i], one.depth, rtol=1e-6)
-    # batched over scenes, differentiable in the poses, like render
-    scenes = R.stack([corridor, corridor])
-    b = jax.jit(jax.vmap(R.render_each, (0, None, None)))(scenes, small_ring, poses).intensity
-    np.testing.assert_allclose(b[1], R.render_each(corridor, small_ring, poses).intensity, atol=5e-4)
-    g = jax.grad(lambda y: jnp.sum(R.render_each(corridor, small_ring, poses.at[:, 1].set(y)).depth))(0.05)
-    e = 1e-3
-    fd = [jnp.sum(R.render_each(corridor, small_ring, poses.at[:, 1].set(y)).depth) for y in (0.05 + e, 0.05 - e)]
-    assert float(g) == pytest.approx(float(fd[0] - fd[1]) / (2 * e), rel=0.02)
+    # called again with other poses: no new compilation
+    n = _render_each._cache_size()
+    R.render_each(corridor, small_ring, poses + 0.01)
+    assert _render_each._cache_size() == n
     with pytest.raises(ValueError, match=r"poses must have shape \(V, 3\)"):
         R.render_each(corridor, small_ring, jnp.zeros(3))
     with pytest.raises(ValueError, match="poses must be finite"):
         R.render_each(corridor, small_ring, poses.at[1, 0].set(jnp.inf))
     with pytest.raises(ValueError, match="camera must be"):
         R.render_each(corridor, "ring", poses)
+
+
+@pytest.mark.slow  # 10-15 s of compilation: the default run's budget
+def test_render_each_batches_and_differentiates(corridor, small_ring):
+    """Batched over scenes, differentiable in the poses, like ``render``."""
+    poses = jnp.stack([jnp.linspace(20, 21, 3), jnp.linspace(-0.1, 0.1, 3), jnp.linspace(-0.3, 0.3, 3)], 1)
+    scenes = R.stack([corridor, corridor])
+    b = jax.jit(jax.vmap(R.render_each, (0, None, None)))(scenes, small_ring, poses).intensity
+    np.testing.assert_allclose(b[1], R.render_each(corridor, small_ring, poses).intensity, atol=5e-4)
+    depth = lambda y: jnp.sum(R.render_each(corridor, small_ring, poses.at[:, 1].set(y)).depth)  # noqa: E731
+    e = 1e-3
+    assert float(jax.grad(depth)(0.05)) == pytest.approx(float(depth(0.05 + e) - depth(0.05 - e)) / (2 * e), rel=0.02)
 
 
 def test_vmap_over_scenes_matches_loop(small_pinhole):
