@@ -96,10 +96,7 @@ def render_each(scene: Scene, camera: Ring | Pinhole | Rig, poses, t=0.0) -> Ren
     17.4 s against 97.5 s), running 17 % (derivative: 50 %) slower; in the peering task's
     tuning step, alone, 0.44 s against 0.39 s. Works under ``jit``, ``vmap`` and ``grad``.
     """
-    if not isinstance(scene, Scene):
-        raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
-    if not isinstance(camera, (Ring, Pinhole, Rig)):
-        raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
+    _check_scene_camera(scene, camera)
     if jnp.ndim(poses) != 2 or jnp.shape(poses)[-1] != 3:
         raise ValueError(f"poses must have shape (V, 3) = (x, y, yaw) per view, got {jnp.shape(poses)}")
     if is_concrete(poses) and not np.all(np.isfinite(np.asarray(poses))):
@@ -114,11 +111,14 @@ def _render_each(scene, camera, poses, t):
     bare ``lax.map`` of a new closure compiled again at every call)."""
     return jax.lax.map(lambda p: _render(scene, camera, p, t), poses)
 
-def _check_inputs(scene, camera, pose) -> None:
+def _check_scene_camera(scene, camera) -> None:
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rendering.Scene, got {type(scene).__name__}")
     if not isinstance(camera, (Ring, Pinhole, Rig)):
         raise ValueError(f"camera must be a Ring, Pinhole or Rig, got {type(camera).__name__}")
+
+def _check_inputs(scene, camera, pose) -> None:
+    _check_scene_camera(scene, camera)
     check_pose(pose)
 
 class Range(NamedTuple):
