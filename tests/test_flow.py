@@ -561,3 +561,21 @@ def test_flow_field_starts_from_an_initial_field():
     assert np.median(np.abs(np.asarray(two.value[..., 0]) + 9)) < 0.05
     with pytest.raises(ValueError, match="initial must broadcast to the field's shape"):
         dn.flow_field(a, b, patch=8, deformations=("tx",), initial=jnp.zeros((3, 5, 1)))
+
+
+def test_flow_field_measures_only_the_patches_in_a_region():
+    """``region``: only the grid's patches wholly inside (top, bottom, left, right) px,
+    each exactly what the whole image's grid gives it (they read the image around them);
+    a region holding no whole patch, or not 4 ints, is refused."""
+    rng = np.random.default_rng(1)
+    a = jnp.asarray(rng.random((24, 32)), jnp.float32)
+    b = jnp.roll(a, 1, axis=1) * 0.8 + 0.2 * a
+    full = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=2)
+    sub = dn.flow_field(a, b, patch=8, deformations=("tx",), iterations=2, region=(0, 16, 6, 25))  # cols 8-23
+    assert full.value.shape == (3, 4, 1) and sub.value.shape == (2, 2, 1)
+    np.testing.assert_array_equal(np.asarray(sub.value), np.asarray(full.value[0:2, 1:3]))
+    np.testing.assert_array_equal(np.asarray(sub.confidence), np.asarray(full.confidence[0:2, 1:3]))
+    with pytest.raises(ValueError, match="holds no whole patch"):
+        dn.flow_field(a, b, patch=8, region=(0, 7, 0, 32))
+    with pytest.raises(ValueError, match="region must be 4 static ints"):
+        dn.flow_field(a, b, patch=8, region=(0, 16))

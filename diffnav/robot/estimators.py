@@ -20,6 +20,7 @@ import rendering as R
 from rendering.checks import safe_div
 
 from ..vision import egomotion as ego
+from ..vision.dense import patch_origins
 from ..vision.range import virtual_peering
 from ..vision.ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
@@ -192,10 +193,13 @@ class FrontalRange(Part):
                     "frontal_confidence": jnp.zeros((), jnp.float32)}
 
     def step(self, params, state, bus):
-        rm = virtual_peering(bus["paraxial"], baseline=bus["paraxial_baseline"], focal=bus["paraxial_focal"],
-                             patch=self.patch, iterations=self.iterations, levels=1, blur=params.blur)
-        h, w = rm.depth.shape[0] // 2, rm.depth.shape[1] // 2
-        centre = rm.depth[h - 1:h + 1, w - 1:w + 1]
+        H, W = bus["paraxial"].shape[-2:]
+        oy, ox = patch_origins(H, W, self.patch, self.patch)
+        h, w = len(oy) // 2, len(ox) // 2  # the central 2 x 2 patches of the grid, measured alone
+        region = (int(oy[h - 1]), int(oy[h]) + self.patch, int(ox[w - 1]), int(ox[w]) + self.patch)
+        centre = virtual_peering(bus["paraxial"], baseline=bus["paraxial_baseline"], focal=bus["paraxial_focal"],
+                                 patch=self.patch, iterations=self.iterations, levels=1, blur=params.blur,
+                                 region=region).depth
         median = jnp.median(centre)
         logs = jnp.log(jnp.clip(centre, 1e-3, R.MAX_RANGE))
         spread2 = jnp.mean((logs - jnp.mean(logs)) ** 2)

@@ -28,7 +28,7 @@ _PATCH_MAX_UPDATE = 2.0
 @flag_non_finite(2)
 def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations: Sequence = (TX, TY),
                steps=None, iterations: int = 2, levels: int = 1, coarse_median: bool = True,
-               initial=None) -> Estimate:
+               initial=None, region=None) -> Estimate:
     """Local motion in square patches of a 2-D image by I2A.
 
     Patches are ``patch`` px wide, ``stride`` px apart (default ``patch``); each uses a
@@ -43,8 +43,12 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
     as before; ``virtual_peering`` on the stereo photograph 5.0 -> 4.5 px at full size).
     ``initial``: a starting field (Py, Px, k), or anything broadcasting to it, in the
     finest level's units (default zero; the coarsest level starts from it scaled down),
-    e.g. a motion predicted from a shorter baseline. Returns values (Py, Px, k) and
-    confidence (Py, Px); patch centres are at ``patch_centers``.
+    e.g. a motion predicted from a shorter baseline. ``region``: (top, bottom, left,
+    right) px, static: only the patches of the grid lying wholly inside that rectangle
+    are measured (they still read the image around them: with one level each is what
+    the whole image's grid gives it; frontal ranging uses the central 4 of 12). Returns
+    values (Py, Px, k) and confidence (Py, Px) of the grid (or of its patches in
+    ``region``); patch centres are at ``patch_centers``.
     """
     f0 = check_image("f0", f0, ndim=(2,))
     f = check_image("f", f, ndim=(2,))
@@ -61,6 +65,8 @@ def flow_field(f0, f, *, patch: int = 8, stride: int | None = None, deformations
         raise ValueError(f"coarse_median must be a bool, got {coarse_median!r}")
     st = _steps(defs, steps, (patch, patch))
     oy, ox = patch_origins(H, W, patch, stride)
+    if region is not None:
+        oy, ox = _in_region(oy, ox, patch, region, (H, W))
     k = len(defs)
     scale = jnp.asarray([2.0 if d.translation else 1.0 for d in defs], jnp.float32)
     pyr = _pyramid(f0, f, levels)
@@ -304,6 +310,17 @@ def _translation_whole(a, b, oy, ox, sz, step=1):
     cnt = lambda f, L: np.clip(f + n, 0, L) - np.clip(f, 0, L)  # noqa: E731
     mass = (cnt(fy, dx.shape[0])[:, None] * cnt(fx, dx.shape[1])[None, :]).reshape(-1).astype(np.float32)
     return jnp.clip(delta, -1.5, 1.5).T, safe_div(diag, jnp.asarray(mass))
+
+def _in_region(oy, ox, patch, region, shape):
+    """The origins of the patches wholly inside ``region`` (top, bottom, left, right) px."""
+    try:
+        top, bottom, left, right = (int(v) for v in region)
+    except (TypeError, ValueError):
+        raise ValueError(f"region must be 4 static ints (top, bottom, left, right) px, got {region!r}") from None
+    oy, ox = oy[(oy >= top) & (oy + patch <= bottom)], ox[(ox >= left) & (ox + patch <= right)]
+    if not (len(oy) and len(ox)):
+        raise ValueError(f"region {tuple(region)} holds no whole patch of {patch} px of the image {shape}")
+    return oy, ox
 
 def patch_origins(H: int, W: int, patch: int, stride: int):
     """Top-left (row, column) of each patch of ``flow_field``: two int arrays."""

@@ -62,7 +62,7 @@ def range_from_motion(motion, *, baseline, focal, max_range: float = 100.0) -> E
 @flag_non_finite(2)
 def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None = None,
                   iterations: int = 3, levels: int = 1, max_range: float = 100.0, blur=0.0,
-                  step: float = 1.0, initial=None) -> RangeMap:
+                  step: float = 1.0, initial=None, region=None) -> RangeMap:
     """A depth map from a peering camera: local horizontal motion per patch by I2A.
 
     ``levels`` > 1 goes coarse to fine for motions of many pixels (a photograph seen
@@ -76,7 +76,8 @@ def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None 
     peer: 14 % and 5.9 %); each iteration moves a patch by at most two steps, so
     ``levels`` must carry larger motions. ``initial``: a starting motion field (px; the
     patches' shape, or broadcasting to it), e.g. a shorter peer's motion times the
-    baselines' ratio. Confidence is the patch's texture energy, zero where the motion
+    baselines' ratio. ``region``: (top, bottom, left, right) px, only the patches inside
+    it (``flow_field``). Confidence is the patch's texture energy, zero where the motion
     gives no valid depth.
     """
     f0 = check_image("f0", f0, ndim=(2,))
@@ -84,7 +85,7 @@ def peering_range(f0, f, *, baseline, focal, patch: int = 8, stride: int | None 
     f0, f = _prefilter(f0, f, blur)
     step = check_positive("step", step)
     est = flow_field(f0, f, patch=patch, stride=stride, deformations=(TX,), steps=(step,),
-                     iterations=iterations, levels=levels,
+                     iterations=iterations, levels=levels, region=region,
                      initial=None if initial is None else jnp.asarray(initial, jnp.float32)[..., None])
     u = est.value[..., 0]
     rng = range_from_motion(u, baseline=baseline, focal=focal, max_range=max_range)
