@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 from typing import Any, NamedTuple
 
@@ -221,6 +222,25 @@ class Task:
     horizon: int = 200  # steps of the full experiment's rollouts
     horizon_quick: int | None = None  # and of the quick one (None: the same)
     tunable: tuple[str, ...] | None = None  # what ``diffnav tune`` tunes by default (None: every parameter)
+
+    # -- a value: two tasks of one class and the same options are equal ----------------
+    def _identity(self):
+        """The class and every option as text (an array by its bytes): what makes two
+        tasks the same experiment. ``jit`` takes a task as a static argument, so an equal
+        task (``tasks.get`` called again) reuses the programs compiled for the first."""
+        def text(v):
+            if isinstance(v, (np.ndarray, jax.Array)):
+                a = np.asarray(v)
+                return f"array{a.shape}{a.dtype}:{hashlib.sha256(a.tobytes()).hexdigest()}"
+            return repr(v)
+
+        return type(self), tuple(sorted((k, text(v)) for k, v in vars(self).items()))
+
+    def __eq__(self, other):
+        return type(other) is type(self) and other._identity() == self._identity()
+
+    def __hash__(self):
+        return hash(self._identity())
 
     # -- what the experiment is ------------------------------------------------------
     def worlds(self, key, n: int) -> Worlds:

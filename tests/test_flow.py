@@ -347,7 +347,10 @@ def _flow_translation_reference(f0, f, patch, stride, iterations):
     return out
 
 
-@pytest.mark.parametrize("shape, patch, stride", [((48, 64), 8, 8), ((45, 61), 8, 4), ((40, 40), 6, 5)])
+# the odd shape with overlapping patches in the default run; the others behind -m slow
+# (each shape compiles its own programs: about 6 s each)
+@pytest.mark.parametrize("shape, patch, stride", [pytest.param((48, 64), 8, 8, marks=pytest.mark.slow), ((45, 61), 8, 4),
+                                                  pytest.param((40, 40), 6, 5, marks=pytest.mark.slow)])
 def test_flow_translation_matches_a_patch_by_patch_reference(shape, patch, stride):
     """The fast paths (whole-image first iteration, row-run gathers, separable weights) are
     the plain per-patch algorithm, border patches and motions beyond a pixel included."""
@@ -460,7 +463,10 @@ def test_bad_input(call, match):
 # ------------------------------------------------------------------ gradients and batching
 
 def _rel_fd(f, x, eps):
-    g = float(jax.grad(f)(x))
+    # jitted: run op by op, a gradient through I2A's iterations dispatches thousands of
+    # small programs (test_gradients_match_finite_differences: 13.5 s -> 5.2 s)
+    g = float(jax.jit(jax.grad(f))(x))
+    f = jax.jit(f)
     fd = (f(x + eps) - f(x - eps)) / (2 * eps)
     return g, float(fd)
 

@@ -66,8 +66,8 @@ def _mj_cast(model, data, origin, dirs):
     return np.where(gid < 0, R.MAX_RANGE, dist), gid
 
 
-@pytest.mark.parametrize("seed, prism_search", [(s, "columns") for s in range(2)] + [
-    pytest.param(s, "columns", marks=pytest.mark.slow) for s in range(2, 4)] + [
+@pytest.mark.parametrize("seed, prism_search", [(0, "columns")] + [
+    pytest.param(s, "columns", marks=pytest.mark.slow) for s in range(1, 4)] + [
     pytest.param(s, "rays", marks=pytest.mark.slow) for s in range(2)], indirect=["prism_search"])
 def test_depths_match_mj_ray(seed, prism_search):
     """Depths within 1e-4 m of mj_multiRay, rays near a silhouette left out, with either

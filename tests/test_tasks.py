@@ -80,6 +80,23 @@ def test_loss_gradient_through_a_short_rollout_is_finite(name):
     assert any(float(np.abs(np.asarray(v)).max()) > 0 for v in flat.values())
 
 
+def test_tasks_of_equal_options_are_equal_and_share_their_programs():
+    """A task is a value (``jit`` takes it as a static argument): the same class and
+    options are equal, with one hash; any other option, or a subclass, is another task.
+    An equal task's validation loss is not traced again."""
+    from diffnav import tune
+
+    a, b = tasks.get("surface", levels=1), tasks.get("surface", levels=1)
+    assert a == b and hash(a) == hash(b) and a is not b
+    assert a != tasks.get("surface", levels=2) and a != tasks.get("surface", levels=1, texture_period=0.05)
+    assert a != type("Sub", (type(a),), {})(levels=1) and a != "surface"
+    one = dict(cases=((-60.0, 0.0),), levels=1)
+    before = tune.TRACES["val"]
+    first = tune.validation(tasks.get("surface", **one), robots=1)(tasks.get("surface", **one).robot()[1])
+    again = tune.validation(tasks.get("surface", **one), robots=1)(tasks.get("surface", **one).robot()[1])
+    assert first == again and tune.TRACES["val"] - before == 1
+
+
 def test_verdict_marks_failures():
     t = tasks.get("centring")
     checks = t.verdict({"max_final_offset_over_width": 0.05, "collisions": 0})

@@ -40,8 +40,10 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
     start = tasks.get("surface").robot()[1]
     before = dict(T.TRACES)  # other tests in this process traced other steps
     full = T.tune(task, iterations=4, checkpoint=str(tmp_path / "a"), every=2, **kw)
-    # four iterations, one traced step and one traced validation
-    assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
+    # four iterations, one traced step and at most one traced validation (none if a test
+    # before in this process traced it for an equal task)
+    traced = {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")}
+    assert traced["step"] == 1 and traced["val"] <= 1, traced
     assert len(full.history["loss"]) == 4 and all(np.isfinite(full.history["grad_norm"]))
     assert full.best_val_loss <= full.start_val_loss
     assert float(full.params.peering.baseline) != float(start.peering.baseline)
@@ -59,9 +61,11 @@ def test_bench_step_times_the_program_tune_compiles():
 
     before = dict(T.TRACES)
     # the step and validation programs of the tuning tests beside it (one compilation each
-    # through the persistent cache)
+    # through the persistent cache; the validation's trace is reused if a test before in
+    # this process traced it for an equal task)
     row = measure(_surface(), names=("peering.baseline",), robots=2, learning_rate=0.3, rounds=1, min_time=0.01)
-    assert {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")} == {"step": 1, "val": 1}
+    traced = {k: T.TRACES[k] - before.get(k, 0) for k in ("step", "val")}
+    assert traced["step"] == 1 and traced["val"] <= 1, traced
     assert row["parameters"] == ["peering.baseline"] and row["gradient"] == "forward" and row["robots"] == 2
     assert min(row["trace_s"], row["compile_s"], row["forward_compile_s"], row["step_s"], row["forward_s"]) > 0
 
