@@ -102,6 +102,13 @@ def warp_points(f0, defs, p, X, center):
     src = rel @ Minv.T + center[None, :]
     return bilinear(f0, src[:, 0], src[:, 1])
 
+# ``_i2a_points`` unrolls up to this many iterations, beyond runs them as a loop (one
+# compiled body; measured, one tuning step from an empty cache, diffnav bench step: locust,
+# 8 iterations, compile 26.2 -> 15.5 s, the step 0.56 -> 0.57 s; surface, 5: 17.0 -> 11.3 s,
+# cost 2.0 -> 1.45x. Looping 3 as well: peering compiled 21.0 -> 16.3 s, but frontal's
+# forward rollouts ran 0.61 s against 0.43, so 3 stay unrolled)
+_UNROLL_MAX = 3
+
 def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_update=None):
     """I2A at points X (n, 2) with weights psi (n,) about ``center`` (2,), starting at p0.
 
@@ -109,9 +116,8 @@ def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_upda
     reference steps (the interpolation holds only near the references)."""
     k = len(defs)
     eye = jnp.eye(k, dtype=jnp.float32)
-    p = p0
-    energy = jnp.zeros((), jnp.float32)
-    for _ in range(iterations):
+
+    def iteration(p, _):
         ref, ok0 = warp_points(f0, defs, p, X, center)
         ds, oks = [], ok0
         for j in range(k):
@@ -126,10 +132,15 @@ def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_upda
         dp = ridge_solve(A, b)
         if max_update is not None:
             dp = jnp.clip(dp, -max_update, max_update)
-        p = p + steps * dp
-        mass = jnp.sum(w)
-        energy = safe_div(jnp.trace(A) / k, mass)
-    return p, energy
+        return p + steps * dp, safe_div(jnp.trace(A) / k, jnp.sum(w))
+
+    if iterations <= _UNROLL_MAX:
+        for _ in range(iterations):
+            p0, energy = iteration(p0, None)
+        return p0, energy
+    # many iterations: one compiled body in a loop (the last iteration's energy)
+    p, energies = jax.lax.scan(iteration, p0, None, length=iterations)
+    return p, energies[-1]
 
 def _steps(defs, steps, shape):
     if steps is None:
