@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._cpu import cos_sin
 from .checks import check_finite, check_int, check_positive, pytree_dataclass
 
 FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
@@ -196,6 +197,21 @@ class Rig:
     @property
     def image_shape(self) -> tuple[int, ...]:
         return (self.mounts.shape[0],) + self.camera.image_shape
+
+    def poses(self, pose) -> jax.Array:
+        """(V, 3): each view's world pose ``(x, y, yaw)`` from the robot's ``pose`` (3,)
+        (``mount_pose`` of each mount); ``render_each(scene, rig.camera, rig.poses(pose))``
+        is ``render(scene, rig, pose)``."""
+        return jax.vmap(mount_pose, (None, 0))(pose, self.mounts)
+
+
+def mount_pose(pose, mount) -> jax.Array:
+    """(3,): the world pose ``(x, y, yaw)`` of a camera mounted at ``mount = (forward,
+    left, yaw)`` (m, m, rad, the robot's frame) on a robot at ``pose = (x, y, yaw)``."""
+    pose, mount = jnp.asarray(pose, jnp.float32), jnp.asarray(mount, jnp.float32)
+    c, s = cos_sin(pose[2])
+    return jnp.stack([pose[0] + c * mount[0] - s * mount[1], pose[1] + s * mount[0] + c * mount[1],
+                      pose[2] + mount[2]])
 
 
 def lateral_pair(camera: Pinhole | None = None) -> Rig:

@@ -69,9 +69,7 @@ def _render_views(setup, scene, separation, poses):
     # the three rings one after another (render_each: one copy of the ray caster in the
     # compiled code for any number of views)
     rig = setup.rig(separation)
-    c, s = jnp.cos(poses[:, 2]), jnp.sin(poses[:, 2])
-    at = lambda i, m: poses[i] + jnp.stack([c[i] * m[0] - s[i] * m[1], s[i] * m[0] + c[i] * m[1], m[2]])  # noqa: E731
-    three = jnp.stack([at(0, rig.mounts[0]), at(0, rig.mounts[1]), at(1, rig.mounts[0])])
+    three = jnp.concatenate([rig.poses(poses[0]), rig.poses(poses[1])[:1]])
     img = R.render_each(scene, rig.camera, three).intensity
     return jnp.stack([img[:2], jnp.stack([img[2], jnp.zeros_like(img[2])])])
 

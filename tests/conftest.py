@@ -45,9 +45,9 @@ def small_pinhole():
 def prism_search(request, monkeypatch):
     """Parametrised indirectly with the prism search of multi-row grids,
     ``rendering.raycast._SEARCH``: "columns" (the default) or "rays"."""
-    from rendering import raycast
+    from rendering import raycast, views
 
     monkeypatch.setattr(raycast, "_SEARCH", request.param)
-    raycast._render.clear_cache()  # compiled programs embed the choice
+    views._render.clear_cache()  # compiled programs embed the choice
     yield request.param
-    raycast._render.clear_cache()
+    views._render.clear_cache()

@@ -61,7 +61,7 @@ def test_vmap_over_poses_matches_loop(corridor, small_ring):
 
 
 def test_render_each_matches_separate_renders_and_compiles_once(corridor, small_ring, small_pinhole):
-    from rendering.raycast import _render_each
+    from rendering.views import _render_each
 
     poses = jnp.stack([jnp.linspace(20, 21, 3), jnp.linspace(-0.1, 0.1, 3), jnp.linspace(-0.3, 0.3, 3)], 1)
     for cam in (small_ring, R.lateral_pair(small_pinhole)):  # a ring; pinholes in a rig
@@ -71,6 +71,13 @@ def test_render_each_matches_separate_renders_and_compiles_once(corridor, small_
             one = R.render(corridor, cam, poses[i])
             np.testing.assert_allclose(each.intensity[i], one.intensity, atol=5e-4)  # float32 phases at u ~ 20 m
             np.testing.assert_allclose(each.depth[i], one.depth, rtol=1e-6)
+    # a rig's views at its mounts' world poses (Rig.poses, mount_pose) are the rig's render
+    rig = R.lateral_pair(small_pinhole)
+    at = rig.poses(poses[1])
+    np.testing.assert_allclose(at[0], R.mount_pose(poses[1], rig.mounts[0]), atol=1e-6)
+    np.testing.assert_allclose(at[:, 2], poses[1, 2] + rig.mounts[:, 2], atol=1e-6)
+    np.testing.assert_allclose(R.render_each(corridor, rig.camera, at).intensity, R.render(corridor, rig, poses[1]).intensity,
+                               atol=5e-4)
     # called again with other poses: no new compilation
     n = _render_each._cache_size()
     R.render_each(corridor, small_ring, poses + 0.01)
@@ -386,14 +393,14 @@ def test_column_search_matches_per_ray_search():
     """The column-level prism search renders what the per-ray search does (intensity, depth
     and ids; a ray whose id differs grazes a prism's top or bottom edge, where the two
     round differently), batched over poses as one pose at a time."""
-    from rendering import raycast
+    from rendering import raycast, views
 
     sc = _prism_field()
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, -0.2, 2.0], [-0.3, 0.2, -1.7]])
 
     def batched(search):
-        one = lambda s, c, p: raycast._render_view(s, c, p, jnp.zeros(3, jnp.float32), jnp.float32(0.3))  # noqa: E731
-        rig = lambda s, c, p: jax.vmap(lambda m: raycast._render_view(s, c.camera, p, m, jnp.float32(0.3)))(c.mounts)  # noqa: E731
+        one = lambda s, c, p: views._render_view(s, c, p, jnp.zeros(3, jnp.float32), jnp.float32(0.3))  # noqa: E731
+        rig = lambda s, c, p: jax.vmap(lambda m: views._render_view(s, c.camera, p, m, jnp.float32(0.3)))(c.mounts)  # noqa: E731
         old = raycast._SEARCH
         raycast._SEARCH = search
         try:
