@@ -135,9 +135,10 @@ def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_upda
         return p + steps * dp, safe_div(jnp.trace(A) / k, jnp.sum(w))
 
     if iterations <= _UNROLL_MAX:
+        p = p0
         for _ in range(iterations):
-            p0, energy = iteration(p0, None)
-        return p0, energy
+            p, energy = iteration(p, None)
+        return p, energy
     # many iterations: one compiled body in a loop (the last iteration's energy)
     p, energies = jax.lax.scan(iteration, p0, None, length=iterations)
     return p, energies[-1]
