@@ -585,3 +585,44 @@ def test_flow_field_measures_only_the_patches_in_a_region():
         dn.flow_field(a, b, patch=8, region=(0, 7, 0, 32))
     with pytest.raises(ValueError, match="region must be 4 static ints"):
         dn.flow_field(a, b, patch=8, region=(0, 16))
+
+
+_COMPILES = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, _, **kw: _COMPILES.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+
+
+@pytest.mark.parametrize("method", ["i2a_ring", "flow_translation"])
+def test_eager_calls_run_one_compiled_program_per_options(method):
+    """Called eagerly an estimator runs compiled, once per image shape and options, with
+    the traced program's numbers; numbers swept past ``EAGER_PROGRAMS`` values run op by op,
+    and bad options are refused before compiling, as when traced."""
+    from diffnav.vision._kernels import EAGER_PROGRAMS
+    rng = np.random.default_rng(5)
+    if method == "i2a_ring":  # 97 units, 39 x 41 px: shapes no other test uses
+        f0 = dn.blur_ring(jnp.asarray(rng.random(97), jnp.float32), 2.0)
+        f, fn, opts, number = dn.shift_ring(f0, 0.4), dn.i2a_ring, {"iterations": 2}, "step"
+        bad = {"iterations": 0}
+    else:
+        f0 = dn.blur_image(jnp.asarray(rng.random((39, 41)), jnp.float32), 1.5)
+        f, fn, opts, number = jnp.roll(f0, 1, axis=1), dn.flow_translation, {"patch": 8}, None
+        bad = {"patch": 0}
+    np0, np1 = np.asarray(f0), np.asarray(f)
+    n0 = len(_COMPILES)
+    a = fn(f0, f, **opts)
+    b = fn(np0, np1, **opts)  # NumPy images: the same program
+    assert len(_COMPILES) == n0 + 1
+    traced = jax.jit(lambda x, y: fn(x, y, **opts))(f0, f)
+    for u, v, w in zip(a, b, traced):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+        np.testing.assert_allclose(np.asarray(u), np.asarray(w), rtol=1e-6, atol=1e-6)
+    n1 = len(_COMPILES)
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        fn(f0, f, **bad)
+    assert len(_COMPILES) == n1
+    if number is not None:
+        programs = fn._compiled._cache_size()
+        outs = [fn(f0, f, **opts, **{number: 1.0 + 0.05 * k}) for k in range(EAGER_PROGRAMS + 3)]
+        assert fn._compiled._cache_size() == programs + EAGER_PROGRAMS  # then op by op
+        eager = fn.__wrapped__(f0, f, **opts, **{number: 1.0 + 0.05 * (EAGER_PROGRAMS + 2)})
+        np.testing.assert_allclose(np.asarray(outs[-1].value), np.asarray(eager.value), rtol=1e-5, atol=1e-6)

@@ -28,12 +28,16 @@ def flag_non_finite(n_images: int):
     which returns a NamedTuple with a ``confidence``: if any pixel of them is not finite,
     the estimate is computed on the images with those pixels zeroed and returned as zeros
     with zero confidence (the flag), never NaN; on finite images it is unchanged (inside
-    ``jit`` an error cannot be raised, so this is the contract)."""
+    ``jit`` an error cannot be raised, so this is the contract).
+
+    Called eagerly (no argument a tracer), the estimator runs compiled: one program per
+    image shape and set of options, the options static as they are when called eagerly
+    (see ``_eager``). Inside ``jit``, ``vmap`` or ``grad`` it is traced as written."""
     import functools
 
     def deco(fn):
         @functools.wraps(fn)
-        def wrapped(*args, **kwargs):
+        def flagged(*args, **kwargs):
             imgs = [jnp.asarray(a) if not hasattr(a, "dtype") else a for a in args[:n_images]]
             if not all(jnp.issubdtype(a.dtype, jnp.floating) for a in imgs):
                 return fn(*args, **kwargs)  # the estimator's own check names the argument
@@ -43,9 +47,77 @@ def flag_non_finite(n_images: int):
             return type(out)(**{k: (v * ok if k == "confidence" else jnp.where(ok, v, jnp.zeros_like(v)))
                                 for k, v in out._asdict().items()})
 
+        compiled = jax.jit(lambda imgs, static: flagged(*imgs, *static.args, **static.kwargs), static_argnums=1)
+        seen: dict = {}  # the options' shape (numbers as their type) -> the option values compiled for
+
+        @functools.wraps(fn)
+        def wrapped(*args, **kwargs):
+            if len(args) < n_images or not _eager(args, kwargs):
+                return flagged(*args, **kwargs)
+            imgs = [a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a)) for a in args[:n_images]]
+            if not all(a.dtype.kind == "f" for a in imgs):
+                return flagged(*args, **kwargs)  # the estimator's own check names the argument
+            static = _Static(args[n_images:], kwargs)
+            values = seen.setdefault((tuple((a.shape, a.dtype.str) for a in imgs), static.shape), set())
+            if static not in values:
+                if len(values) >= EAGER_PROGRAMS:  # a sweep of numbers: op by op, not a program each
+                    return flagged(*args, **kwargs)
+                values.add(static)
+            return compiled(tuple(imgs), static)
+
+        wrapped._compiled = compiled  # its programs: ``_compiled._cache_size()`` (tests)
+
         return wrapped
 
     return deco
+
+
+def _eager(args, kwargs) -> bool:
+    """No argument is a tracer: the call is not inside a transformation."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs)))
+
+
+EAGER_PROGRAMS = 4  # compiled programs per estimator and image shape that differ only in numbers' values
+
+
+class _Static:
+    """An eager call's options as one static ``jit`` argument: equal when every option is
+    (arrays by dtype, shape and bytes, sequences item by item), so repeated calls with the
+    same options reuse one compiled program and the estimator sees them as given (a
+    number as a Python number: its checks and static paths hold). ``shape``: the same key
+    with numbers and small arrays as their type and shape."""
+
+    __slots__ = ("args", "kwargs", "_key", "shape")
+
+    def __init__(self, args, kwargs):
+        self.args, self.kwargs = args, kwargs
+        self._key = (_key(args), _key(sorted(kwargs.items())))
+        self.shape = (_key(args, values=False), _key(sorted(kwargs.items()), values=False))
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and self._key == other._key
+
+    def __hash__(self):
+        return hash(self._key)
+
+
+def _key(x, values: bool = True):
+    if isinstance(x, (np.ndarray, jax.Array, np.generic)):
+        a = np.asarray(x)
+        return ("array", a.dtype.str, a.shape, a.tobytes() if values else None)
+    if isinstance(x, (list, tuple)):
+        return (type(x).__name__, tuple(_key(v, values) for v in x))
+    if isinstance(x, dict):
+        return ("dict", tuple((k, _key(v, values)) for k, v in sorted(x.items())))
+    if isinstance(x, float) and not values:
+        return ("float",)
+    if isinstance(x, float) and x != x:
+        return ("nan",)  # NaN != NaN: the option's own check refuses it
+    try:
+        hash(x)
+    except TypeError:
+        return ("id", id(x))  # unhashable and unknown: never equal to another call's
+    return (type(x).__name__, x)
 
 
 LANCZOS_RADIUS = 6
