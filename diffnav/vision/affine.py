@@ -105,9 +105,11 @@ def warp_points(f0, defs, p, X, center):
 # ``_i2a_points`` unrolls up to this many iterations, beyond runs them as a loop (one
 # compiled body; measured, one tuning step from an empty cache, diffnav bench step: locust,
 # 8 iterations, compile 26.2 -> 15.5 s, the step 0.56 -> 0.57 s; surface, 5: 17.0 -> 11.3 s,
-# cost 2.0 -> 1.45x. Looping 3 as well: peering compiled 21.0 -> 16.3 s, but frontal's
-# forward rollouts ran 0.61 s against 0.43, so 3 stay unrolled)
-_UNROLL_MAX = 3
+# cost 2.0 -> 1.45x. Looping 3 as well (2026-12-21, back to back, from empty caches):
+# frontal's step compiled in 21.6-22.9 s against 27.2-36.7 s and cost 3.0-4.5x against
+# 6.5-7.4x (its forward rollouts 10-20 % slower), peering's 14.4 s against 20.7 s, the
+# step the same)
+_UNROLL_MAX = 2
 
 def _i2a_points(f0, fvals, X, psi, center, defs, steps, p0, iterations, max_update=None):
     """I2A at points X (n, 2) with weights psi (n,) about ``center`` (2,), starting at p0.
