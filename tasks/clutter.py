@@ -14,7 +14,8 @@ along the loop), and the loss's differences are dominated by the direction choic
 switches between ways round an obstacle, which no pathwise gradient sees (margins
 0.07-0.13 m: 0.05 against 0.87 to 0.11 against 5.1); ``segment.length`` acts only
 through such switches (zero gradient). Tuning still helps on held-out fields
-(``tests/test_clutter.py``).
+(``tests/test_clutter.py``); a search sees the switches (``diffnav.search.search``,
+``diffnav tune clutter --random N``).
 """
 
 from __future__ import annotations

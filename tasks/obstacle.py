@@ -30,7 +30,8 @@ nearly flat in the gain (0.0529 at 1, 0.0516 at 3): beside the obstacle the robo
 1.9 % of the gap's middle (3.6e-4 squared), so nearly all of it is the approach and the
 departure in the Gaussian's tails, where the robot keeps to the corridor's middle.
 Tune the centring gains on the ``centring`` or ``cruise`` tasks, or search this one
-(grid or random).
+(``diffnav.search.search``; ``diffnav tune obstacle --grid centring.gain=...`` or
+``--random N``).
 """
 
 from __future__ import annotations

@@ -61,6 +61,14 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["tune", "centring", "--optimizer", "newton"], "--optimizer must be one of"),
     (["tune", "--resume", "/nonexistent"], "no config.json there"),
     (["tune"], "TASK is required"),
+    (["tune", "obstacle", "--grid", "centring.gain"], "--grid must be NAME=V1,V2"),
+    (["tune", "obstacle", "--grid", "centring.gain=1,x"], "--grid must be NAME=V1,V2"),
+    (["tune", "obstacle", "--grid", "centring.gain=1,99"], r"--grid: centring.gain must be values in \[0, 20\]"),
+    (["tune", "obstacle", "--random", "4", "--bounds", "centring.gain=1:30"], r"--bounds: centring.gain must be"),
+    (["tune", "obstacle", "--grid", "centring.gain=1", "--random", "4"], "give one"),
+    (["tune", "obstacle", "--random", "0"], "--random must be an integer >= 1"),
+    (["tune", "obstacle", "--random", "4", "--bounds", "centring.gain=3"], "--bounds must be NAME=LO:HI"),
+    (["tune", "obstacle", "--bounds", "centring.gain=1:3"], "--bounds applies to --random only"),
     (["render", "--x", "nan"], "--x must be a finite number"),
     (["render", "--width", "0"], "--width must be an integer >= 1"),
     (["render", "--out", "v.xyz"], "--out must end in one of"),
@@ -126,3 +134,21 @@ def test_tasks_lists_every_task(capsys):
     assert main(["--no-cache", "tasks"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in out] == tasks.list_tasks()
+
+
+def test_tune_searches_a_grid_writes_params_and_resumes(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "search"
+    argv = ["--no-cache", "tune", "surface", "--quick", "--grid", "peering.baseline=0.004,0.008", "--every", "1",
+            "--no-progress", "--json", "--out", str(out)]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    hist = json.loads((out / "history.json").read_text())
+    assert res["search"] == "grid" and res["points"] == 2 and len(hist["val_loss"]) == 2
+    assert res["best_val_loss"] == min(hist["val_loss"] + [res["start_val_loss"]])
+    assert cv2.imread(str(out / "loss.png")) is not None
+    assert main(["--no-cache", "tune", "--resume", str(out), "--no-progress", "--json"]) == 0  # nothing left to do
+    again = json.loads(capsys.readouterr().out)
+    assert again["best_val_loss"] == res["best_val_loss"] and again["points"] == 2
+    assert main(["--no-cache", "run", "surface", "--quick", "--no-files", "--params-file", str(out / "params.json")]) in (0, 1)

@@ -31,8 +31,6 @@ value alone.
 
 from __future__ import annotations
 
-import itertools
-import math
 import sys
 import time
 
@@ -44,47 +42,34 @@ def _log(msg):
 
 
 def _grid(task, base, axes: dict, *, val_robots, seed):
-    """The best of a grid over ``axes`` on the validation worlds. (It runs the validation
-    program the tuning run before it compiled, so its time leaves out that compilation,
-    2-4 s, which a grid search alone would pay: the time ratio errs against tuning.)"""
-    from diffnav.robot import params as P
-    from diffnav.tune import validation
+    """The best of a grid over ``axes`` on the validation worlds (``diffnav.search``). (It
+    runs the validation program the tuning run before it compiled, so its time leaves out
+    that compilation, 2-4 s, which a grid search alone would pay: the time ratio errs
+    against tuning.)"""
+    from diffnav.search import search
 
     t0 = time.perf_counter()
-    val = validation(task, robots=val_robots, seed=seed)
-    best, points = (math.inf, None), list(itertools.product(*axes.values()))
-    for values in points:
-        v = val(P.replace(base, dict(zip(axes, values))))
-        if v < best[0]:
-            best = (v, dict(zip(axes, map(float, values))))
-    return best[0], best[1], time.perf_counter() - t0, len(points)
+    res = search(task, values=axes, params=base, val_robots=val_robots, seed=seed, progress=False)
+    return res.best_val_loss, _found(res, axes), time.perf_counter() - t0, res.points
 
 
 def _random(task, base, names, budget_s, *, val_robots, seed):
-    """Random search (log-uniform within each parameter's range, or uniform where a
-    range includes 0) for ``budget_s`` seconds of wall time, compilation included."""
-    from diffnav.robot import params as P
-    from diffnav.tune import validation
+    """Random search (``diffnav.search``: log-uniform within each parameter's range, or
+    uniform where a range includes 0) for ``budget_s`` seconds of wall time, compilation
+    included."""
+    from diffnav.search import search
 
-    rng = np.random.default_rng(seed)
-    ranges = P.ranges(base)
     t0 = time.perf_counter()
-    val = validation(task, robots=val_robots, seed=seed)
-    best, n = (val(base), {n: float(P.flatten(base)[n]) for n in names}), 1
-    while time.perf_counter() - t0 < budget_s:
-        draw = {}
-        for nm in names:
-            r = ranges[nm]
-            lo, hi = r.low, r.high
-            if lo is not None and lo > 0:
-                draw[nm] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-            else:
-                draw[nm] = float(rng.uniform(lo, hi))
-        v = val(P.replace(base, draw))
-        n += 1
-        if v < best[0]:
-            best = (v, draw)
-    return best[0], best[1], time.perf_counter() - t0, n
+    res = search(task, points=10**9, names=names, params=base, budget_s=budget_s, val_robots=val_robots, seed=seed,
+                 progress=False)
+    return res.best_val_loss, _found(res, names), time.perf_counter() - t0, res.points + 1  # and the start
+
+
+def _found(res, names):
+    from diffnav.robot import params as P
+
+    flat = P.flatten(res.params)
+    return {n: float(flat[n]) for n in names}
 
 
 def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed, val_every=None):

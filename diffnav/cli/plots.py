@@ -140,13 +140,32 @@ def loss_curve(history: dict, path: str, *, title: str = "", start: float | None
     rescaled = np.asarray(history.get("rescaled", []), bool)
     if rescaled.any():
         ax.plot(it[rescaled], loss[rescaled], "^", color="tab:purple", ms=4, label="gradient burst, scaled down")
-    if np.all(loss[np.isfinite(loss)] > 0):
+    return _finish(fig, ax, path, loss, "iteration", "loss", title)
+
+
+def _finish(fig, ax, path, y, xlabel, ylabel, title) -> str:
+    """Log y if every finite ``y`` is positive, the labels and legend; saved to ``path``."""
+    y = np.asarray(y, float)
+    if np.all(y[np.isfinite(y)] > 0):
         ax.set_yscale("log")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("loss")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _plt().close(fig)
     return path
+
+
+def search_curve(history: dict, path: str, *, title: str = "", start: float | None = None) -> str:
+    """A search's validation loss at each point and the best so far (log y); ``start``:
+    the start's (point 0)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    val = np.asarray(history["val_loss"], float)
+    i = np.arange(1, len(val) + 1)
+    ax.plot(i, val, ".", color="tab:blue", ms=4, label="validation loss at the point")
+    run = np.minimum.accumulate(np.concatenate([[start if start is not None else np.inf], val]))
+    ax.plot(np.arange(len(run)), run, "-", color="tab:orange", drawstyle="steps-post", label="best so far")
+    return _finish(fig, ax, path, val, "point", "validation loss", title)

@@ -1,12 +1,15 @@
-"""``diffnav tune TASK``: tune a task's parameters by gradient descent, with a progress
-bar, checkpoints that ``--resume`` continues (Ctrl-C leaves one), a loss-curve plot and
-the tuned parameters as JSON for ``diffnav run --params-file``."""
+"""``diffnav tune TASK``: tune a task's parameters by gradient descent (or search them:
+``--grid``, ``--random``), with a progress bar, checkpoints that ``--resume`` continues
+(Ctrl-C leaves one), a loss-curve plot and the tuned parameters as JSON for
+``diffnav run --params-file``."""
 
 from __future__ import annotations
 
 import json
 import os
 import time
+
+import numpy as np
 
 from diffnav.tune import OPTIMIZERS
 
@@ -22,8 +25,9 @@ from ._common import (
 )
 
 __all__ = ["add_parser", "command", "default_names"]
+
 _RESUMABLE = ("name", "params", "iters", "optimizer", "lr", "robots", "val_robots", "steps", "seed", "quick", "set",
-              "params_file", "every", "gradient", "dynamics")
+              "params_file", "every", "gradient", "dynamics", "grid", "random", "bounds", "budget")
 
 
 def add_parser(sub):
@@ -54,6 +58,15 @@ def add_parser(sub):
     p.add_argument("--quick", action="store_true", help="few robots and iterations: about a minute")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout (progress on stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="search a grid instead of descending (repeatable: every combination; for tasks whose "
+                        "gradient is not reliable, e.g. obstacle, clutter)")
+    p.add_argument("--random", type=positive_int("--random"), default=None, metavar="N",
+                   help="search N random points of --params (declared ranges, or --bounds) instead of descending")
+    p.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
+                   help="--random: draw NAME in [LO, HI] (log-uniform if LO > 0; repeatable)")
+    p.add_argument("--budget", type=finite_float("--budget", positive=True), default=None, metavar="S",
+                   help="--grid/--random: stop after S seconds")
     return p
 
 
@@ -87,6 +100,17 @@ def _settings(a) -> dict:
     return {k: getattr(a, k) for k in _RESUMABLE}
 
 
+def _number_list(opt: str, text: str) -> tuple[str, list[float]]:
+    name, sep, rest = text.partition("=")
+    try:
+        if not sep or not name.strip():
+            raise ValueError
+        return name.strip(), [float(v) for v in rest.replace(":", ",").split(",")]
+    except ValueError:
+        raise UsageError(f"{opt} must be NAME=" + ("V1,V2,..." if opt == "--grid" else "LO:HI") +
+                         f" (numbers), got {text!r}") from None
+
+
 def command(a) -> int:
     from diffnav import tune as T
     from diffnav.robot import params as P
@@ -94,6 +118,8 @@ def command(a) -> int:
     from .run import load_params
 
     cfg = _settings(a)
+    if cfg.get("grid") or cfg.get("random") or cfg.get("bounds") or cfg.get("budget"):
+        return _search(a, cfg)
     task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic")
     quick = bool(cfg["quick"])
     setup, default = task.setup(quick=quick, horizon=cfg["steps"])
@@ -126,28 +152,98 @@ def command(a) -> int:
     seconds = time.perf_counter() - t0
     from . import plots
 
-    tuned = {k: float(v) for k, v in P.flatten(P.as_arrays(res.params)).items()}
-    write_json(os.path.join(out, "params.json"), {"task": task.name, "tuned": list(names), "params": tuned,
+    plots.loss_curve(res.history, os.path.join(out, "loss.png"),
+                     title=f"tune {task.name}: {', '.join(names)}", start=res.start_val_loss)
+    return _report(a, task, names, flat, res, out, "checkpoint.pkl",
+                   {"iterations": res.iterations, "skipped": int(sum(res.history["skipped"])),
+                    "rescaled": int(sum(res.history["rescaled"])), "seconds": seconds},
+                   f"in {res.iterations} iterations ({seconds:.0f} s)")
+
+
+def _report(a, task, names, flat, res, out, checkpoint, extra, how) -> int:
+    """Write ``params.json`` and ``history.json`` into ``out`` and print the summary (one
+    JSON object with ``--json``); ``extra``: the summary's run-specific entries."""
+    found = {k: float(v) for k, v in _flat(res.params).items()}
+    write_json(os.path.join(out, "params.json"), {"task": task.name, "tuned": list(names), "params": found,
                                                   "best_val_loss": res.best_val_loss,
                                                   "start_val_loss": res.start_val_loss})
     write_json(os.path.join(out, "history.json"), res.history)
-    plots.loss_curve(res.history, os.path.join(out, "loss.png"),
-                     title=f"tune {task.name}: {', '.join(names)}", start=res.start_val_loss)
-    summary = {"task": task.name, "tuned": {n: tuned[n] for n in names},
-               "start": {n: float(flat[n]) for n in names}, "start_val_loss": res.start_val_loss,
-               "best_val_loss": res.best_val_loss, "iterations": res.iterations,
-               "skipped": int(sum(res.history["skipped"])),
-               "rescaled": int(sum(res.history["rescaled"])), "seconds": seconds, "out": out,
+    summary = {"task": task.name, **({"search": extra.pop("search")} if "search" in extra else {}),
+               "tuned": {n: found[n] for n in names}, "start": {n: float(flat[n]) for n in names},
+               "start_val_loss": res.start_val_loss, "best_val_loss": res.best_val_loss, **extra, "out": out,
                "files": {k: os.path.join(out, f) for k, f in (("params", "params.json"), ("history", "history.json"),
-                                                              ("loss_curve", "loss.png"),
-                                                              ("checkpoint", "checkpoint.pkl"))}}
+                                                              ("loss_curve", "loss.png"), ("checkpoint", checkpoint))}}
     if a.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"tune {task.name}: validation loss {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} "
-              f"in {res.iterations} iterations ({seconds:.0f} s)")
+        verb = "search" if "points" in extra else "tune"
+        print(f"{verb} {task.name}: validation loss {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} {how}")
         for n in names:
-            print(f"  {n:28s} {float(flat[n]):10.4g} -> {tuned[n]:10.4g}")
+            print(f"  {n:28s} {float(flat[n]):10.4g} -> {found[n]:10.4g}")
         print(f"wrote params.json, history.json, loss.png to {out}; run with: diffnav run {task.name} "
               f"--params-file {os.path.join(out, 'params.json')}")
     return 0
+
+
+def _flat(params):
+    from diffnav.robot import params as P
+
+    return P.flatten(P.as_arrays(params))
+
+
+def _search(a, cfg) -> int:
+    """``--grid`` / ``--random``: ``diffnav.search.search`` on the validation worlds."""
+    from diffnav import search as S
+    from diffnav.robot import params as P
+
+    from . import plots
+    from .run import load_params
+
+    if cfg.get("grid") and cfg.get("random"):
+        raise UsageError("--grid and --random: give one (a grid's values, or a number of random points)")
+    if cfg.get("bounds") and not cfg.get("random"):
+        raise UsageError("--bounds applies to --random only")
+    if not (cfg.get("grid") or cfg.get("random")):
+        raise UsageError("--budget applies to --grid or --random only")
+    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic")
+    quick = bool(cfg["quick"])
+    _, default = task.setup(quick=quick, horizon=cfg["steps"])
+    start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
+    flat = P.flatten(start)
+    grid = dict(_number_list("--grid", g) for g in cfg.get("grid") or [])
+    bounds = dict(_number_list("--bounds", b) for b in cfg.get("bounds") or [])
+    if any(len(v) != 2 for v in bounds.values()):
+        raise UsageError("--bounds must be NAME=LO:HI, two numbers")
+    names = (tuple(grid) if grid else tuple(n.strip() for n in cfg["params"].split(",")) if cfg["params"]
+             else default_names(task, start))
+    unknown = [n for n in [*names, *bounds] if n not in flat]
+    if unknown:
+        raise UsageError(f"{'--grid' if grid else '--params'}: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
+    ranges = P.ranges(start)
+    for opt, spec in (("--grid", grid), ("--bounds", bounds)):  # before anything is written or compiled
+        for n, vs in spec.items():
+            if not all(ranges[n].contains(np.asarray(v)) for v in vs):
+                raise UsageError(f"{opt}: {n} must be values in {ranges[n].describe()}, got {vs}")
+    out = a.resume or new_out_dir(a.out, f"search-{task.name}")
+    if not a.resume:
+        write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
+    what = f"a grid of {len(grid)} parameter(s)" if grid else f"{cfg['random']} random points of {', '.join(names)}"
+    log(f"search {task.name}: {what} on the validation worlds; the first point compiles; Ctrl-C leaves a "
+        f"checkpoint in {out}")
+    t0 = time.perf_counter()
+    try:
+        res = S.search(task, values=grid or None, points=None if grid else cfg["random"], names=names,
+                       bounds=bounds or None, params=start, budget_s=cfg.get("budget"),
+                       val_robots=cfg["val_robots"], seed=cfg["seed"], quick=quick, horizon=cfg["steps"],
+                       checkpoint=out, every=cfg["every"], resume=bool(a.resume), progress=not a.no_progress)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        log(f"interrupted: the points done are saved; continue with: diffnav tune --resume {out}")
+        return 130
+    seconds = time.perf_counter() - t0
+    plots.search_curve(res.history, os.path.join(out, "loss.png"), title=f"search {task.name}: {', '.join(names)}",
+                       start=res.start_val_loss)
+    return _report(a, task, names, flat, res, out, "search.pkl",
+                   {"search": "grid" if grid else "random", "points": res.points, "seconds": seconds},
+                   f"over {res.points} points ({seconds:.0f} s)")
