@@ -102,13 +102,14 @@ def search(task, *, values: Mapping[str, Sequence[float]] | None = None, points:
            progress: bool = True) -> SearchResult:
     """The best of ``task``'s parameters over a grid (``values``: name -> the values to
     try, every combination) or ``points`` random draws of ``names`` (default: the task's
-    ``tunable``) inside their declared ranges, or ``bounds`` (name -> (low, high) inside
-    them: a wide range such as a gain's 0-20 is drawn uniformly), each point's loss measured on the
-    validation worlds of ``tune(task, val_robots=..., seed=..., quick=..., horizon=...)``
-    (so the two compare directly). ``params``: the start (default: the task's); the other
+    ``tunable``) inside their declared ranges, or inside ``bounds`` (name -> (low, high)
+    within them: a wide range such as a gain's 0-20 is drawn uniformly), each point's
+    loss measured on the validation worlds of ``tune(task, val_robots=..., seed=...,
+    quick=..., horizon=...)`` (so the two compare directly). ``params``: the start
+    (default: the task's; also measured, and returned if no point beats it); the other
     parameters keep its values. ``budget_s``: stop after this much wall time from the
-    call, compilation included (the points done so far count). Every point is checked against the declared ranges before anything
-    compiles."""
+    call, compilation included (the points done so far count). Every grid value is
+    checked against the declared ranges before anything compiles."""
     from tasks.base import Task
 
     t_start = time.perf_counter()
