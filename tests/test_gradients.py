@@ -152,6 +152,18 @@ def test_odometry_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
+@pytest.mark.slow  # about 11 minutes at the tests' XLA level 0 (76 s at the default): 64 robots, 480 steps, 3 values
+def test_odometry_high_gains_match_differences_over_64_robots():
+    """Gains 1.5-2.5, where 25 robots' gradient was 4.2-9.5 % off the 3 % difference (a few
+    robots' discrete events dominate the slope there): over 64 robots within 3.2 %
+    (measured: 3.2, 1.6, 2.3 %; at gain 1.0 it is 7.2 % over these 64 and 5.05 % over 128,
+    within 3.1 % over the 25 above)."""
+    task = tasks.get("odometry")
+    for p in gradcheck.sweep(task, "centring.gain", [1.5, 2.0, 2.5], rel_step=0.03, samples=8, robots=64,
+                             quick=False):
+        assert p.error < 0.05, p
+
+
 @pytest.mark.slow  # about a minute
 def test_speed_task_gradients_match_differences():
     """The speed-control task (a corridor tapering from 0.8 to 0.3 m, 100 steps) by its
