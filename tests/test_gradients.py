@@ -152,7 +152,7 @@ def test_odometry_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about 11 minutes at the tests' XLA level 0 (76 s at the default): 64 robots, 480 steps, 3 values
+@pytest.mark.slow  # about 11 minutes at the tests' XLA level 0 (about 2 minutes at the default): 64 robots, 480 steps, 3 values
 def test_odometry_high_gains_match_differences_over_64_robots():
     """Gains 1.5-2.5, where 25 robots' gradient was 4.2-9.5 % off the 3 % difference (a few
     robots' discrete events dominate the slope there): over 64 robots within 3.2 %
