@@ -154,21 +154,22 @@ def command(a) -> int:
 
     plots.loss_curve(res.history, os.path.join(out, "loss.png"),
                      title=f"tune {task.name}: {', '.join(names)}", start=res.start_val_loss)
-    return _report(a, task, names, flat, res, out, "checkpoint.pkl",
+    return _report(a, "tune", task, names, flat, res, out, "checkpoint.pkl", {},
                    {"iterations": res.iterations, "skipped": int(sum(res.history["skipped"])),
                     "rescaled": int(sum(res.history["rescaled"])), "seconds": seconds},
                    f"in {res.iterations} iterations ({seconds:.0f} s)")
 
 
-def _report(a, task, names, flat, res, out, checkpoint, extra, how) -> int:
+def _report(a, verb, task, names, flat, res, out, checkpoint, head, extra, how) -> int:
     """Write ``params.json`` and ``history.json`` into ``out`` and print the summary (one
-    JSON object with ``--json``); ``extra``: the summary's run-specific entries."""
+    JSON object with ``--json``); ``head`` and ``extra``: the summary's run-specific
+    entries, after the task's name and after the losses."""
     found = {k: float(v) for k, v in _flat(res.params).items()}
     write_json(os.path.join(out, "params.json"), {"task": task.name, "tuned": list(names), "params": found,
                                                   "best_val_loss": res.best_val_loss,
                                                   "start_val_loss": res.start_val_loss})
     write_json(os.path.join(out, "history.json"), res.history)
-    summary = {"task": task.name, **({"search": extra.pop("search")} if "search" in extra else {}),
+    summary = {"task": task.name, **head,
                "tuned": {n: found[n] for n in names}, "start": {n: float(flat[n]) for n in names},
                "start_val_loss": res.start_val_loss, "best_val_loss": res.best_val_loss, **extra, "out": out,
                "files": {k: os.path.join(out, f) for k, f in (("params", "params.json"), ("history", "history.json"),
@@ -176,7 +177,6 @@ def _report(a, task, names, flat, res, out, checkpoint, extra, how) -> int:
     if a.json:
         print(json.dumps(summary, indent=2))
     else:
-        verb = "search" if "points" in extra else "tune"
         print(f"{verb} {task.name}: validation loss {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} {how}")
         for n in names:
             print(f"  {n:28s} {float(flat[n]):10.4g} -> {found[n]:10.4g}")
@@ -244,6 +244,6 @@ def _search(a, cfg) -> int:
     seconds = time.perf_counter() - t0
     plots.search_curve(res.history, os.path.join(out, "loss.png"), title=f"search {task.name}: {', '.join(names)}",
                        start=res.start_val_loss)
-    return _report(a, task, names, flat, res, out, "search.pkl",
-                   {"search": "grid" if grid else "random", "points": res.points, "seconds": seconds},
+    return _report(a, "search", task, names, flat, res, out, "search.pkl", {"search": "grid" if grid else "random"},
+                   {"points": res.points, "seconds": seconds},
                    f"over {res.points} points ({seconds:.0f} s)")
