@@ -9,6 +9,16 @@ import rendering as R
 from diffnav import robot as rb
 
 
+#: m: where corridor runs start, that far past the walls' start. The lateral windows
+#: (70-110 deg either side) of a robot turned toward the midline look back along the wall:
+#: started 0.3 m in, they saw past its start (a miss, read as no motion) in 3-5 steps of
+#: most centring runs and for 241 of 250 steps of a randomised one that turned round and
+#: left the corridor backwards; in the odometry runs the stop distances then jumped by
+#: 1e-4 m between gains 2.5e-3 apart, always the same way, and the gain's gradient was
+#: 7.2 % off its 3 % difference over 64 robots (0.01 % with this start).
+START_X = 1.5
+
+
 def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
     """A capacity sized to a corridor's content (two or three walls, a floor, a few boxes):
     unused primitive kinds cost compile time, most of all in gradients (a rollout's gradient

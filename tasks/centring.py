@@ -93,9 +93,9 @@ class Centring(Task):
         if self.randomise:
             rng = rng_from(key)
             y = rng.choice([-1.0, 1.0], n) * rng.uniform(*self.offset_range, n) * np.asarray(worlds.info.width)
-            return np.stack([np.full(n, 0.3), y, rng.uniform(-0.1, 0.1, n)], 1)
+            return np.stack([np.full(n, _corridor.START_X), y, rng.uniform(-0.1, 0.1, n)], 1)
         y = side * self.offset * np.asarray(worlds.info.width)
-        return np.stack([np.full(n, 0.3), y, np.zeros(n)], 1)
+        return np.stack([np.full(n, _corridor.START_X), y, np.zeros(n)], 1)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -29,7 +29,10 @@ PAPER_TABLE1 = {  # SD as % of mean
 CONDITIONS = {"started centred": (0.0, 0.12), "started off-centre": (1.0, 0.12), "off-centre, slower": (1.0, 0.075)}
 
 
-def world(width=0.6, length=6.0, texture=None):
+LENGTH = 8.5  # m: the fastest runs' 480 steps (5.76 m) from ``_corridor.START_X``, and 1.2 m beyond
+
+
+def world(width=0.6, length=LENGTH, texture=None):
     """The odometry corridor: both walls carry ``texture`` (default: noise of 4 cm)."""
     t = texture or R.textures.noise(0.04, seed=4)
     cap = _corridor.lean()
@@ -50,23 +53,26 @@ class Odometry(Task):
     slower runs (0.075 m/s, so a damping of 4.8 s by the curvature law) amplified the
     one-step difference of noisy image speeds, and their pathwise derivative grew by
     about 1e3 every 4 s (d pose / d gain 2.6e9 at gain 1.5 by the end) while the robots
-    stayed centred. Table 1 holds as before (SD % off-centre, Distance1 / Distance2:
-    1.23 / 0.27 against 1.40 / 0.25 unfiltered; slower 0.95 / 0.29 against 1.10 / 0.28;
-    on the photographs Distance2 0.30-0.48; no wall touched).
+    stayed centred. Table 1 holds (SD % off-centre, Distance1 / Distance2: 0.98 / 0.42;
+    slower 1.11 / 0.36; no wall touched).
+
+    The runs start 1.5 m into a corridor of 8.5 m (``_corridor.START_X``; before: 0.3 m
+    into 6 m, where Distance1 / Distance2 read 1.23 / 0.27 and 0.95 / 0.29): the lateral
+    windows of a robot turned toward the midline looked back past the walls' start (a
+    miss, read as no motion), and its stop distance jumped by about 1e-4 m between gains
+    2.5e-3 apart, always the same way, so that the gain's gradient was 7.2 % off its 3 %
+    difference over 64 robots at gain 1 (0.01 % now).
 
     Gradients, measured (the full run's 25 robots, 3 % steps, the gradient averaged over
     8 points of each interval; ``-m slow`` test; 1 % differences are float32 scatter
     here, 9 % apart between XLA's optimisation levels at gain 0.3): the centring gain
-    0.3-1 within 3.1 %, 1.5-2 within 5.5 %, 2.5 9.5 % off (unfiltered: 1.6e9 against 1.3
-    at 1.5); the ring blur 0.8-3 within 1.2 %, or 1.2e-4 at the loss's flat minimum near
-    2. Above a gain of 2.5 the robots weave at 0.12 m/s (the loss 1.4 against 0.22 at the
-    default 0.7) and the derivative grows again (gains 3 and 4: 15-18x off): search
-    there. The loss by the gain (the 25 robots, seed 0): 0.220, 0.219, 0.272, 0.482, 0.643,
-    0.768, 1.42 and 1.38 at 0.3, 0.7, 1, 1.5, 2, 2.5, 3 and 4, so a descent from anywhere up
-    to 2.5 moves down toward the minimum near 0.3-0.7, where the gradient holds. The
-    reference step is not tuned: the loss changes by under 0.2 % over 0.5-1.5 (slopes under
-    1.2e-3 against a loss of 0.22), below the roughness of its differences (gradients within
-    3e-4 of them, 15-140 % relative)."""
+    0.3-2.25 within 0.7 % (with the old start: 0.3-1 within 3.1 %, 1.5-2 within 5.5 %);
+    the ring blur 0.8-3 within 1.5 %. From a gain of 2.5 the robots weave (2.5: 10.6 %
+    off, 30 % over 64 robots; 3 and 4: 1.7x and 3.2x): search there. The loss by the gain
+    (the 25 robots, seed 0): 0.251, 0.294, 0.263, 0.200, 0.269, 0.393, 0.606, 1.386 and
+    2.314 at 0.3, 0.7, 1, 1.5, 2, 2.25, 2.5, 3 and 4: its minimum is inside the range
+    where the gradient holds. The reference step is not tuned: the loss changes by 0.6 %
+    over 0.5-1.5 (0.2949 to 0.2931)."""
 
     name = "odometry"
     description = "Visual odometry (Table 1): Distance2 is more consistent than Distance1 off-centre"
@@ -117,7 +123,7 @@ class Odometry(Task):
         cond = np.asarray(worlds.info.condition)
         y0 = np.array([0.0 if c < 0 else CONDITIONS[list(CONDITIONS)[c]][0] * self.offset for c in cond])
         ys = y0 * rng.choice([-1.0, 1.0], n) * rng.uniform(0.3, 1.0, n)
-        return np.stack([np.full(n, 0.3), ys, np.zeros(n)], 1)
+        return np.stack([np.full(n, _corridor.START_X), ys, np.zeros(n)], 1)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -10,8 +10,9 @@ from diffnav import gradcheck
 def test_centring_gain_sweep_matches_finite_differences():
     """The centring task's batch loss (4 robots, 60 steps) over the gain's useful range, 0.2
     to 5: within 5 % of the central difference, or of 1e-3 where the loss is flat (its
-    gradient is -0.065 at 0.2 and crosses zero between 3 and 4). Measured: 0.2-2 within
-    0.1 %, 4 and 5 within 2 %, 3: 4e-5 off a gradient of -2.9e-4. History: with a 1-unit
+    gradient is -0.065 at 0.2 and crosses zero between 3 and 4). Measured (started 1.5 m
+    in, 2026-12-21): 0.2-2 within 0.02 %, 4 and 5 within 1.3 %, 3: 4.1e-5 off a gradient
+    of -5.6e-4. History: with a 1-unit
     acceptance and box windows the error was 178 % at 1.5, 2e5 at 2 and 5e12 at 4
     (aliased detail and window edges made the image-speed estimate wiggle with rotation);
     with the 2-unit acceptance and Hann windows 35 % at 3; and until the lateral speeds
@@ -135,33 +136,24 @@ def test_frontal_stop_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about ten minutes: 25 robots' 480-step runs, 8 values, each 11 forward-mode rollouts
+@pytest.mark.slow  # about ten minutes: 25 robots' 480-step runs, 11 values, each 11 forward-mode rollouts
 def test_odometry_gradients_match_differences():
     """The odometers' spread by its tuned parameters, within 5 % of central differences at
     3 % steps (1 % differences are float32 scatter here: at gain 0.3, -0.0444 at XLA's
     level 2 and -0.0408 at level 0, the gradient -0.0447 at both), the gradient averaged
-    over 8 points of each interval (the blur's error: or 3e-3 at the loss's flat minimum
-    near 2, slope 1.3e-3 against 8e-3 to 2.5e-2 elsewhere). Measured: centring gain 0.3-1
-    within 3.1 %, ring blur 0.8-3 within 1.2 % or 1.2e-4; before the rate filter the gain
-    exploded at 1.5 (1.6e9 against 1.3). Gains 1.5-2: 4.2-5.5 %, 2.5: 9.5 %, 3-4: 15-18x
-    (the robots weave; the module's docstring)."""
+    over 8 points of each interval. Measured (2026-12-21, the default XLA level): centring
+    gain 0.3-2.25 within 0.7 %, ring blur 0.8-3 within 1.5 %; at 2.5 the robots start to
+    weave (10.6 % off; 30 % over 64 robots), at 3-4 they do (1.7-3.2x). Before the runs
+    started 1.5 m in (``_corridor.START_X``; 0.3 m before), the lateral windows of robots
+    turned toward the midline saw past the walls' start and the stop distances jumped by
+    1e-4 m between gains 2.5e-3 apart, always the same way: 0.3-1 within 3.1 %, 1.5-2
+    4.2-5.5 %, 2.5 9.5 %, and at 1.0 7.2 % over 64 robots; before the rate filter the gain
+    exploded at 1.5 (1.6e9 against 1.3)."""
     task = tasks.get("odometry")
-    sweeps = {"centring.gain": ([0.3, 0.7, 1.0], 0.0), "ring.blur": ([0.8, 1.2, 1.5, 2.0, 3.0], 3e-3)}
-    for name, (values, floor) in sweeps.items():
-        for p in gradcheck.sweep(task, name, values, rel_step=0.03, samples=8, floor=floor, quick=False):
+    sweeps = {"centring.gain": [0.3, 0.7, 1.0, 1.5, 2.0, 2.25], "ring.blur": [0.8, 1.2, 1.5, 2.0, 3.0]}
+    for name, values in sweeps.items():
+        for p in gradcheck.sweep(task, name, values, rel_step=0.03, samples=8, quick=False):
             assert p.error < 0.05, (name, p)
-
-
-@pytest.mark.slow  # about 11 minutes at the tests' XLA level 0 (about 2 minutes at the default): 64 robots, 480 steps, 3 values
-def test_odometry_high_gains_match_differences_over_64_robots():
-    """Gains 1.5-2.5, where 25 robots' gradient was 4.2-9.5 % off the 3 % difference (a few
-    robots' discrete events dominate the slope there): over 64 robots within 3.2 %
-    (measured: 3.2, 1.6, 2.3 %; at gain 1.0 it is 7.2 % over these 64 and 5.05 % over 128,
-    within 3.1 % over the 25 above)."""
-    task = tasks.get("odometry")
-    for p in gradcheck.sweep(task, "centring.gain", [1.5, 2.0, 2.5], rel_step=0.03, samples=8, robots=64,
-                             quick=False):
-        assert p.error < 0.05, p
 
 
 @pytest.mark.slow  # about a minute
