@@ -136,7 +136,7 @@ def test_frontal_stop_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about ten minutes: 25 robots' 480-step runs, 11 values, each 11 forward-mode rollouts
+@pytest.mark.slow  # about 20 minutes (the tests' XLA level 0): 25 robots' 480-step runs, 11 values, each 11 forward-mode rollouts
 def test_odometry_gradients_match_differences():
     """The odometers' spread by its tuned parameters, within 5 % of central differences at
     3 % steps (1 % differences are float32 scatter here: at gain 0.3, -0.0444 at XLA's

@@ -98,8 +98,8 @@ def test_lateral_speeds_on_photographs_near_a_wall(name):
 def test_centring_on_photographs():
     """Three photograph pairs (brick / grass / gravel), robots started a quarter width off
     the midline either side: settled within 2 % of the width, no wall touched (measured:
-    at most 0.3 %; with 0.3, 1 and 2 m tiles 0.5, 0.7 and 1.8 %; before the fix 45 %, 4 of 12
-    robots in a wall)."""
+    at most 0.13 % started 1.5 m in, 0.3 % started 0.3 m in; with 0.3, 1 and 2 m tiles 0.5,
+    0.7 and 1.8 %; before the fix 45 %, 4 of 12 robots in a wall)."""
     res = tasks.get("centring", photographs=True).run(n=6, seed=0)
     assert res.passed, res.summary()
     assert float(res.metrics["max_final_offset_over_width"]) < 0.02
@@ -111,9 +111,10 @@ def test_odometry_on_photographs(name):
     """Both walls one photograph, image and actuator noise: the odometers' stop distances
     spread under 0.5 % of the mean started centred, as on procedural noise (0.02 %), and
     Distance2 stays the more consistent off-centre (Table 1). Measured (seed 0, 24 runs,
-    ring blur 0.8, SD %, Distance1 / Distance2): brick 0.04 / 0.05, grass 0.13 / 0.12,
-    gravel 0.08 / 0.06 centred; off-centre Distance2 0.29-0.42 (procedural 0.25); none
-    touches a wall (with the default blur 1.5, gravel: 5 of 24 did)."""
+    ring blur 0.8, SD %, Distance1 / Distance2; started 1.5 m in, 2026-12-21): brick
+    0.03 / 0.05, grass 0.04 / 0.05, gravel 0.04 / 0.04 centred; off-centre Distance2
+    0.29-0.42 (procedural 0.42); none touches a wall (with the default blur 1.5, gravel: 5
+    of 24 did). Started 0.3 m in: centred 0.04-0.13."""
     res = tasks.get("odometry", photograph=name).run(seed=0)
     m = {k: float(v) for k, v in res.metrics.items()}
     assert res.passed, res.summary()

@@ -48,6 +48,41 @@ def _quick(name):
     return pytest.param(name, marks=marks)
 
 
+def _window_misses(task, result):
+    """Per robot, the steps at which a ray of a lateral window (``window_deg`` about +-90 deg
+    of the heading) hits nothing: past a wall's end."""
+    import jax.numpy as jnp
+
+    import rendering as R
+    from diffnav.robot import estimators, sensors
+
+    parts = task.robot()[0].parts
+    cam = next(p for p in parts if isinstance(p, sensors.RingSensor)).camera()
+    half = next(p for p in parts if isinstance(p, estimators.LateralSpeeds)).window_deg / 2
+    ang = np.degrees(np.arange(cam.n_units) * 2 * np.pi / cam.n_units)
+    ang = np.where(ang > 180, ang - 360, ang)
+    win = np.abs(np.abs(ang) - 90) <= half
+    ids = jax.jit(jax.vmap(jax.vmap(lambda sc, p: R.render_depth(sc, cam, p).object_id, in_axes=(None, 0))))
+    oid = np.asarray(ids(result.worlds.scenes, jnp.asarray(result.signals.pose, jnp.float32)))
+    return (oid[..., win] < 0).any(-1).sum(1)
+
+
+@pytest.mark.parametrize("name", ["centring", "odometry", pytest.param("cruise", marks=pytest.mark.slow),
+                                  pytest.param("speed", marks=pytest.mark.slow)])
+def test_lateral_windows_never_look_past_the_walls(name):
+    """The corridor runs start far enough in (``tasks._corridor.START_X``) that no lateral
+    window of a robot turned toward the midline sees past the walls' start. Started 0.3 m in,
+    centring's six robots saw a miss in 0-5 steps each, odometry's 25 at a gain of 2.25 in up
+    to 13, and the odometry gain's gradient at 1.0 was 7.2 % off over 64 robots (stop
+    distances jumping by 1e-4 m between gains 2.5e-3 apart)."""
+    task = tasks.get(name)
+    # odometry at the top of its gain's useful range (2.25), where its robots turn the most
+    params = P.replace(P.as_arrays(task.robot()[1]), {"centring.gain": 2.25}) if name == "odometry" else None
+    r = task.run(quick=name not in ("centring", "odometry"), params=params)
+    misses = _window_misses(task, r)
+    assert not misses.any(), misses.tolist()
+
+
 @pytest.mark.parametrize("name", [_quick(n) for n in ALL])
 def test_quick_run_passes_its_reference(name):
     r = tasks.get(name).run(quick=True)
