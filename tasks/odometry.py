@@ -66,13 +66,18 @@ class Odometry(Task):
     Gradients, measured (the full run's 25 robots, 3 % steps, the gradient averaged over
     8 points of each interval; ``-m slow`` test; 1 % differences are float32 scatter
     here, 9 % apart between XLA's optimisation levels at gain 0.3): the centring gain
-    0.3-2.25 within 0.7 % (with the old start: 0.3-1 within 3.1 %, 1.5-2 within 5.5 %);
-    the ring blur 0.8-3 within 1.5 %. From a gain of 2.5 the robots weave (2.5: 10.6 %
-    off, 30 % over 64 robots; 3 and 4: 1.7x and 3.2x): search there. The loss by the gain
-    (the 25 robots, seed 0): 0.251, 0.294, 0.263, 0.200, 0.269, 0.393, 0.606, 1.386 and
-    2.314 at 0.3, 0.7, 1, 1.5, 2, 2.25, 2.5, 3 and 4: its minimum is inside the range
-    where the gradient holds. The reference step is not tuned: the loss changes by 0.6 %
-    over 0.5-1.5 (0.2949 to 0.2931)."""
+    0.036-2.25 within 1.2 % (0.3-2.25 within 0.7 %; with the old start: 0.3-1 within 3.1 %,
+    1.5-2 within 5.5 %); the ring blur 0.8-3 within 1.5 %. From a gain of 2.5 the robots
+    weave (2.5: 10.6 % off, 30 % over 64 robots; 3 and 4: 1.7x and 3.2x): search there.
+    The loss by the gain (the 25 robots, seed 0): 0.115, 0.182, 0.227, 0.251, 0.294,
+    0.263, 0.200, 0.269, 0.393, 0.606, 1.386 and 2.314 at 0.036, 0.1, 0.2, 0.3, 0.7, 1,
+    1.5, 2, 2.25, 2.5, 3 and 4: a local minimum near 1.5, and lower still with hardly any
+    centring (the loss is the odometer's spread alone: robots that keep their line
+    travel alike; ``diffnav tune odometry --params centring.gain --set centring.gain=0.3``,
+    15 iterations of 25 robots: validation 0.231 -> 0.112 at 0.036, 80 s; there the robots
+    keep their offsets, no wall touched, and Table 1 holds all the more: off-centre
+    Distance1 / Distance2 5.85 / 0.14 %). The reference
+    step is not tuned: the loss changes by 0.6 % over 0.5-1.5 (0.2949 to 0.2931)."""
 
     name = "odometry"
     description = "Visual odometry (Table 1): Distance2 is more consistent than Distance1 off-centre"

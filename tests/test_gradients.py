@@ -136,21 +136,22 @@ def test_frontal_stop_gradients_match_differences():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about 20 minutes (the tests' XLA level 0): 25 robots' 480-step runs, 11 values, each 11 forward-mode rollouts
+@pytest.mark.slow  # about 22 minutes (the tests' XLA level 0): 25 robots' 480-step runs, 12 values, each 11 forward-mode rollouts
 def test_odometry_gradients_match_differences():
     """The odometers' spread by its tuned parameters, within 5 % of central differences at
     3 % steps (1 % differences are float32 scatter here: at gain 0.3, -0.0444 at XLA's
     level 2 and -0.0408 at level 0, the gradient -0.0447 at both), the gradient averaged
     over 8 points of each interval. Measured (2026-12-21, the default XLA level): centring
-    gain 0.3-2.25 within 0.7 %, ring blur 0.8-3 within 1.5 %; at 2.5 the robots start to
-    weave (10.6 % off; 30 % over 64 robots), at 3-4 they do (1.7-3.2x). Before the runs
+    gain 0.036-2.25 within 1.2 % (0.3-2.25 within 0.7 %), ring blur 0.8-3 within 1.5 %; at
+    2.5 the robots start to weave (10.6 % off; 30 % over 64 robots), at 3-4 they do
+    (1.7-3.2x). Before the runs
     started 1.5 m in (``_corridor.START_X``; 0.3 m before), the lateral windows of robots
     turned toward the midline saw past the walls' start and the stop distances jumped by
     1e-4 m between gains 2.5e-3 apart, always the same way: 0.3-1 within 3.1 %, 1.5-2
     4.2-5.5 %, 2.5 9.5 %, and at 1.0 7.2 % over 64 robots; before the rate filter the gain
     exploded at 1.5 (1.6e9 against 1.3)."""
     task = tasks.get("odometry")
-    sweeps = {"centring.gain": [0.3, 0.7, 1.0, 1.5, 2.0, 2.25], "ring.blur": [0.8, 1.2, 1.5, 2.0, 3.0]}
+    sweeps = {"centring.gain": [0.1, 0.3, 0.7, 1.0, 1.5, 2.0, 2.25], "ring.blur": [0.8, 1.2, 1.5, 2.0, 3.0]}
     for name, values in sweeps.items():
         for p in gradcheck.sweep(task, name, values, rel_step=0.03, samples=8, quick=False):
             assert p.error < 0.05, (name, p)
