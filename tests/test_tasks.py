@@ -72,14 +72,15 @@ def _window_misses(task, result):
 def test_lateral_windows_never_look_past_the_walls(name):
     """The corridor runs start far enough in (``tasks._corridor.START_X``) that no lateral
     window of a robot turned toward the midline sees past the walls' start. Started 0.3 m in,
-    centring's six robots saw a miss in 0-5 steps each, odometry's 25 at a gain of 2.25 in up
-    to 13 (of the six here: one, in 11), and the odometry gain's gradient at 1.0 was 7.2 %
-    off over 64 robots (stop distances jumping by 1e-4 m between gains 2.5e-3 apart)."""
+    centring's six robots saw a miss in 0-5 steps each (the quick run's two: 0 and 4),
+    odometry's 25 at a gain of 2.25 in up to 13 (of the six here: one, in 11), and the
+    odometry gain's gradient at 1.0 was 7.2 % off over 64 robots (stop distances jumping by
+    1e-4 m between gains 2.5e-3 apart)."""
     task = tasks.get(name)
     # odometry at the top of its gain's useful range (2.25), where its robots turn the most
     params = P.replace(P.as_arrays(task.robot()[1]), {"centring.gain": 2.25}) if name == "odometry" else None
     # odometry's calibration run and five trials (started 0.3 m in, the fifth saw past in 11 steps)
-    r = task.run(quick=name != "centring", n=6 if name == "odometry" else None, params=params)
+    r = task.run(quick=True, n=6 if name == "odometry" else None, params=params)
     misses = _window_misses(task, r)
     assert not misses.any(), misses.tolist()
 
