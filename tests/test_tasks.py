@@ -49,19 +49,22 @@ def _quick(name):
 
 
 def _window_misses(task, result):
-    """Per robot, the steps at which a ray of a lateral window (``window_deg`` about +-90 deg
-    of the heading) hits nothing: past a wall's end."""
+    """Per robot, the steps at which a ray that the lateral windows weigh (the robot's own
+    ``LateralSpeeds`` windows) hits nothing: past a wall's end."""
+    import math
+
     import jax.numpy as jnp
 
     import rendering as R
     from diffnav.robot import estimators, sensors
+    from diffnav.vision import ring_windows
 
     parts = task.robot()[0].parts
     cam = next(p for p in parts if isinstance(p, sensors.RingSensor)).camera()
-    half = next(p for p in parts if isinstance(p, estimators.LateralSpeeds)).window_deg / 2
-    ang = np.degrees(np.arange(cam.n_units) * 2 * np.pi / cam.n_units)
-    ang = np.where(ang > 180, ang - 360, ang)
-    win = np.abs(np.abs(ang) - 90) <= half
+    lat = next(p for p in parts if isinstance(p, estimators.LateralSpeeds))
+    weights = np.asarray(ring_windows(cam.n_units, (math.pi / 2, -math.pi / 2), math.radians(lat.window_deg),
+                                      shape=lat.window))
+    win = (weights != 0).any(0)
     ids = jax.jit(jax.vmap(jax.vmap(lambda sc, p: R.render_depth(sc, cam, p).object_id, in_axes=(None, 0))))
     oid = np.asarray(ids(result.worlds.scenes, jnp.asarray(result.signals.pose, jnp.float32)))
     return (oid[..., win] < 0).any(-1).sum(1)
