@@ -16,6 +16,16 @@ switches between ways round an obstacle, which no pathwise gradient sees (margin
 through such switches (zero gradient). Tuning still helps on held-out fields
 (``tests/test_clutter.py``); a search sees the switches (``diffnav.search.search``,
 ``diffnav tune clutter --random N``).
+
+Measured 2026-12-21 (8-11 robots, the margin on a grid of 0.2-0.4 % steps): each robot's
+loss jumps by 1-40 % between neighbouring margins, and between runs 1e-6 of the margin
+apart (a few float32 steps) the first map points differ by 0.7 mm: the ring's hard
+silhouettes make the map jump. With soft-edged rings (``RingSensor(soft_edges=True)``)
+the map is continuous in the path, but the loop still carries float32 scatter forward:
+a heading differing in its last bit moves map points by 1e-4 m two segments later, the
+choices after them by 1e-4 rad, and routes round obstacles switch between margins 0.4 %
+apart (robots' losses 0.24 against 0.37): the closed loop amplifies any difference until
+the route changes, so no pathwise gradient of the 60 s run follows its differences.
 """
 
 from __future__ import annotations

@@ -14,43 +14,67 @@ and 3, eight robots: -4.5 and -121 unfiltered, 7e-4 and -0.15 filtered; the loss
 both ways, and the task's reference met both ways: the offset in the gap 1.9 % of its
 width, no collision).
 
-Gradients: still not reliable here, measured. The loss is rough at sub-per-cent steps of
-the centring gain: over gains 1.9-2.1 in steps of 0.005 (no avoidance, the 0.2 m
-obstacle, filtered) each robot's loss jitters by 1-3 % from one step to the next, one
-step by 33 %, around a trend of under 1 % over the whole interval: the closed loop past
-the depth edge is chaotic. With the avoidance, the map's points are placed at segment
-ends (a discrete event in time) and the map is detached from the pathwise derivative (see
-``clutter.ObstacleMap``): the pathwise gradient, averaged over four points of each
-interval (eight robots), is 92-1450 % off the 1 % difference at gains 0.5-4 and 108-221 %
-at damping 1-6, of the opposite sign at 7 of the 8 points. Averaging over more noise does not help: 64
-robots at 5 % steps (the gradient averaged over 4 points of each interval) gave
-differences of 4.2e-3, -2.3e-3 and -3.9e-3 at gains 1, 2 and 3 against gradients of
--9e-4, -0.010 and -0.093 (at the points alone -8.8e-4, -6.6e-4 and +0.066): the loss is
-nearly flat in the gain (0.0529 at 1, 0.0516 at 3): beside the obstacle the robot is within
-1.9 % of the gap's middle (3.6e-4 squared), so nearly all of it is the approach and the
-departure in the Gaussian's tails, where the robot keeps to the corridor's middle.
-Tune the centring gains on the ``centring`` or ``cruise`` tasks, or search this one
-(``diffnav.search.search``; ``diffnav tune obstacle --grid centring.gain=...`` or
-``--random N``).
+Gradients: not reliable here, measured; the ``soft_edges=True`` variant has the loss's
+sign. The loss is rough at sub-per-cent steps of the centring gain: over gains 1.9-2.1 in
+steps of 0.005 (no avoidance, the 0.2 m obstacle, filtered) each robot's loss jitters by
+1-3 % from one step to the next, one step by 33 %, around a trend of under 1 % over the
+whole interval. Three causes were found (2026-12-21, by comparing runs 1e-3 of gain
+apart with their linear prediction, step by step):
+
+- The ring's hard edges: the box's corners crossing rays make the image jump.
+- At the concave corners where the box meets the wall, soft edges are not continuous
+  either while the wall runs on behind the box: a ray on the wall's side does not see the
+  box's corner as an edge, and one unit jumped by 0.12 for a turn of 4e-5 rad (each
+  robot's loss a staircase in the gain, steps of 2e-4 of itself every few 1e-3 of gain).
+  Walls that end at the box (``corridor_with_obstacle(wall_breaks=True)``) blend both
+  sides (``tests/test_edges.py``).
+- The detached map (``clutter.ObstacleMap(detach=True)``): at a segment's end the new
+  points move with the path, smoothly (the danger ahead changed by 0.0200 for a gain
+  step of 1e-3, its tangent with the map attached said 0.0201, detached 8e-5).
+
+``Obstacle(soft_edges=True)`` takes all three (soft-edged ring, walls that end at the
+box, the map attached). Measured (4 robots, 1 % steps, the gradient averaged over 8
+points of each interval), default against the variant: centring gain 0.5 / 1 / 1.5 / 2 /
+2.5: 91 / 107 / 84 / 268 / 26000 % off (the opposite sign at 1 and 2) against 7.7 / 26 /
+6.4 / 54 / 46 % (every sign right); damping 1 / 2 / 3 / 6: 108 / 106 / 394 / 472 % (the
+opposite sign at 1-3) against 5.7 / 5.4 /
+210 / 160 % (the opposite sign at 3 and 6). One change alone is not enough: soft edges alone 100-370 % off at gains
+0.5-4; with the walls broken and the map attached but hard edges, 57-1330 %. What is left
+is steep (the gradient within one 1 % interval varies by 2x; at 10 % steps 0.2 % off at
+0.5, 49-890 % at 1-3), and the loss hardly depends on the gain (0.0536-0.0548 over
+0.5-2.5): beside the obstacle the robot is within 2 % of the gap's middle, so nearly all
+of it is the approach and the departure in the Gaussian's tails. The variant's cost
+(``diffnav bench step --tasks obstacle``, 8 robots, an empty cache, back to back): the
+tuning step compiles in 41.8 s against 24.2 s and costs 6.1x its forward rollouts
+against 2.0x (soft edges' pose Jacobian 3.3 s a step against 1.2 s; the map's derivative
+12 s of compiling); it passes the reference as the default does (offset 1.6 % of the
+gap, no collision). Tune the centring gains on the ``centring`` or ``cruise`` tasks, or
+search this one (``diffnav.search.search``; ``diffnav tune obstacle --grid
+centring.gain=...`` or ``--random N``).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax.numpy as jnp
 
 import rendering as R
 from diffnav import robot as rb
-from diffnav.robot import Bundle
+from diffnav.robot import Bundle, clutter
 
 from . import _corridor
 from .base import Ref, Task, Worlds
 
 
-def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Scene:
+def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, wall_breaks=False) -> R.Scene:
+    """The corridor with its box; ``wall_breaks``: the wall behind the box left out
+    (``rendering.worlds.corridor_with_obstacle``), for soft-edged rings."""
     return R.worlds.corridor_with_obstacle(6.0, width, obstacle_x=x, obstacle_side=side, obstacle_depth=depth,
                                            obstacle_length=length_obstacle, left=R.textures.noise(0.04, seed=2),
                                            right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9),
-                                           capacity=_corridor.lean(boxes=1, textures=4))
+                                           wall_breaks=wall_breaks,
+                                           capacity=_corridor.lean(walls=3 if wall_breaks else 2, boxes=1, textures=4))
 
 
 class Obstacle(Task):
@@ -62,24 +86,36 @@ class Obstacle(Task):
     tunable = ("centring.gain", "centring.damping")
     horizon = 330
 
-    def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True):
+    def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True,
+                 soft_edges: bool = False):
+        """``soft_edges``: the variant with continuous images (soft-edged ring, walls that
+        end at the box, the map's derivative kept; see the module docstring): its
+        gradient has the loss's sign where the default's mostly has not, at about three
+        times the tuning step's cost."""
         self.width, self.depths, self.length_obstacle, self.x = width, tuple(depths), length_obstacle, x
         if not self.depths or not all(0 < d < width for d in self.depths):
             raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
         self.avoid = bool(avoid)
+        if not isinstance(soft_edges, bool):
+            raise ValueError(f"soft_edges must be True or False, got {soft_edges!r}")
+        self.soft_edges = soft_edges
 
     def worlds(self, key, n):
         """World i: the obstacle on the left wall for even i, on the right for odd i,
         protruding ``depths[(i // 2) % len(depths)]``."""
         sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
         depth = [self.depths[(i // 2) % len(self.depths)] for i in range(n)]
-        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x) for s, d in zip(sides, depth)])
+        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x, self.soft_edges)
+                           for s, d in zip(sides, depth)])
         sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
         d = jnp.asarray(depth, jnp.float32)
         return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d))
 
     def robot(self):
-        robot = rb.corridor_robot(avoid=self.avoid)
+        robot = rb.corridor_robot(avoid=self.avoid, soft_edges=self.soft_edges)
+        if self.soft_edges:  # the map keeps its pathwise derivative (see the module docstring)
+            robot = robot.replace(parts=tuple(dataclasses.replace(q, detach=False) if isinstance(q, clutter.ObstacleMap)
+                                              else q for q in robot.parts))
         p = robot.default_params()
         # the rate term low-passed (0.5 s): the obstacle's ends step the image speeds
         return robot, p.replace(centring=p.centring.replace(rate_filter=0.5))

@@ -247,3 +247,22 @@ def test_egomotion_views_derivative_by_the_separation_is_one_tangent_scaled():
     _, e0 = jax.jvp(lambda p: plain(sep, p), (poses,), (dp,))
     _, e1 = jax.jvp(lambda p: ours(sep, p), (poses,), (dp,))
     np.testing.assert_allclose(e1, e0, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(e0))))
+
+
+def test_obstacle_soft_edges_variant_is_its_own_task():
+    """``Obstacle(soft_edges=True)``: a soft-edged ring, the map's derivative kept, the wall
+    behind each box left out (three walls); the default keeps hard edges, a detached map
+    and two whole walls. Another option: another task (its own programs)."""
+    from diffnav.robot import clutter
+
+    for soft in (False, True):
+        t = tasks.get("obstacle", soft_edges=soft)
+        robot, _ = t.robot()
+        ring = next(q for q in robot.parts if isinstance(q, rb.RingSensor))
+        gmap = next(q for q in robot.parts if isinstance(q, clutter.ObstacleMap))
+        assert ring.soft_edges is soft and gmap.detach is not soft
+        walls = np.asarray(t.worlds(jax.random.PRNGKey(0), 2).scenes.walls.mask).sum(-1)
+        assert walls.tolist() == ([3, 3] if soft else [2, 2])
+    assert tasks.get("obstacle", soft_edges=True) != tasks.get("obstacle")
+    with pytest.raises(ValueError, match="soft_edges must be True or False"):
+        tasks.get("obstacle", soft_edges=1)

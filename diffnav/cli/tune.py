@@ -111,6 +111,18 @@ def _number_list(opt: str, text: str) -> tuple[str, list[float]]:
                          f" (numbers), got {text!r}") from None
 
 
+def _guarded(run, saved: str):
+    """``run()``'s result; its ValueError as a usage error (one line, exit status 2); on
+    Ctrl-C, None after saying what is ``saved`` (the caller exits with 130)."""
+    try:
+        return run()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        log(f"interrupted: {saved}")
+        return None
+
+
 def command(a) -> int:
     from diffnav import tune as T
     from diffnav.robot import params as P
@@ -139,15 +151,13 @@ def command(a) -> int:
     log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
         f"(lr {cfg['lr']:g}); first iteration compiles (tens of seconds); Ctrl-C leaves a checkpoint in {out}")
     t0 = time.perf_counter()
-    try:
-        res = T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"], iterations=iters,
-                     robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"], seed=cfg["seed"],
-                     checkpoint=out, every=cfg["every"], resume=bool(a.resume), progress=not a.no_progress,
-                     quick=quick, val_every=1 if quick else 5, gradient=cfg.get("gradient") or "auto")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    except KeyboardInterrupt:
-        log(f"interrupted: the last whole iteration is saved; continue with: diffnav tune --resume {out}")
+    res = _guarded(lambda: T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
+                                  iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
+                                  seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
+                                  progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
+                                  gradient=cfg.get("gradient") or "auto"),
+                   f"the last whole iteration is saved; continue with: diffnav tune --resume {out}")
+    if res is None:
         return 130
     seconds = time.perf_counter() - t0
     from . import plots
@@ -231,15 +241,13 @@ def _search(a, cfg) -> int:
     log(f"search {task.name}: {what} on the validation worlds; the first point compiles; Ctrl-C leaves a "
         f"checkpoint in {out}")
     t0 = time.perf_counter()
-    try:
-        res = S.search(task, values=grid or None, points=None if grid else cfg["random"], names=names,
-                       bounds=bounds or None, params=start, budget_s=cfg.get("budget"),
-                       val_robots=cfg["val_robots"], seed=cfg["seed"], quick=quick, horizon=cfg["steps"],
-                       checkpoint=out, every=cfg["every"], resume=bool(a.resume), progress=not a.no_progress)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    except KeyboardInterrupt:
-        log(f"interrupted: the points done are saved; continue with: diffnav tune --resume {out}")
+    res = _guarded(lambda: S.search(task, values=grid or None, points=None if grid else cfg["random"], names=names,
+                                    bounds=bounds or None, params=start, budget_s=cfg.get("budget"),
+                                    val_robots=cfg["val_robots"], seed=cfg["seed"], quick=quick, horizon=cfg["steps"],
+                                    checkpoint=out, every=cfg["every"], resume=bool(a.resume),
+                                    progress=not a.no_progress),
+                   f"the points done are saved; continue with: diffnav tune --resume {out}")
+    if res is None:
         return 130
     seconds = time.perf_counter() - t0
     plots.search_curve(res.history, os.path.join(out, "loss.png"), title=f"search {task.name}: {', '.join(names)}",

@@ -17,7 +17,11 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   ``P = B (0.5 / r)^4`` (``B``: the fused squared baseline, m^2; range ``r`` m), times
   smooth gates that are 0 beyond ``max_range`` and nearer than ``min_range``. With
   ``detach`` (default) the map carries no pathwise derivative through what was seen, only
-  through its parameters (through 1/range the derivative explodes along a closed loop).
+  through its parameters (through 1/range the derivative explodes along a closed loop of
+  hard-edged images). On continuous images (soft-edged rings) the attached derivative is
+  what the points do as the path moves: the obstacle task's ``soft_edges`` variant keeps
+  it (there the danger ahead moved by 0.0200 for a gain step of 1e-3, the attached
+  tangent said 0.0201, the detached one 8e-5).
 - ``GoalSeeker``: at each new segment, scores ``n_directions`` directions by their angle
   from the goal (alternately offset by ``+-zigzag``: the zig-zag that widens the view),
   the map's confidence-weighted points inside a corridor of half-width ``margin`` along

@@ -221,14 +221,17 @@ jax.tree_util.register_static(Robot)
 
 def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n_units: int = 250,
                    acceptance: float = 2.0, noise: bool = False, radius: float = 0.05, horizon: int = 200,
-                   dt: float = 0.1, lateral: LateralSpeeds | None = None, avoid: bool = False) -> Robot:
+                   dt: float = 0.1, lateral: LateralSpeeds | None = None, avoid: bool = False,
+                   soft_edges: bool = False) -> Robot:
     """The paper's corridor robot (Section 3): a ring, lateral image speeds, odometers,
     centring, and a cruise speed or speed control, optionally stopping before a frontal
     obstacle seen by virtual peering. ``avoid``: also map obstacles from the ring's image
     motion (``clutter.Segments``, ``clutter.ObstacleMap``) and steer round one ahead
     (``clutter.AvoidAhead``). ``acceptance``: the ring's photoreceptor acceptance
-    (units, FWHM). A convenience: any other composition is a ``Robot(parts)``."""
-    parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise),
+    (units, FWHM). ``soft_edges``: the ring's (``rendering.Ring``; about 8x the render's
+    cost), for worlds whose vertical edges the lateral windows see (an obstacle's ends).
+    A convenience: any other composition is a ``Robot(parts)``."""
+    parts: list[Part] = [RingSensor(n_units=n_units, acceptance=acceptance, noise=noise, soft_edges=soft_edges),
                          lateral or LateralSpeeds(window="hann", window_deg=40.0),
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
