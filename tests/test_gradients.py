@@ -119,7 +119,7 @@ def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
         assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
 
 
-@pytest.mark.slow  # about N minutes: 4 robots, 3 values, each 11 forward-mode rollouts through soft edges
+@pytest.mark.slow  # about 7 minutes (the tests' XLA level 0): 4 robots, 3 values, 11 forward-mode rollouts each through soft edges
 def test_obstacle_soft_edges_variant_has_the_losss_sign():
     """Not yet a match, a bound: ``Obstacle(soft_edges=True)`` (soft-edged ring, walls that
     end at the box, the map's derivative kept) by the centring gain, the gradient averaged
