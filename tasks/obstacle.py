@@ -37,20 +37,20 @@ box, the map attached). Measured (4 robots, 1 % steps, the gradient averaged ove
 points of each interval), default against the variant: centring gain 0.5 / 1 / 1.5 / 2 /
 2.5: 91 / 107 / 84 / 268 / 26000 % off (the opposite sign at 1 and 2) against 7.7 / 26 /
 6.4 / 54 / 46 % (every sign right); damping 1 / 2 / 3 / 6: 108 / 106 / 394 / 472 % (the
-opposite sign at 1-3) against 5.7 / 5.4 /
-210 / 160 % (the opposite sign at 3 and 6). One change alone is not enough: soft edges alone 100-370 % off at gains
-0.5-4; with the walls broken and the map attached but hard edges, 57-1330 %. What is left
-is steep (the gradient within one 1 % interval varies by 2x; at 10 % steps 0.2 % off at
-0.5, 49-890 % at 1-3), and the loss hardly depends on the gain (0.0536-0.0548 over
-0.5-2.5): beside the obstacle the robot is within 2 % of the gap's middle, so nearly all
-of it is the approach and the departure in the Gaussian's tails. The variant's cost
-(``diffnav bench step --tasks obstacle``, 8 robots, an empty cache, back to back): the
-tuning step compiles in 41.8 s against 24.2 s and costs 6.1x its forward rollouts
-against 2.0x (soft edges' pose Jacobian 3.3 s a step against 1.2 s; the map's derivative
-12 s of compiling); it passes the reference as the default does (offset 1.6 % of the
-gap, no collision). Tune the centring gains on the ``centring`` or ``cruise`` tasks, or
-search this one (``diffnav.search.search``; ``diffnav tune obstacle --grid
-centring.gain=...`` or ``--random N``).
+opposite sign at 1-3) against 5.7 / 5.4 / 210 / 160 % (the opposite sign at 3 and 6). One
+change alone is not enough: soft edges alone 100-370 % off at gains 0.5-4; with the walls
+broken and the map attached but hard edges, 57-1330 %. What is left is steep (the
+gradient within one 1 % interval varies by 2x; at 10 % steps 0.2 % off at 0.5, 49-890 %
+at 1-3), and the loss hardly depends on the gain (0.0536-0.0548 over 0.5-2.5): beside the
+obstacle the robot is within 2 % of the gap's middle, so nearly all of it is the approach
+and the departure in the Gaussian's tails. The variant's cost (measured as ``diffnav
+bench step --tasks obstacle`` does, with the variant in the default's place; 8 robots, an
+empty cache, back to back): the tuning step compiles in 41.8 s against 24.2 s and costs
+6.1x its forward rollouts against 2.0x (soft edges' pose Jacobian 3.3 s a step against
+1.2 s; the map's derivative 12 s of compiling); it passes the reference as the default
+does (offset 1.6 % of the gap, no collision). Tune the centring gains on the ``centring``
+or ``cruise`` tasks, or search this one (``diffnav.search.search``; ``diffnav tune
+obstacle --grid centring.gain=...`` or ``--random N``).
 """
 
 from __future__ import annotations
