@@ -22,8 +22,9 @@ loss jumps by 1-40 % between neighbouring margins, and between runs 1e-6 of the 
 apart (a few float32 steps) the first map points differ by 0.7 mm: the ring's hard
 silhouettes make the map jump. With soft-edged rings (``RingSensor(soft_edges=True)``)
 the map is continuous in the path, but the loop still carries float32 scatter forward:
-a heading differing in its last bit moves map points by 1e-4 m two segments later, the
-choices after them by 1e-4 rad, and routes round obstacles switch between margins 0.4 %
+headings differing in their last bit (1.5e-7 rad) at the third segment grew to poses
+6.5e-5 m and headings 1e-4 rad apart by the sixth, map points then up to 5e-4 m apart
+(low-confidence ones), and routes round obstacles switch between margins 0.4 %
 apart (robots' losses 0.24 against 0.37): the closed loop amplifies any difference until
 the route changes, so no pathwise gradient of the 60 s run follows its differences.
 """

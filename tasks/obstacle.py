@@ -55,8 +55,6 @@ obstacle --grid centring.gain=...`` or ``--random N``).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax.numpy as jnp
 
 import rendering as R
@@ -112,10 +110,9 @@ class Obstacle(Task):
         return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d))
 
     def robot(self):
-        robot = rb.corridor_robot(avoid=self.avoid, soft_edges=self.soft_edges)
-        if self.soft_edges:  # the map keeps its pathwise derivative (see the module docstring)
-            robot = robot.replace(parts=tuple(dataclasses.replace(q, detach=False) if isinstance(q, clutter.ObstacleMap)
-                                              else q for q in robot.parts))
+        # soft edges: the map keeps its pathwise derivative (see the module docstring)
+        robot = rb.corridor_robot(avoid=self.avoid, soft_edges=self.soft_edges,
+                                  obstacle_map=clutter.ObstacleMap(detach=not self.soft_edges))
         p = robot.default_params()
         # the rate term low-passed (0.5 s): the obstacle's ends step the image speeds
         return robot, p.replace(centring=p.centring.replace(rate_filter=0.5))

@@ -222,12 +222,13 @@ jax.tree_util.register_static(Robot)
 def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n_units: int = 250,
                    acceptance: float = 2.0, noise: bool = False, radius: float = 0.05, horizon: int = 200,
                    dt: float = 0.1, lateral: LateralSpeeds | None = None, avoid: bool = False,
-                   soft_edges: bool = False) -> Robot:
+                   soft_edges: bool = False, obstacle_map: ObstacleMap | None = None) -> Robot:
     """The paper's corridor robot (Section 3): a ring, lateral image speeds, odometers,
     centring, and a cruise speed or speed control, optionally stopping before a frontal
     obstacle seen by virtual peering. ``avoid``: also map obstacles from the ring's image
     motion (``clutter.Segments``, ``clutter.ObstacleMap``) and steer round one ahead
-    (``clutter.AvoidAhead``). ``acceptance``: the ring's photoreceptor acceptance
+    (``clutter.AvoidAhead``; ``obstacle_map``: that map part, default ``ObstacleMap()``).
+    ``acceptance``: the ring's photoreceptor acceptance
     (units, FWHM). ``soft_edges``: the ring's (``rendering.Ring``; about 8x the render's
     cost), for worlds whose vertical edges the lateral windows see (an obstacle's ends).
     A convenience: any other composition is a ``Robot(parts)``."""
@@ -236,7 +237,7 @@ def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
     if avoid:
-        parts[1:1] = [Segments(length=0.1), ObstacleMap()]
+        parts[1:1] = [Segments(length=0.1), obstacle_map or ObstacleMap()]
         parts.append(AvoidAhead())
     if frontal_stop:
         parts += [ParaxialSensor(), FrontalRange(), FrontalStop()]
