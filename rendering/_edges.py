@@ -12,9 +12,12 @@ was mostly jumps, and its gradient was off by 330 %.
 With soft edges each ray finds, on either side, the vertical edge nearest to it in angle
 that changes what it sees: an end of the wall it hits (a silhouette or a corner), a
 silhouette, the visible corner or the texture's seam of the box or cylinder it hits, or
-the silhouette of an object in front that it just misses. The share of the ray's
-Gaussian footprint (horizontal standard deviation ``sigma_h``) beyond an edge at angle
-``a`` is ``1 - Phi(a / sigma_h)``, and what lies there is what a ray moved sideways just
+the silhouette of an object in front that it just misses (nearer than the ray's hit, or
+in front of or touching the line of the wall it hits: at a concave corner, a box against
+a wall, both depths are equal, and a ray on the wall's side jumped by 0.12 as the box's
+corner crossed it; a ray hitting a box or cylinder counts only nearer edges). The share
+of the ray's Gaussian footprint (horizontal standard deviation ``sigma_h``) beyond an
+edge at angle ``a`` is ``1 - Phi(a / sigma_h)``, and what lies there is what a ray moved sideways just
 past the edge sees (a cast from a shifted origin); that ray's own nearest edge on the same
 side cuts off the next strip (two levels):
 
@@ -102,6 +105,9 @@ def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")
     rho1 = hit.rho[..., None]
     o = tuple(a[..., None] if jnp.ndim(a) == 2 else a for a in o[:2]) + (o[2],)  # per-ray origins
     d_hit = jnp.maximum(rho1, _NEAR)
+    # the line of the wall the ray hits, as a depth along the ray by lateral offset:
+    # ``rho1 + slope * s`` (slope 0 where the ray hits no wall)
+    slope = jnp.zeros(rho1.shape)
     for kind in KINDS:
         if not getattr(scene.capacity, kind):
             continue
@@ -111,11 +117,17 @@ def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")
                                                      -mirror * dy, mirror * dx)
         ids = scene.capacity.offsets()[kind] + jnp.arange(K, dtype=jnp.int32)
         mine = hit.oid[..., None] == ids[None, None, :]
-        # a prism in front that the ray misses: its nearer end
+        if kind == "walls":
+            slope = jnp.sum(jnp.where(mine, (dmax - dmin) / jnp.maximum(smax - smin, 1e-6), 0.0), -1, keepdims=True)
+        # a prism in front that the ray misses: its nearer end, nearer than the hit or in
+        # front of (or touching) the line of the wall the ray hits, where a ray turned to
+        # it would meet it first (a box against a wall: a concave corner, where both
+        # depths are equal)
         right = smin > 0
         e_miss, d_miss = jnp.where(right, smin, smax), jnp.where(right, dmin, dmax)
         z_at = o[2] + d_miss * tau
-        front = (~mine & (right | (smax < 0)) & mask[None, None, :] & (d_miss > _NEAR) & (d_miss < rho1)
+        ahead = rho1 + jnp.maximum(slope * e_miss, 0.0) + 1e-5 * (1.0 + rho1)
+        front = (~mine & (right | (smax < 0)) & mask[None, None, :] & (d_miss > _NEAR) & (d_miss < ahead)
                  & (z_at >= z[0][None, None, :]) & (z_at <= z[1][None, None, :]))
         d_front = jnp.maximum(d_miss, _NEAR)
         # the prism the ray hits: both ends of its extent, and an inner edge (a box's
