@@ -79,17 +79,11 @@ def corridor_with_obstacle(length: float = 4.0, width: float = 0.6, *, obstacle_
                            left: tx.TextureSpec = DEFAULT_LEFT,
                            right: tx.TextureSpec = DEFAULT_RIGHT,
                            obstacle: tx.TextureSpec = tx.checkerboard(0.05),
-                           floor: tx.TextureSpec | None = DEFAULT_FLOOR, wall_breaks: bool = False,
+                           floor: tx.TextureSpec | None = DEFAULT_FLOOR,
                            capacity: Capacity | None = None) -> Scene:
     """A straight corridor with a box against one wall, protruding ``obstacle_depth``.
 
-    The free gap beside the obstacle is ``width - obstacle_depth`` wide. ``wall_breaks``:
-    the wall behind the box is left out (two walls end at the box's ends: three walls in
-    all), so that rings with soft edges (``Ring(soft_edges=True)``) see the two corners
-    where box and wall meet as edges; a whole wall has no edge there, and a ray hitting it
-    just beside the box jumps to the box's texture as the box's corner crosses it
-    (measured: 0.12 of a ring unit's intensity for a turn of 4e-5 rad). The wall's texture
-    starts afresh beyond the box.
+    The free gap beside the obstacle is ``width - obstacle_depth`` wide.
     """
     L, W = check_positive("length", length), check_positive("width", width)
     dep = check_positive("obstacle_depth", obstacle_depth)
@@ -103,17 +97,8 @@ def corridor_with_obstacle(length: float = 4.0, width: float = 0.6, *, obstacle_
     if not 0 <= ox <= L:
         raise ValueError(f"obstacle_x must be within [0, length={L}], got {ox}")
     b = _builder(capacity)
+    _corridor_walls(b, L, W / 2, W / 2, -W / 2, -W / 2, (0.0, H), left, right, floor, False)
     sgn = 1.0 if obstacle_side == "left" else -1.0
-    if wall_breaks:
-        y, tex = sgn * W / 2, (left if sgn > 0 else right)
-        for x0, x1 in ((0.0, ox - olen / 2), (ox + olen / 2, L)):
-            if x1 - x0 > 1e-6:
-                b.add_wall((x0, y), (x1, y), z=(0.0, H), texture=tex)
-        b.add_wall((0.0, -y), (L, -y), z=(0.0, H), texture=right if sgn > 0 else left)
-        if floor is not None:
-            b.add_plane(0.0, texture=floor)
-    else:
-        _corridor_walls(b, L, W / 2, W / 2, -W / 2, -W / 2, (0.0, H), left, right, floor, False)
     b.add_box((ox, sgn * (W / 2 - dep / 2)), (olen / 2, dep / 2), z=(0.0, H), texture=obstacle)
     return _build(b, capacity)
 

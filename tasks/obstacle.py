@@ -22,24 +22,28 @@ whole interval. Three causes were found (2026-12-21, by comparing runs 1e-3 of g
 apart with their linear prediction, step by step):
 
 - The ring's hard edges: the box's corners crossing rays make the image jump.
-- At the concave corners where the box meets the wall, soft edges are not continuous
-  either while the wall runs on behind the box: a ray on the wall's side does not see the
-  box's corner as an edge, and one unit jumped by 0.12 for a turn of 4e-5 rad (each
-  robot's loss a staircase in the gain, steps of 2e-4 of itself every few 1e-3 of gain).
-  Walls that end at the box (``corridor_with_obstacle(wall_breaks=True)``) blend both
-  sides (``tests/test_edges.py``).
+- At the concave corners where the box meets the wall, soft edges were not continuous
+  either: a ray hitting the wall beside the box did not see the box's corner as an edge
+  (only an edge nearer than the ray's hit counted, and there both depths are equal), and
+  one unit jumped by 0.12 for a turn of 4e-5 rad (each robot's loss a staircase in the
+  gain, steps of 2e-4 of itself every few 1e-3 of gain). Mended in the renderer: an
+  object touching or in front of the line of the wall a ray hits counts as in front
+  (``tests/test_edges.py``).
 - The detached map (``clutter.ObstacleMap(detach=True)``): at a segment's end the new
   points move with the path, smoothly (the danger ahead changed by 0.0200 for a gain
   step of 1e-3, its tangent with the map attached said 0.0201, detached 8e-5).
 
-``Obstacle(soft_edges=True)`` takes all three (soft-edged ring, walls that end at the
-box, the map attached). Measured (4 robots, 1 % steps, the gradient averaged over 8
-points of each interval), default against the variant: centring gain 0.5 / 1 / 1.5 / 2 /
-2.5: 91 / 107 / 84 / 268 / 26000 % off (the opposite sign at 1 and 2) against 7.7 / 26 /
-6.4 / 54 / 46 % (every sign right); damping 1 / 2 / 3 / 6: 108 / 106 / 394 / 472 % (the
-opposite sign at 1-3) against 5.7 / 5.4 / 210 / 160 % (the opposite sign at 3 and 6). One
-change alone is not enough: soft edges alone 100-370 % off at gains 0.5-4; with the walls
-broken and the map attached but hard edges, 57-1330 %. What is left is steep (the
+``Obstacle(soft_edges=True)`` takes the other two (soft-edged ring, the map attached).
+Measured (4 robots, 1 % steps, the gradient averaged over 8 points of each interval),
+default against the variant: centring gain 0.5 / 1 / 1.5 / 2 / 2.5: 91 / 107 / 84 / 268 /
+26000 % off (the opposite sign at 1 and 2) against 2.5 / 48 / 5.7 / 64 / 48 % (every sign
+right); damping 1 / 2 / 3 / 6: 108 / 106 / 394 / 472 % (the opposite sign at 1-3)
+against 1.9 / 4.9 / 94 / 1210 % (every sign right). (With walls that ended at the box
+instead of the renderer's mend: 7.7 / 26 / 6.4 / 54 / 46 % by the gain, 5.7 / 5.4 / 210 /
+160 % by the damping, the opposite sign at 3 and 6.) One
+change alone is not enough: soft edges alone (before the renderer's mend) 100-370 % off
+at gains 0.5-4; with the walls broken at the box and the map attached but hard edges,
+57-1330 %. What is left is steep (the
 gradient within one 1 % interval varies by 2x; at 10 % steps 0.2 % off at 0.5, 49-890 %
 at 1-3), and the loss hardly depends on the gain (0.0536-0.0548 over 0.5-2.5): beside the
 obstacle the robot is within 2 % of the gap's middle, so nearly all of it is the approach
@@ -65,14 +69,12 @@ from . import _corridor
 from .base import Ref, Task, Worlds
 
 
-def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, wall_breaks=False) -> R.Scene:
-    """The corridor with its box; ``wall_breaks``: the wall behind the box left out
-    (``rendering.worlds.corridor_with_obstacle``), for soft-edged rings."""
+def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Scene:
+    """The corridor with its box."""
     return R.worlds.corridor_with_obstacle(6.0, width, obstacle_x=x, obstacle_side=side, obstacle_depth=depth,
                                            obstacle_length=length_obstacle, left=R.textures.noise(0.04, seed=2),
                                            right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9),
-                                           wall_breaks=wall_breaks,
-                                           capacity=_corridor.lean(walls=3 if wall_breaks else 2, boxes=1, textures=4))
+                                           capacity=_corridor.lean(walls=2, boxes=1, textures=4))
 
 
 class Obstacle(Task):
@@ -86,10 +88,9 @@ class Obstacle(Task):
 
     def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True,
                  soft_edges: bool = False):
-        """``soft_edges``: the variant with continuous images (soft-edged ring, walls that
-        end at the box, the map's derivative kept; see the module docstring): its
-        gradient has the loss's sign where the default's mostly has not, at about three
-        times the tuning step's cost."""
+        """``soft_edges``: the variant with continuous images (soft-edged ring, the map's
+        derivative kept; see the module docstring): its gradient has the loss's sign
+        where the default's mostly has not, at about three times the tuning step's cost."""
         self.width, self.depths, self.length_obstacle, self.x = width, tuple(depths), length_obstacle, x
         if not self.depths or not all(0 < d < width for d in self.depths):
             raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
@@ -103,7 +104,7 @@ class Obstacle(Task):
         protruding ``depths[(i // 2) % len(depths)]``."""
         sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
         depth = [self.depths[(i // 2) % len(self.depths)] for i in range(n)]
-        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x, self.soft_edges)
+        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x)
                            for s, d in zip(sides, depth)])
         sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
         d = jnp.asarray(depth, jnp.float32)

@@ -104,27 +104,25 @@ def test_soft_edges_must_be_a_bool():
 
 
 @functools.lru_cache(maxsize=None)
-def _beside_the_box(wall_breaks, soft=True):
+def _beside_the_box(soft):
     """A ring 0.38 m from where a box meets the wall behind it (the obstacle task's
     corridor), turned by 0.04 rad in steps of 1e-3: intensities (41, 250)."""
     sc = R.worlds.corridor_with_obstacle(6.0, 0.6, obstacle_x=2.5, obstacle_depth=0.2, obstacle_length=1.0,
-                                         left=tx.noise(0.04, seed=2), obstacle=tx.noise(0.03, seed=9), floor=None,
-                                         wall_breaks=wall_breaks)
+                                         left=tx.noise(0.04, seed=2), obstacle=tx.noise(0.03, seed=9), floor=None)
     ring = R.Ring(n_units=250, acceptance=2 * (2 * math.pi / 250), soft_edges=soft)
     poses = jnp.stack([jnp.full(41, 3.10), jnp.full(41, -0.07), jnp.asarray(0.41 + 2 * YS, jnp.float32)], -1)
     return np.asarray(jax.jit(lambda p: R.render_each(sc, ring, p).intensity)(poses))
 
 
 def test_a_box_against_a_wall_is_continuous():
-    """Where a box abuts a whole wall (a concave corner) a ray hitting the wall beside the
-    box sees the box's corner as an edge (it touches the wall's line), as a ray hitting
-    the box does, so both sides blend; with the wall ending at the box (``wall_breaks``)
-    the same. (Measured before, when only an edge nearer than the ray's hit counted: the
-    whole wall's largest step 0.126, second difference 0.13; one unit of the obstacle
-    task jumped by 0.12 for a turn of 4e-5 rad.) Hard edges jump here by 0.24."""
+    """Where a box abuts a wall that runs on behind it (a concave corner) a ray hitting the
+    wall beside the box sees the box's corner as an edge (it touches the wall's line), as
+    a ray hitting the box does, so both sides blend. (Measured before, when only an edge
+    nearer than the ray's hit counted: the largest step 0.126, the second difference
+    0.13; one unit of the obstacle task jumped by 0.12 for a turn of 4e-5 rad; the same
+    with the wall ending at the box: 0.0087 and 0.0013.) Hard edges jump here by 0.24."""
     step = lambda x: np.abs(np.diff(x, axis=0)).max()  # noqa: E731
     d2 = lambda x: np.abs(np.diff(x, 2, axis=0)).max()  # noqa: E731
-    hard, whole, broken = _beside_the_box(False, soft=False), _beside_the_box(False), _beside_the_box(True)
+    hard, soft = _beside_the_box(False), _beside_the_box(True)
     assert step(hard) > 0.1
-    for soft in (whole, broken):
-        assert step(soft) < 0.02 and d2(soft) < d2(hard) / 30
+    assert step(soft) < 0.02 and d2(soft) < d2(hard) / 30

@@ -119,13 +119,13 @@ def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
         assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
 
 
-@pytest.mark.slow  # about 7 minutes (the tests' XLA level 0): 4 robots, 3 values, 11 forward-mode rollouts each through soft edges
+@pytest.mark.slow  # about 7-11 minutes (the tests' XLA level 0): 4 robots, 3 values, 11 forward-mode rollouts each through soft edges
 def test_obstacle_soft_edges_variant_has_the_losss_sign():
-    """Not yet a match, a bound: ``Obstacle(soft_edges=True)`` (soft-edged ring, walls that
-    end at the box, the map's derivative kept) by the centring gain, the gradient averaged
-    over 8 points of each 1 % interval: the loss's sign and within 60 %. Measured: 7.7 /
-    6.4 / 46 % off at 0.5 / 1.5 / 2.5 (the default task: 91 / 84 / 26000 %, and the
-    opposite sign at 1 and 2; the module docstring has the rest)."""
+    """Not yet a match, a bound: ``Obstacle(soft_edges=True)`` (soft-edged ring, the map's
+    derivative kept) by the centring gain, the gradient averaged over 8 points of each 1 %
+    interval: the loss's sign and within 60 %. Measured (the default XLA level): 2.5 / 5.7
+    / 48 % off at 0.5 / 1.5 / 2.5 (the default task: 91 / 84 / 26000 %, and the opposite
+    sign at 1 and 2; the module docstring has the rest)."""
     task = tasks.get("obstacle", soft_edges=True)
     for p in gradcheck.sweep(task, "centring.gain", [0.5, 1.5, 2.5], samples=8):
         assert p.gradient * p.fd > 0 and p.error < 0.6, p

@@ -250,9 +250,9 @@ def test_egomotion_views_derivative_by_the_separation_is_one_tangent_scaled():
 
 
 def test_obstacle_soft_edges_variant_is_its_own_task():
-    """``Obstacle(soft_edges=True)``: a soft-edged ring, the map's derivative kept, the wall
-    behind each box left out (three walls); the default keeps hard edges, a detached map
-    and two whole walls. Another option: another task (its own programs)."""
+    """``Obstacle(soft_edges=True)``: a soft-edged ring and the map's derivative kept; the
+    default keeps hard edges and a detached map; the same worlds. Another option: another
+    task (its own programs)."""
     from diffnav.robot import clutter
 
     for soft in (False, True):
@@ -262,7 +262,7 @@ def test_obstacle_soft_edges_variant_is_its_own_task():
         gmap = next(q for q in robot.parts if isinstance(q, clutter.ObstacleMap))
         assert ring.soft_edges is soft and gmap.detach is not soft
         walls = np.asarray(t.worlds(jax.random.PRNGKey(0), 2).scenes.walls.mask).sum(-1)
-        assert walls.tolist() == ([3, 3] if soft else [2, 2])
+        assert walls.tolist() == [2, 2]
     assert tasks.get("obstacle", soft_edges=True) != tasks.get("obstacle")
     with pytest.raises(ValueError, match="soft_edges must be True or False"):
         tasks.get("obstacle", soft_edges=1)
