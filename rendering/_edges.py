@@ -13,12 +13,13 @@ With soft edges each ray finds, on either side, the vertical edge nearest to it 
 that changes what it sees: an end of the wall it hits (a silhouette or a corner), a
 silhouette, the visible corner or the texture's seam of the box or cylinder it hits, or
 the silhouette of an object in front that it just misses (nearer than the ray's hit, or
-in front of or touching the line of the wall it hits: at a concave corner, a box against
-a wall, both depths are equal, and a ray on the wall's side jumped by 0.12 as the box's
-corner crossed it; a ray hitting a box or cylinder counts only nearer edges). The share
-of the ray's Gaussian footprint (horizontal standard deviation ``sigma_h``) beyond an
-edge at angle ``a`` is ``1 - Phi(a / sigma_h)``, and what lies there is what a ray moved sideways just
-past the edge sees (a cast from a shifted origin); that ray's own nearest edge on the same
+in front of or touching the line of the surface it hits, its tangent on a cylinder: at a
+concave contact, a box against a wall or a wall ending at a box, both depths are equal,
+and a ray on the wall's side jumped by 0.12 as the box's corner crossed it, one on the
+box's side by 0.042 as the wall's end did). The share of the ray's Gaussian footprint
+(horizontal standard deviation ``sigma_h``) beyond an edge at angle ``a`` is
+``1 - Phi(a / sigma_h)``, and what lies there is what a ray moved sideways just past the
+edge sees (a cast from a shifted origin); that ray's own nearest edge on the same
 side cuts off the next strip (two levels):
 
     I = (1 - c_l1 - c_r1) I_ray + (c_l1 - c_l2) I_l1 + c_l2 I_l2 + (same on the right)
@@ -30,7 +31,10 @@ bottoms of prisms stay hard (a level ring at the horizon sees their sides, not c
 
 Cost (64 rings of 250 units x 4 rays in textured rooms, this 2-core CPU): 2.6 us a ray
 against 0.32 us with hard edges (five casts and shadings, and the edge search); compile
-23 s against 6 s.
+23 s against 6 s. The surface's line for contacts: 20 % of the soft render, 5-14 % of its
+forward-mode derivative (64 rings in the obstacle task's corridor, both versions in one
+process: 40.6-42.1 against 33.4-35.4 ms, 92-103 against 88-90 ms; a wall's line alone
+cost nothing measurable).
 """
 
 from __future__ import annotations
@@ -47,12 +51,22 @@ from .scene import Scene
 KINDS = ("walls", "boxes", "cylinders")
 
 
-def _edges(kind, q, o, dx, dy, nx, ny):
+def _slope(s0, d0, s1, d1):
+    """The depth's slope along the line through (s0, d0) and (s1, d1) (bounded where the
+    line runs nearly along the ray)."""
+    ds = s1 - s0
+    ds = jnp.where(jnp.abs(ds) < 1e-6, jnp.where(ds < 0, -1e-6, 1e-6), ds)
+    return (d1 - d0) / ds
+
+
+def _edges(kind, q, o, dx, dy, nx, ny, rho):
     """The lateral extent (smin, smax) of each prism (..., K) along the rays' left normal,
-    the depths along the rays of the points at smin and smax, and an edge inside the
-    extent where there is one: for boxes the offset of the nearest corner (the visible
-    corner between two faces when it lies inside the extent; the texture's seam is at a
-    corner), for cylinders that of the texture's seam where it faces the camera."""
+    the depths along the rays of the points at smin and smax, an edge inside the extent
+    where there is one (for boxes the offset of the nearest corner: the visible corner
+    between two faces when it lies inside the extent; the texture's seam is at a corner;
+    for cylinders that of the texture's seam where it faces the camera), and the slope of
+    the surface's line (its depth by lateral offset) where a ray hitting the prism at the
+    horizontal distance ``rho`` meets it."""
     lat = lambda x, y: nx * (x - o[0]) + ny * (y - o[1])  # noqa: E731
     dep = lambda x, y: dx * (x - o[0]) + dy * (y - o[1])  # noqa: E731
     if kind == "cylinders":
@@ -60,13 +74,15 @@ def _edges(kind, q, o, dx, dy, nx, ny):
         sc, dc = lat(mx, my), dep(mx, my)
         # the texture's seam (u = r atan2 jumps at the point facing -x), where it faces the camera
         seam = jnp.where(o[0] < mx - r, lat(mx - r, my), _BIG)
-        return sc - r, sc + r, dc, dc, seam
+        # the tangent at the hit (0, rho): normal (-sc, rho - dc)
+        return sc - r, sc + r, dc, dc, seam, _slope(0.0, 0.0, rho - dc, sc)
     if kind == "walls":
         x0, y0 = q[0], q[1]
         x1, y1 = q[0] + q[2], q[1] + q[3]
         s0, s1, d0, d1 = lat(x0, y0), lat(x1, y1), dep(x0, y0), dep(x1, y1)
         lo = s0 < s1
-        return (jnp.where(lo, s0, s1), jnp.where(lo, s1, s0), jnp.where(lo, d0, d1), jnp.where(lo, d1, d0), None)
+        return (jnp.where(lo, s0, s1), jnp.where(lo, s1, s0), jnp.where(lo, d0, d1), jnp.where(lo, d1, d0), None,
+                _slope(s0, d0, s1, d1))
     bx, by, cs, sn, hx, hy = q
     pts = []
     for a in (-1.0, 1.0):
@@ -81,7 +97,14 @@ def _edges(kind, q, o, dx, dy, nx, ny):
         dmax, smax = jnp.where(s > smax, d, dmax), jnp.maximum(s, smax)
         near = r2 < rc
         sc, rc = jnp.where(near, s, sc), jnp.minimum(r2, rc)
-    return smin, smax, dmin, dmax, sc
+    # the face the ray meets: of the faces across it, the one whose depth there is rho's
+    face, miss = jnp.zeros_like(smin), jnp.full(smin.shape, _BIG)
+    for i, j in ((0, 1), (2, 3), (0, 2), (1, 3)):
+        (si, di, _), (sj, dj, _) = pts[i], pts[j]
+        k = _slope(si, di, sj, dj)
+        off = jnp.where((jnp.minimum(si, sj) <= 0) & (jnp.maximum(si, sj) >= 0), jnp.abs(di - si * k - rho), _BIG)
+        face, miss = jnp.where(off < miss, k, face), jnp.minimum(off, miss)
+    return smin, smax, dmin, dmax, sc, face
 
 
 def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right"), mirror=1.0):
@@ -105,23 +128,25 @@ def nearest_edges(scene: Scene, o, ry: _Rays, hit: _Hit, sides=("left", "right")
     rho1 = hit.rho[..., None]
     o = tuple(a[..., None] if jnp.ndim(a) == 2 else a for a in o[:2]) + (o[2],)  # per-ray origins
     d_hit = jnp.maximum(rho1, _NEAR)
-    # the line of the wall the ray hits, as a depth along the ray by lateral offset:
-    # ``rho1 + slope * s`` (slope 0 where the ray hits no wall)
+    # the line of the surface the ray hits (its tangent on a cylinder), as a depth along
+    # the ray by lateral offset: ``rho1 + slope * s`` (slope 0 on a miss)
     slope = jnp.zeros(rho1.shape)
+    geometry = []
     for kind in KINDS:
         if not getattr(scene.capacity, kind):
             continue
         q, z, _, _, mask = _prism_table(scene, kind)
         K = mask.shape[0]
-        smin, smax, dmin, dmax, inner_edge = _edges(kind, [a[None, None, :] for a in q], o, dx, dy,
-                                                     -mirror * dy, mirror * dx)
+        smin, smax, dmin, dmax, inner_edge, face = _edges(kind, [a[None, None, :] for a in q], o, dx, dy,
+                                                           -mirror * dy, mirror * dx, rho1)
         ids = scene.capacity.offsets()[kind] + jnp.arange(K, dtype=jnp.int32)
         mine = hit.oid[..., None] == ids[None, None, :]
-        if kind == "walls":
-            slope = jnp.sum(jnp.where(mine, (dmax - dmin) / jnp.maximum(smax - smin, 1e-6), 0.0), -1, keepdims=True)
+        slope = slope + jnp.sum(jnp.where(mine, face, 0.0), -1, keepdims=True)
+        geometry.append((z, mask, smin, smax, dmin, dmax, inner_edge, mine))
+    for z, mask, smin, smax, dmin, dmax, inner_edge, mine in geometry:
         # a prism in front that the ray misses: its nearer end, nearer than the hit or in
-        # front of (or touching) the line of the wall the ray hits, where a ray turned to
-        # it would meet it first (a box against a wall: a concave corner, where both
+        # front of (or touching) the line of the surface the ray hits, where a ray turned
+        # to it would meet it first (a box against a wall: a concave corner, where both
         # depths are equal)
         right = smin > 0
         e_miss, d_miss = jnp.where(right, smin, smax), jnp.where(right, dmin, dmax)

@@ -126,3 +126,26 @@ def test_a_box_against_a_wall_is_continuous():
     hard, soft = _beside_the_box(False), _beside_the_box(True)
     assert step(hard) > 0.1
     assert step(soft) < 0.02 and d2(soft) < d2(hard) / 30
+
+
+@functools.lru_cache(maxsize=None)
+def _beside_a_wall_end(soft):
+    """A wall ending against a box's face (a T), a ring 1.84 m away turned by 0.04 rad in
+    steps of 1e-3 across the contact: intensities (41, 250)."""
+    b = R.SceneBuilder(R.Capacity(walls=1, boxes=1, cylinders=0, planes=0, spheres=0, quads=0, textures=2))
+    b.add_box((2.0, 0.0), (0.2, 0.5), z=(0.0, 1.0), texture=tx.noise(0.03, seed=4))
+    b.add_wall((1.0, 0.1), (1.8, 0.1), z=(0.0, 1.0), texture=tx.noise(0.04, seed=2))
+    sc = b.build()
+    ring = R.Ring(n_units=250, acceptance=2 * (2 * math.pi / 250), soft_edges=soft)
+    poses = jnp.stack([jnp.zeros(41), jnp.full(41, -0.3), jnp.asarray(math.atan2(0.4, 1.8) + 2 * YS, jnp.float32)], -1)
+    return np.asarray(jax.jit(lambda p: R.render_each(sc, ring, p).intensity)(poses))
+
+
+def test_a_wall_ending_at_a_box_is_continuous():
+    """A ray hitting the box's face beside the wall's end sees the end as an edge (it
+    touches the face's line). Measured with only a wall's line counting: the largest
+    step 0.042 (hard edges 0.086), now 0.0028."""
+    step = lambda x: np.abs(np.diff(x, axis=0)).max()  # noqa: E731
+    hard, soft = _beside_a_wall_end(False), _beside_a_wall_end(True)
+    assert step(hard) > 0.05
+    assert step(soft) < 0.01 and np.abs(np.diff(soft, 2, axis=0)).max() < 0.005
