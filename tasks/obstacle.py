@@ -43,18 +43,26 @@ instead of the renderer's mend: 7.7 / 26 / 6.4 / 54 / 46 % by the gain, 5.7 / 5.
 160 % by the damping, the opposite sign at 3 and 6.) One
 change alone is not enough: soft edges alone (before the renderer's mend) 100-370 % off
 at gains 0.5-4; with the walls broken at the box and the map attached but hard edges,
-57-1330 %. What is left is steep (the
-gradient within one 1 % interval varies by 2x; at 10 % steps 0.2 % off at 0.5, 49-890 %
-at 1-3), and the loss hardly depends on the gain (0.0536-0.0548 over 0.5-2.5): beside the
-obstacle the robot is within 2 % of the gap's middle, so nearly all of it is the approach
-and the departure in the Gaussian's tails. The variant's cost (measured as ``diffnav
-bench step --tasks obstacle`` does, with the variant in the default's place; 8 robots, an
-empty cache, back to back): the tuning step compiles in 41.8 s against 24.2 s and costs
-6.1x its forward rollouts against 2.0x (soft edges' pose Jacobian 3.3 s a step against
-1.2 s; the map's derivative 12 s of compiling); it passes the reference as the default
-does (offset 1.6 % of the gap, no collision). Tune the centring gains on the ``centring``
-or ``cruise`` tasks, or search this one (``diffnav.search.search``; ``diffnav tune
-obstacle --grid centring.gain=...`` or ``--random N``).
+57-1330 %. What is left is steep (with the walls broken at the box, the gradient within
+one 1 % interval varied by 2x; at 10 % steps 0.2 % off at 0.5, 49-890 % at 1-3), and the
+loss hardly depends on the gain (0.0530-0.0548 over 0.5-2.5): beside the obstacle the
+robot is within 2 % of the gap's middle, so nearly all of it is the approach and the
+departure in the Gaussian's tails. One source traced (damping 6, one robot, its pathwise
+gradient 0.63 at one point among neighbours near 0.005): the map sector a few degrees
+off the heading has almost no baseline, its least-squares range read a spurious 0.13 m
+(3 m, none, at a damping 1e-3 away) with a derivative of 105 m per unit damping, and the
+confidence's ``precision`` (``den / (range / 0.5)^4``) made that a confidence of 0.005
+changing at -19 per unit: ``avoiding``'s derivative jumped from 0.06 to 21 there.
+
+The variant's cost (measured as ``diffnav bench step --tasks obstacle`` does, with the
+variant in the default's place; 8 robots, an empty cache, back to back; with the walls
+broken at the box): the tuning step compiles in 41.8 s against 24.2 s and costs 6.1x its
+forward rollouts against 2.0x (soft edges' pose Jacobian 3.3 s a step against 1.2 s; the
+map's derivative 12 s of compiling). In whole-walled worlds its forward program compiles
+in 21-23 s with the renderer's mend as without it (alternating runs). The variant passes the reference as the
+default does (offset 1.9 % of the gap, no collision). Tune the centring gains on the
+``centring`` or ``cruise`` tasks, or search this one (``diffnav.search.search``;
+``diffnav tune obstacle --grid centring.gain=...`` or ``--random N``).
 """
 
 from __future__ import annotations
