@@ -40,10 +40,9 @@ default against the variant: centring gain 0.5 / 1 / 1.5 / 2 / 2.5: 91 / 107 / 8
 right); damping 1 / 2 / 3 / 6: 108 / 106 / 394 / 472 % (the opposite sign at 1-3)
 against 1.9 / 4.9 / 94 / 1210 % (every sign right). (With walls that ended at the box
 instead of the renderer's mend: 7.7 / 26 / 6.4 / 54 / 46 % by the gain, 5.7 / 5.4 / 210 /
-160 % by the damping, the opposite sign at 3 and 6.) One
-change alone is not enough: soft edges alone (before the renderer's mend) 100-370 % off
-at gains 0.5-4; with the walls broken at the box and the map attached but hard edges,
-57-1330 %. What is left is steep (with the walls broken at the box, the gradient within
+160 % by the damping, the opposite sign at 3 and 6.) One change alone is not enough:
+soft edges alone (before the renderer's mend) 100-370 % off at gains 0.5-4; with the
+walls broken at the box and the map attached but hard edges, 57-1330 %. What is left is steep (with the walls broken at the box, the gradient within
 one 1 % interval varied by 2x; at 10 % steps 0.2 % off at 0.5, 49-890 % at 1-3), and the
 loss hardly depends on the gain (0.0530-0.0548 over 0.5-2.5): beside the obstacle the
 robot is within 2 % of the gap's middle, so nearly all of it is the approach and the

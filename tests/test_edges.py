@@ -103,15 +103,31 @@ def test_soft_edges_must_be_a_bool():
         R.Ring(soft_edges=1)
 
 
+def _step(x):
+    """The largest change of a unit between neighbouring poses."""
+    return np.abs(np.diff(x, axis=0)).max()
+
+
+def _d2(x):
+    """The largest second difference: a jump stands out of a smooth profile."""
+    return np.abs(np.diff(x, 2, axis=0)).max()
+
+
+def _turned(sc, x, y, yaw, soft):
+    """A 250-unit ring at (x, y) turned by 0.04 rad about ``yaw`` in steps of 1e-3:
+    intensities (41, 250)."""
+    ring = R.Ring(n_units=250, acceptance=2 * (2 * math.pi / 250), soft_edges=soft)
+    poses = jnp.stack([jnp.full(41, x), jnp.full(41, y), jnp.asarray(yaw + 2 * YS, jnp.float32)], -1)
+    return np.asarray(jax.jit(lambda p: R.render_each(sc, ring, p).intensity)(poses))
+
+
 @functools.lru_cache(maxsize=None)
 def _beside_the_box(soft):
     """A ring 0.38 m from where a box meets the wall behind it (the obstacle task's
-    corridor), turned by 0.04 rad in steps of 1e-3: intensities (41, 250)."""
+    corridor), turned across the corner."""
     sc = R.worlds.corridor_with_obstacle(6.0, 0.6, obstacle_x=2.5, obstacle_depth=0.2, obstacle_length=1.0,
                                          left=tx.noise(0.04, seed=2), obstacle=tx.noise(0.03, seed=9), floor=None)
-    ring = R.Ring(n_units=250, acceptance=2 * (2 * math.pi / 250), soft_edges=soft)
-    poses = jnp.stack([jnp.full(41, 3.10), jnp.full(41, -0.07), jnp.asarray(0.41 + 2 * YS, jnp.float32)], -1)
-    return np.asarray(jax.jit(lambda p: R.render_each(sc, ring, p).intensity)(poses))
+    return _turned(sc, 3.10, -0.07, 0.41, soft)
 
 
 def test_a_box_against_a_wall_is_continuous():
@@ -121,31 +137,25 @@ def test_a_box_against_a_wall_is_continuous():
     nearer than the ray's hit counted: the largest step 0.126, the second difference
     0.13; one unit of the obstacle task jumped by 0.12 for a turn of 4e-5 rad; the same
     with the wall ending at the box: 0.0087 and 0.0013.) Hard edges jump here by 0.24."""
-    step = lambda x: np.abs(np.diff(x, axis=0)).max()  # noqa: E731
-    d2 = lambda x: np.abs(np.diff(x, 2, axis=0)).max()  # noqa: E731
     hard, soft = _beside_the_box(False), _beside_the_box(True)
-    assert step(hard) > 0.1
-    assert step(soft) < 0.02 and d2(soft) < d2(hard) / 30
+    assert _step(hard) > 0.1
+    assert _step(soft) < 0.02 and _d2(soft) < _d2(hard) / 30
 
 
 @functools.lru_cache(maxsize=None)
 def _beside_a_wall_end(soft):
-    """A wall ending against a box's face (a T), a ring 1.84 m away turned by 0.04 rad in
-    steps of 1e-3 across the contact: intensities (41, 250)."""
+    """A wall ending against a box's face (a T), a ring 1.84 m away turned across the
+    contact."""
     b = R.SceneBuilder(R.Capacity(walls=1, boxes=1, cylinders=0, planes=0, spheres=0, quads=0, textures=2))
     b.add_box((2.0, 0.0), (0.2, 0.5), z=(0.0, 1.0), texture=tx.noise(0.03, seed=4))
     b.add_wall((1.0, 0.1), (1.8, 0.1), z=(0.0, 1.0), texture=tx.noise(0.04, seed=2))
-    sc = b.build()
-    ring = R.Ring(n_units=250, acceptance=2 * (2 * math.pi / 250), soft_edges=soft)
-    poses = jnp.stack([jnp.zeros(41), jnp.full(41, -0.3), jnp.asarray(math.atan2(0.4, 1.8) + 2 * YS, jnp.float32)], -1)
-    return np.asarray(jax.jit(lambda p: R.render_each(sc, ring, p).intensity)(poses))
+    return _turned(b.build(), 0.0, -0.3, math.atan2(0.4, 1.8), soft)
 
 
 def test_a_wall_ending_at_a_box_is_continuous():
     """A ray hitting the box's face beside the wall's end sees the end as an edge (it
     touches the face's line). Measured with only a wall's line counting: the largest
     step 0.042 (hard edges 0.086), now 0.0028."""
-    step = lambda x: np.abs(np.diff(x, axis=0)).max()  # noqa: E731
     hard, soft = _beside_a_wall_end(False), _beside_a_wall_end(True)
-    assert step(hard) > 0.05
-    assert step(soft) < 0.01 and np.abs(np.diff(soft, 2, axis=0)).max() < 0.005
+    assert _step(hard) > 0.05
+    assert _step(soft) < 0.01 and _d2(soft) < 0.005

@@ -237,7 +237,7 @@ def corridor_robot(*, speed_control: bool = False, frontal_stop: bool = False, n
                          Odometer(), Centring(),
                          SpeedControl() if speed_control else CruiseSpeed()]
     if avoid:
-        parts[1:1] = [Segments(length=0.1), obstacle_map or ObstacleMap()]
+        parts[1:1] = [Segments(length=0.1), obstacle_map if obstacle_map is not None else ObstacleMap()]
         parts.append(AvoidAhead())
     if frontal_stop:
         parts += [ParaxialSensor(), FrontalRange(), FrontalStop()]
