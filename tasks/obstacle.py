@@ -51,7 +51,19 @@ gradient 0.63 at one point among neighbours near 0.005): the map sector a few de
 off the heading has almost no baseline, its least-squares range read a spurious 0.13 m
 (3 m, none, at a damping 1e-3 away) with a derivative of 105 m per unit damping, and the
 confidence's ``precision`` (``den / (range / 0.5)^4``) made that a confidence of 0.005
-changing at -19 per unit: ``avoiding``'s derivative jumped from 0.06 to 21 there.
+changing at -19 per unit: ``avoiding``'s derivative jumped from 0.06 to 21 there. A
+second (damping 1, robot 1): a soft edge's tail crossed a rear sector for one step
+(relative texture a fifth of ``min_texture``), whose I2A read 3.9 units of motion changing
+at 2300 units per unit damping. Both mended in ``clutter.ObstacleMap``: a far prior on
+each sector's inverse range (``prior_baseline``) and a prior of no motion worth the texture
+gate's threshold (``energy_floor``), the gate itself as ``r^4 / (r^4 + m^4)``. Measured
+after (the same 4 worlds): gains 0.5-2.5 59 / 26 / 890 / 4.1 / 87 %, damping 1-6 6.1 / 0.7
+/ 2.9 / 575 %; the loss so flat in the gain (fd 1e-5 to 4e-3 per unit) that four fixed
+approaches cannot average out what is left. With ``randomise=True`` (12 random approaches,
+the same measurement): gains 0.5 / 1.5 / 2.5 5.6 / 7.1 / 47 % (before the priors 18 / 970
+/ 8.8 %, the opposite sign at 1.5), damping 1 / 3 52 / 600 % (144 / 84 %, the opposite
+sign at 1); at damping 6 the loop is chaotic (per robot, the gradient swings by +-0.1 to
++-1.9 between points 0.25 % apart, around trends of 1e-3) before and after.
 
 The variant's cost (measured as ``diffnav bench step --tasks obstacle`` does, with the
 variant in the default's place; 8 robots, an empty cache, back to back; with the walls
@@ -67,20 +79,23 @@ default does (offset 1.9 % of the gap, no collision). Tune the centring gains on
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle, clutter
 
 from . import _corridor
-from .base import Ref, Task, Worlds
+from .base import Ref, Task, Worlds, rng_from
 
 
-def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5) -> R.Scene:
-    """The corridor with its box."""
+def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, *, seeds=(2, 3, 9)) -> R.Scene:
+    """The corridor with its box; ``seeds``: of the left wall's, the right wall's and the
+    box's noise textures."""
     return R.worlds.corridor_with_obstacle(6.0, width, obstacle_x=x, obstacle_side=side, obstacle_depth=depth,
-                                           obstacle_length=length_obstacle, left=R.textures.noise(0.04, seed=2),
-                                           right=R.textures.noise(0.04, seed=3), obstacle=R.textures.noise(0.03, seed=9),
+                                           obstacle_length=length_obstacle, left=R.textures.noise(0.04, seed=seeds[0]),
+                                           right=R.textures.noise(0.04, seed=seeds[1]),
+                                           obstacle=R.textures.noise(0.03, seed=seeds[2]),
                                            capacity=_corridor.lean(walls=2, boxes=1, textures=4))
 
 
@@ -94,28 +109,60 @@ class Obstacle(Task):
     horizon = 330
 
     def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True,
-                 soft_edges: bool = False):
+                 soft_edges: bool = False, randomise: bool = False, x_spread: float = 0.3,
+                 offset_spread: float = 0.05, heading_spread: float = 0.1):
         """``soft_edges``: the variant with continuous images (soft-edged ring, the map's
         derivative kept; see the module docstring): its gradient has the loss's sign
-        where the default's mostly has not, at about three times the tuning step's cost."""
+        where the default's mostly has not, at about three times the tuning step's cost.
+        ``randomise``: worlds and starts drawn from the key (a random side, depth and wall
+        textures, the obstacle's middle within ``x +- x_spread`` m, the start within
+        ``+-offset_spread`` m of the midline heading within ``+-heading_spread`` rad), so
+        that a batch, and each tuning iteration, sees different approaches; without it the
+        four worlds and one start are fixed (the reference's experiment)."""
         self.width, self.depths, self.length_obstacle, self.x = width, tuple(depths), length_obstacle, x
         if not self.depths or not all(0 < d < width for d in self.depths):
             raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
         self.avoid = bool(avoid)
-        if not isinstance(soft_edges, bool):
-            raise ValueError(f"soft_edges must be True or False, got {soft_edges!r}")
-        self.soft_edges = soft_edges
+        for name, v in (("soft_edges", soft_edges), ("randomise", randomise)):
+            if not isinstance(v, bool):
+                raise ValueError(f"{name} must be True or False, got {v!r}")
+        self.soft_edges, self.randomise = soft_edges, randomise
+        spreads = (("x_spread", x_spread, 1.5), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
+                   ("heading_spread", heading_spread, 0.5))
+        for name, v, top in spreads:
+            if not (isinstance(v, (int, float)) and 0 <= v <= top):
+                raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
+        self.x_spread, self.offset_spread, self.heading_spread = float(x_spread), float(offset_spread), float(heading_spread)
 
     def worlds(self, key, n):
         """World i: the obstacle on the left wall for even i, on the right for odd i,
-        protruding ``depths[(i // 2) % len(depths)]``."""
-        sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
-        depth = [self.depths[(i // 2) % len(self.depths)] for i in range(n)]
-        scenes = R.stack([world(self.width, d, self.length_obstacle, s, self.x)
-                           for s, d in zip(sides, depth)])
+        protruding ``depths[(i // 2) % len(depths)]`` (with ``randomise``: drawn from
+        ``key``, see ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            sides = [("left", "right")[k] for k in rng.integers(0, 2, n)]
+            depth = [self.depths[k] for k in rng.integers(0, len(self.depths), n)]
+            xs = [float(v) for v in rng.uniform(self.x - self.x_spread, self.x + self.x_spread, n)]
+            seeds = rng.integers(0, 10_000, (n, 3))
+        else:
+            sides = ["left" if i % 2 == 0 else "right" for i in range(n)]
+            depth = [self.depths[(i // 2) % len(self.depths)] for i in range(n)]
+            xs, seeds = [self.x] * n, [(2, 3, 9)] * n
+        scenes = R.stack([world(self.width, d, self.length_obstacle, s, x, seeds=tuple(int(k) for k in sd))
+                          for s, d, x, sd in zip(sides, depth, xs, seeds)])
         sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
         d = jnp.asarray(depth, jnp.float32)
-        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d))
+        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d,
+                                     obstacle_x=jnp.asarray(xs, jnp.float32)))
+
+    def starts(self, key, n, worlds):
+        """On the midline 0.3 m into the corridor, heading along it (with ``randomise``: a
+        lateral offset and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return super().starts(key, n, worlds)
+        rng = rng_from(key)
+        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
+                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
 
     def robot(self):
         # soft edges: the map keeps its pathwise derivative (see the module docstring)
@@ -129,7 +176,8 @@ class Obstacle(Task):
 
     def _offsets(self, signals):
         px, py = signals.pose[..., 0], signals.pose[..., 1]
-        beside = (jnp.abs(px - self.x) < self.length_obstacle / 4).astype(jnp.float32)  # the obstacle's middle half
+        ox = signals.world.obstacle_x[:, None]
+        beside = (jnp.abs(px - ox) < self.length_obstacle / 4).astype(jnp.float32)  # the obstacle's middle half
         y = jnp.sum(beside * py, 1) / jnp.maximum(jnp.sum(beside, 1), 1.0)
         seen = jnp.sum(beside, 1) > 0
         return jnp.where(seen, jnp.abs(y - signals.world.gap_middle) / signals.world.gap, jnp.inf)
@@ -139,7 +187,7 @@ class Obstacle(Task):
         weighted by its nearness to the obstacle's centre (a Gaussian of the obstacle's
         length: smooth, and never zero, so that short rollouts have a gradient too)."""
         px, py = signals.pose[..., 0], signals.pose[..., 1]
-        w = jnp.exp(-(((px - self.x) / self.length_obstacle) ** 2))
+        w = jnp.exp(-(((px - signals.world.obstacle_x[:, None]) / self.length_obstacle) ** 2))
         off = (py - signals.world.gap_middle[:, None]) / signals.world.gap[:, None]
         return jnp.mean(jnp.sum(w * off**2, 1) / jnp.sum(w, 1))
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import rendering as R
+import diffnav as dn
 import tasks
 from diffnav import robot as rb
 from diffnav.robot import clutter
@@ -52,6 +53,45 @@ def test_map_points_lie_on_the_obstacles(passing):
     for c in ((1.0, 0.35), (1.4, -0.5)):
         near = np.hypot(*(np.asarray(m.points)[good] - np.array(c)).T) < 0.2
         assert near.any()
+
+
+def _map_segment(amp, *, n=360, steps=4):
+    """One segment of ``ObstacleMap`` driving straight at 0.12 m/s: a strong texture
+    moving as a wall 0.5 m abeam on the left would (sector 9), and a faint texture of
+    amplitude ``amp`` in the rear sector 17 (10 deg off the axis, next to no baseline),
+    fresh at every step (no coherent motion). Returns the sectors' ranges and the new
+    points' confidences."""
+    m = clutter.ObstacleMap()
+    p = P.as_arrays(m.default_params())
+    rng = np.random.default_rng(0)
+    az = 2 * np.pi * np.arange(n) / n
+    strong = dn.blur_ring(jnp.asarray(rng.random(n), jnp.float32), 2.0)
+    win = np.exp(-0.5 * (np.angle(np.exp(1j * (az - np.pi / 2))) / 0.3) ** 2)
+    fwin = np.exp(-0.5 * (np.angle(np.exp(1j * (az - 2 * np.pi * 17 / 36))) / 0.08) ** 2)
+    noise = [dn.blur_ring(jnp.asarray(rng.random(n), jnp.float32), 2.0) - 0.5 for _ in range(steps + 1)]
+    unit = 2 * np.pi / n
+
+    def ring(k):
+        return 0.5 + win * (dn.shift_ring(strong, k * 0.012 / 0.5 / unit) - 0.5) + amp * fwin * noise[k]
+
+    bus = dict(ring=ring(0), pose=jnp.zeros(3), speed=jnp.float32(0.12), turn=jnp.float32(0.0), dt=0.1,
+               new_segment=jnp.zeros((), bool))
+    st, out = m.init(p, bus)
+    for k in range(1, steps + 1):
+        st, out = m.step(p, st, dict(bus, ring=ring(k), new_segment=jnp.asarray(k == steps)))
+    return out["sector_range"], st.confidence[:36]
+
+
+@pytest.mark.parametrize("amp", [1e-3, 3e-3, 1e-2])
+def test_an_ill_posed_sector_reads_far_with_a_bounded_derivative(amp):
+    """A faint incoherent texture where there is next to no baseline reads no obstacle
+    (the far limit, 3 m, no confidence, no derivative), while the wall abeam reads its
+    0.5 m. Without the map's priors (``prior_baseline``, the image motion's energy floor)
+    the rear sector read 0.75 / 1.6 / 2.5 m changing at 1.6e4 / 2.3e4 / 1.7e4 m per unit
+    of the texture's amplitude."""
+    (r, c), (dr, dc) = jax.jvp(_map_segment, (jnp.float32(amp),), (jnp.float32(1.0),))
+    assert float(r[17]) > 2.9 and abs(float(dr[17])) < 1.0 and float(c[17]) < 1e-6 and abs(float(dc[17])) < 1e-4
+    assert abs(float(r[9]) - 0.5) < 0.03 and float(c[9]) > 0.4
 
 
 def test_direction_scores_and_soft_heading():

@@ -86,6 +86,34 @@ def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
         np.testing.assert_allclose(np.asarray(est.confidence), np.asarray(fft.confidence), rtol=0.05)
 
 
+def test_local_sector_i2a_energy_floor_shrinks_faint_texture_only():
+    """A prior of no motion worth ``energy_floor``: on a textured ring one of 1 % of the
+    window's energy changes nothing measurable; on a faint one (amplitude 1e-3, energy
+    under a tenth of the floor) the shift shrinks toward ``initial`` and its sensitivity
+    to the image (a noise ring added at ``c``) falls with it, where ``num / den`` read the
+    noise as motion. Traced and batched floors work."""
+    f0 = smooth_ring(11, sigma=1.5)
+    f = dn.shift_ring(f0, 1.2)
+    e = float(dn.vision.i2a_ring_local(f0, f, window=LATERAL[0]).confidence)
+    run = jax.jit(lambda a, b, floor: dn.vision.i2a_ring_local(a, b, window=LATERAL[0], energy_floor=floor).value)
+    np.testing.assert_allclose(float(run(f0, f, 0.01 * e)), float(run(f0, f, 0.0)), atol=0.01)
+    faint0 = 0.5 + 1e-3 * (f0 - 0.5)
+    noise = smooth_ring(12, sigma=1.5) - 0.5
+    faint = dn.shift_ring(faint0, 1.2)
+    ef = float(dn.vision.i2a_ring_local(faint0, faint, window=LATERAL[0]).confidence)
+    floor = 10 * ef
+    sens = jax.jit(jax.grad(lambda c, fl: run(faint0, faint + c * noise, fl)))
+    g0, gf = float(sens(0.0, 0.0)), float(sens(0.0, floor))
+    assert abs(float(run(faint0, faint, 0.0)) - 1.2) < 0.05  # noise-free, num / den is right
+    assert 0.0 < float(run(faint0, faint, floor)) < 0.7  # shrunk toward 0
+    # measured: the shift 1.2 -> 0.38 and the sensitivity 712 -> 234, both by the four
+    # iterations' 1 - (10 / 11)^4
+    assert np.isfinite(gf) and abs(gf) < abs(g0) / 2
+    floors = jnp.asarray([0.0, floor, 100 * floor])
+    batched = np.asarray(jax.vmap(run, (None, None, 0))(faint0, faint, floors))
+    assert batched[0] > batched[1] > batched[2] > 0
+
+
 def test_local_sector_i2a_gradients_batching_and_bad_input():
     f0 = smooth_ring(11, sigma=1.5)
     g, fd = _rel_fd(jax.jit(lambda s: dn.vision.i2a_ring_local(f0, dn.shift_ring(f0, s), window=LATERAL[0]).value), 0.4, 1e-2)

@@ -105,29 +105,33 @@ def test_bee_tunnel_gradients_match_differences_at_10_percent_steps():
             assert p.error < 0.05, (name, p)
 
 
-@pytest.mark.slow  # about two minutes: 4 robots, 330 steps, four rollouts
+@pytest.mark.slow  # about five minutes: 4 robots, 330 steps, 2 values x 11 rollouts
 def test_obstacle_gradient_stays_bounded_with_the_filtered_rate_term():
     """Not a match (the obstacle task's loss is chaotic at sub-per-cent steps; its module
     says so), a bound: with the rate term low-passed (0.5 s, the task's default) the
-    pathwise gradient by the centring gain at 2 and 3 stays the size of the loss's
-    trend. Measured, four robots: 1.1e-3 and -0.051 filtered (differences 8e-3 and
-    -0.014); -0.32 and -4.4e3 unfiltered (eight robots: -4.5 and -121)."""
+    pathwise gradient by the centring gain at 2 and 3, averaged over 8 points of each 1 %
+    interval, stays the size of the loss's trend. Measured, four robots, at the point:
+    1.1e-3 and -0.051 filtered (differences 8e-3 and -0.014); -0.32 and -4.4e3 unfiltered
+    (eight robots: -4.5 and -121). A single point is a lottery at 3: one robot's point
+    gradient over 9 gains within +-1 % swung between -7.7 and 9.4 (and -0.74 to 7.2 before
+    the map's priors), their mean -0.18 (0.67)."""
     import numpy as np
 
     task = tasks.get("obstacle")
-    for p in gradcheck.sweep(task, "centring.gain", [2.0, 3.0]):
-        assert np.isfinite(p.loss) and abs(p.point) < 0.5, p
+    for p in gradcheck.sweep(task, "centring.gain", [2.0, 3.0], samples=8):
+        assert np.isfinite(p.loss) and abs(p.gradient) < 0.5, p
 
 
-@pytest.mark.slow  # about 7-11 minutes (the tests' XLA level 0): 4 robots, 3 values, 11 forward-mode rollouts each through soft edges
+@pytest.mark.slow  # about 20-30 minutes (the tests' XLA level 0): 12 robots, 3 values, 11 forward-mode rollouts each through soft edges
 def test_obstacle_soft_edges_variant_has_the_losss_sign():
-    """Not yet a match, a bound: ``Obstacle(soft_edges=True)`` (soft-edged ring, the map's
-    derivative kept) by the centring gain, the gradient averaged over 8 points of each 1 %
-    interval: the loss's sign and within 60 %. Measured (the default XLA level): 2.5 / 5.7
-    / 48 % off at 0.5 / 1.5 / 2.5 (the default task: 91 / 84 / 26000 %, and the opposite
-    sign at 1 and 2; the module docstring has the rest)."""
-    task = tasks.get("obstacle", soft_edges=True)
-    for p in gradcheck.sweep(task, "centring.gain", [0.5, 1.5, 2.5], samples=8):
+    """Not yet a match, a bound: ``Obstacle(soft_edges=True, randomise=True)`` (soft-edged
+    ring, the map's derivative kept; 12 random approaches) by the centring gain, the
+    gradient averaged over 8 points of each 1 % interval: the loss's sign and within 60 %.
+    Measured (the default XLA level): 5.6 / 7.1 / 47 % off at 0.5 / 1.5 / 2.5; before the
+    map's priors (``clutter.ObstacleMap``: ``prior_baseline``, the motion's energy floor)
+    18 / 970 / 8.8 %, the opposite sign at 1.5. The module docstring has the rest."""
+    task = tasks.get("obstacle", soft_edges=True, randomise=True)
+    for p in gradcheck.sweep(task, "centring.gain", [0.5, 1.5, 2.5], robots=12, samples=8):
         assert p.gradient * p.fd > 0 and p.error < 0.6, p
 
 

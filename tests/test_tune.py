@@ -179,6 +179,28 @@ def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss()
     assert all(np.isfinite(res.history["loss"]))
 
 
+def test_randomised_obstacle_worlds_and_starts():
+    """The obstacle task's ``randomise``: worlds (side, depth, the box's place, textures)
+    and starts drawn from the key, each within its spread; the fixed experiment unchanged
+    (four worlds, the box at 2.5 m, one start); a bad spread refused by name."""
+    task = tasks.get("obstacle", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 6, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 6, setup)
+    xa = np.asarray(a.info.obstacle_x)
+    assert not np.allclose(xa, np.asarray(b.info.obstacle_x)) and not np.allclose(sa, sb)
+    assert np.all(np.abs(xa - 2.5) <= 0.3) and np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.1)
+    assert set(np.round(np.asarray(a.info.depth, np.float64), 3).tolist()) <= {0.2, 0.3}
+    fixed = tasks.get("obstacle")
+    f, sf = fixed.batch(jax.random.PRNGKey(1), 4, setup)
+    assert np.all(np.asarray(f.info.obstacle_x) == 2.5) and np.all(sf == np.array([0.3, 0.0, 0.0], np.float32))
+    assert np.asarray(f.info.side).tolist() == [1.0, -1.0, 1.0, -1.0]
+    with pytest.raises(ValueError, match="offset_spread must be a number in"):
+        tasks.get("obstacle", randomise=True, offset_spread=0.5)
+    with pytest.raises(ValueError, match="randomise must be True or False"):
+        tasks.get("obstacle", randomise=1)
+
+
 def test_randomised_worlds_differ_by_key():
     task = tasks.get("centring", randomise=True)
     setup, _ = task.robot()

@@ -10,7 +10,9 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   scheme: ``method``); moving ``d`` m straight, an object at bearing ``theta`` and range
   ``r`` moves ``d sin(theta) / r`` rad in the image, so the inverse range of each sector
   is the least-squares slope of its image motions on the baselines ``d sin(theta)``
-  (weighted by texture, the last ``memory`` steps counting most). When the segment ends,
+  (weighted by texture, the last ``memory`` steps counting most), with a far prior worth
+  a fused baseline of ``prior_baseline`` (ridge: sectors near the heading, with next to
+  no baseline, read far, not a spurious near range). When the segment ends,
   each sector's estimate becomes a point of the map (world coordinates, at the sector's
   centroid of texture energy; ``capacity`` points, the oldest overwritten) with a
   confidence in [0, 1): ``P / (P + baseline^2)`` for the position's precision
@@ -49,7 +51,7 @@ import numpy as np
 from rendering.checks import check_int, check_positive, safe_div
 
 from ..vision.gradient import gradient_ring
-from ..vision.ring import i2a_ring_local, ring_windows, shift_ring, texture_gate
+from ..vision.ring import i2a_ring_local, relative_texture, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -117,6 +119,9 @@ class MapParams:
                             doc="fused baseline at which a point 0.5 m away has confidence one half")
     memory: float = param(6.0, low=1.0, high=100.0, unit="steps",
                           doc="the fusion's memory: earlier steps' motions count exp(-age / memory)")
+    prior_baseline: float = param(1e-3, low=0.0, high=0.1, low_open=True, unit="m",
+                                  doc="a far prior on each sector's inverse range, worth this fused baseline: "
+                                      "1/range = sum w b delta / (sum w b^2 + prior_baseline^2)")
 
 
 @functools.lru_cache(maxsize=8)
@@ -187,19 +192,33 @@ class ObstacleMap(Part):
         unit = 2 * math.pi / n
         # the rotation since the previous ring (known: the turn rate) is taken out first
         derotated = shift_ring(ring, turn * dt / unit)
+        # a prior of no motion worth the texture gate's threshold (relative energy
+        # min_texture): the motion of a faint texture is ill-conditioned (num / den of
+        # two small sums, its derivative going as 1 / energy)
+        floor = params.min_texture / relative_texture(1.0, st.ring, derotated)
         if self.method == "gradient":  # the generalised gradient scheme, in one step
-            est = gradient_ring(st.ring, derotated, window=windows)
+            est = gradient_ring(st.ring, derotated, window=windows, energy_floor=floor)
         else:  # iterated I2A (reaches further: the motions of near objects)
             est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations,
-                                 max_shift=self.max_shift)
+                                 max_shift=self.max_shift, energy_floor=floor)
         delta = est.value * unit  # rad, positive counter-clockwise
-        gate = texture_gate(est.confidence, st.ring, derotated, params.min_texture)
+        g = texture_gate(est.confidence, st.ring, derotated, params.min_texture)  # r^2 / (r^2 + m^2)
+        # gated as r^4 / (r^4 + m^4): the motion of a sector of faint texture (relative
+        # energy r well under m) is ill-conditioned, its derivative going as 1 / r;
+        # measured (the obstacle variant): a soft edge's tail crossing a rear sector for
+        # one step, r = m / 5, read 3.9 units of motion changing at 2300 units per unit
+        # damping, passed at the r^2 gate's 0.04 (0.0016 at r^4)
+        gate = g * g / (g * g + (1 - g) * (1 - g))
         w = gate * jnp.exp(-((turn / params.turn_tolerance) ** 2))
         b = speed * dt * jnp.sin(centres)  # m: each sector's baseline this step
         keep = jnp.exp(-1.0 / params.memory)
         num, den = keep * st.num + w * b * delta, keep * st.den + w * b * b
         # at the segment's end: inverse range by least squares, a point per sector
-        rho = safe_div(num, den, eps=1e-12)
+        # with a far prior (ridge): a sector with next to no baseline (near the heading:
+        # b = speed dt sin(centre)) would read num / den of two round-offs, a spurious
+        # near range whose derivative goes as 1 / den; measured (the obstacle variant,
+        # damping 6): 0.13 m at d range / d damping = 105, 3 m (none) 1e-3 away
+        rho = num / (den + params.prior_baseline**2)
         rho_min = 1.0 / self.max_range
         far_ok = jax.nn.sigmoid((rho - rho_min) * self.max_range * 10.0)  # 0 beyond max_range (or negative)
         rng = 1.0 / jnp.maximum(rho, rho_min)

@@ -18,11 +18,14 @@ from .ring import _ring_inputs
 
 
 @flag_non_finite(2)
-def gradient_ring(f0, f, *, window=None) -> Estimate:
+def gradient_ring(f0, f, *, window=None, energy_floor=0.0) -> Estimate:
     """Shift by the gradient scheme, ``u = -sum Psi f_t f_x / sum Psi f_x^2`` (units/frame).
 
     Spatial derivative by central differences of ``(f0 + f) / 2`` (circular). Accurate for
     shifts well under the texture's shortest half period; see ``i2a_ring`` for larger.
+    ``energy_floor`` (intensity^2 per unit^2, may be traced): a prior of no motion worth a
+    window of that texture energy, ``u = -sum Psi f_t f_x / (sum Psi f_x^2 + floor sum
+    Psi)`` (as in ``i2a_ring_local``); 0 (default): none.
     """
     f0, f, window = _ring_inputs(f0, f, window)
     m = 0.5 * (f0 + f)
@@ -32,7 +35,8 @@ def gradient_ring(f0, f, *, window=None) -> Estimate:
         fx, ft = fx[None, :], ft[None, :]
     num = -jnp.sum(window * ft * fx, axis=-1)
     den = jnp.sum(window * fx * fx, axis=-1)
-    return Estimate(safe_div(num, den), safe_div(den, jnp.sum(window, axis=-1)))
+    mass = jnp.sum(window, axis=-1)
+    return Estimate(safe_div(num, den + jnp.asarray(energy_floor, jnp.float32) * mass), safe_div(den, mass))
 
 def _correlate_sep(img, kx, ky):
     """``out(c) = sum_t kx(tx) ky(ty) img(c + t)``, kernels (2r+1,), edges replicated."""

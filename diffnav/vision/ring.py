@@ -182,7 +182,8 @@ def _unit_taps(taps, r):
 
 
 @flag_non_finite(2)
-def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0) -> Estimate:
+def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0,
+                   energy_floor=0.0) -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
 
     The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
@@ -197,6 +198,13 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     the total shift. The estimate may move at most ``max_shift`` units (static) away from
     ``initial``; a traced ``step`` is assumed to be at most 2 units. Accurate on rings
     low-pass filtered over a few units (``blur_ring`` sigma >= 1).
+
+    ``energy_floor`` (intensity^2 per unit^2, () or (n_windows,), may be traced): a prior
+    of no motion worth a window of that texture energy. Each iteration's update becomes
+    ``num / (den + floor)`` instead of ``num / den``, so that in faint texture (energy
+    well under the floor) the shift stays near ``initial`` and its derivative bounded,
+    where ``num / den`` reads noise as motion with a derivative going as 1 / energy. 0
+    (default): none.
     """
     f0 = check_image("f0", f0, ndim=(1,))
     f = check_image("f", f, ndim=(1,))
@@ -233,6 +241,7 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     fw = jnp.stack([fx[a:a + L] for a, _ in supports])
     ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
     mass = jnp.sum(ww, axis=-1)
+    prior = jnp.broadcast_to(jnp.asarray(energy_floor, jnp.float32), (W,)) * mass * (2 * step) ** 2
     s = init
     energy = jnp.zeros_like(s)
     for _ in range(iterations):
@@ -243,6 +252,6 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         d = _tap_corr(k_d, seg)
         num = _sum_unrolled(ww * (fw - ref) * d)
         den = _sum_unrolled(ww * d * d)
-        s = s + 2 * step * safe_div(num, den)
+        s = s + 2 * step * safe_div(num, den + prior)
         energy = safe_div(den, mass * (2 * step) ** 2)
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
