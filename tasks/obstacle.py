@@ -63,7 +63,9 @@ approaches cannot average out what is left. With ``randomise=True`` (12 random a
 the same measurement): gains 0.5 / 1.5 / 2.5 5.6 / 7.1 / 47 % (before the priors 18 / 970
 / 8.8 %, the opposite sign at 1.5), damping 1 / 3 52 / 600 % (144 / 84 %, the opposite
 sign at 1); at damping 6 the loop is chaotic (per robot, the gradient swings by +-0.1 to
-+-1.9 between points 0.25 % apart, around trends of 1e-3) before and after.
++-1.9 between points 0.25 % apart, around trends of 1e-3) before and after. The
+reference after the priors: the offset beside the box 1.6 % of the gap, no collision
+(quick run; 3.6 % over 8 randomised approaches).
 
 The variant's cost (measured as ``diffnav bench step --tasks obstacle`` does, with the
 variant in the default's place; 8 robots, an empty cache, back to back; with the walls
