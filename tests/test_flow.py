@@ -112,6 +112,10 @@ def test_local_sector_i2a_energy_floor_shrinks_faint_texture_only():
     floors = jnp.asarray([0.0, floor, 100 * floor])
     batched = np.asarray(jax.vmap(run, (None, None, 0))(faint0, faint, floors))
     assert batched[0] > batched[1] > batched[2] > 0
+    for fn in (lambda: dn.vision.i2a_ring_local(f0, f, window=LATERAL[0], energy_floor=-1.0),
+               lambda: dn.gradient_ring(f0, f, window=LATERAL[0], energy_floor=float("nan"))):
+        with pytest.raises(ValueError, match="energy_floor must be a finite number >= 0"):
+            fn()
 
 
 def test_local_sector_i2a_gradients_batching_and_bad_input():

@@ -12,7 +12,9 @@ from image motion, and a smooth choice of a safe direction toward a goal.
   is the least-squares slope of its image motions on the baselines ``d sin(theta)``
   (weighted by texture, the last ``memory`` steps counting most), with a far prior worth
   a fused baseline of ``prior_baseline`` (ridge: sectors near the heading, with next to
-  no baseline, read far, not a spurious near range). When the segment ends,
+  no baseline, read far, not a spurious near range); each step's motion has a prior of
+  no motion worth the texture gate's threshold (``energy_floor``: faint texture's motion
+  is ill-conditioned). When the segment ends,
   each sector's estimate becomes a point of the map (world coordinates, at the sector's
   centroid of texture energy; ``capacity`` points, the oldest overwritten) with a
   confidence in [0, 1): ``P / (P + baseline^2)`` for the position's precision

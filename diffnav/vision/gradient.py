@@ -27,6 +27,7 @@ def gradient_ring(f0, f, *, window=None, energy_floor=0.0) -> Estimate:
     window of that texture energy, ``u = -sum Psi f_t f_x / (sum Psi f_x^2 + floor sum
     Psi)`` (as in ``i2a_ring_local``); 0 (default): none.
     """
+    check_positive("energy_floor", energy_floor, allow_zero=True)
     f0, f, window = _ring_inputs(f0, f, window)
     m = 0.5 * (f0 + f)
     fx = 0.5 * (jnp.roll(m, -1) - jnp.roll(m, 1))

@@ -212,6 +212,7 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     check_positive("step", step)
     iterations = check_int("iterations", iterations, minimum=1)
     check_positive("max_shift", max_shift)
+    check_positive("energy_floor", energy_floor, allow_zero=True)
     n = f0.shape[0]
     try:
         wins = np.asarray(window, np.float32)
