@@ -77,6 +77,12 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["bench", "step", "--robots", "0"], "--robots must be an integer >= 1"),
     (["bench", "step", "--tasks", "centring,maze"], "--tasks: unknown task 'maze'"),
     (["bench", "tune", "--fast"], "unrecognized arguments: --fast"),
+    (["run", "obstacle", "--option", "randomise"], "--option expects name=value"),
+    (["run", "obstacle", "--option", "dynamics=mjx"], "--option expects name=value"),
+    (["run", "obstacle", "--option", "colour=red"], "--option: obstacle takes no such option"),
+    (["run", "obstacle", "--option", "randomise=1"], "randomise must be True or False"),
+    (["run", "obstacle", "--option", "x_spread=inf"], "--option x_spread: the value must be a finite number"),
+    (["tune", "obstacle", "--option", "offset_spread=0.5", "--random", "2"], "offset_spread must be a number in"),
 ])
 def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):
     import re
@@ -152,3 +158,12 @@ def test_tune_searches_a_grid_writes_params_and_resumes(tmp_path, capsys):
     again = json.loads(capsys.readouterr().out)
     assert again["best_val_loss"] == res["best_val_loss"] and again["points"] == 2
     assert main(["--no-cache", "run", "surface", "--quick", "--no-files", "--params-file", str(out / "params.json")]) in (0, 1)
+
+
+def test_task_options_parse_to_constructor_keywords():
+    from diffnav.cli._common import get_task, parse_options
+
+    assert parse_options(["randomise=true", "soft_edges=False", "x_spread=0.2", "n=3", "side=left"]) == {
+        "randomise": True, "soft_edges": False, "x_spread": 0.2, "n": 3, "side": "left"}
+    t = get_task("obstacle", option_items=["randomise=true", "x_spread=0.1"], dynamics="kinematic")
+    assert t.randomise and t.x_spread == 0.1 and not t.soft_edges

@@ -12,7 +12,7 @@ import sys
 import tempfile
 
 __all__ = ["Parser", "UsageError", "apply_overrides", "compilation_cache", "get_task", "log", "new_out_dir",
-           "parse_sets", "read_params_file", "versions", "write_json"]
+           "parse_options", "parse_sets", "read_params_file", "versions", "write_json"]
 
 
 class UsageError(Exception):
@@ -57,13 +57,45 @@ def finite_float(name: str, *, positive: bool = False):
     return conv
 
 
-def get_task(name: str, **options):
+def get_task(name: str, *, option_items=(), **options):
+    """``tasks.get(name, **options)`` with the ``--option NAME=VALUE`` items' keywords; a
+    task's refusal or an unknown option as a usage error."""
     import tasks
 
+    extra = parse_options(option_items)
     try:
-        return tasks.get(name, **options)
+        return tasks.get(name, **{**extra, **options})
     except ValueError as exc:
         raise UsageError(f"TASK: {exc}") from None
+    except TypeError as exc:  # a keyword the task's constructor does not take
+        raise UsageError(f"--option: {name} takes no such option ({exc})") from None
+
+
+def parse_options(items) -> dict:
+    """``["randomise=true", "x_spread=0.2"]`` -> a task's constructor keywords: ``true`` /
+    ``false`` as booleans, integers and finite numbers as numbers, anything else as text."""
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name, value = name.strip(), value.strip()
+        if not sep or not name.isidentifier() or name == "dynamics":
+            raise UsageError(f"--option expects name=value with a task's keyword (e.g. randomise=true; "
+                             f"--dynamics for the body), got {item!r}")
+        if value.lower() in ("true", "false"):
+            out[name] = value.lower() == "true"
+            continue
+        try:
+            out[name] = int(value)
+        except ValueError:
+            try:
+                v = float(value)
+            except ValueError:
+                out[name] = value
+            else:
+                if not math.isfinite(v):
+                    raise UsageError(f"--option {name}: the value must be a finite number, got {value!r}") from None
+                out[name] = v
+    return out
 
 
 def parse_sets(items) -> dict:

@@ -44,6 +44,8 @@ def add_parser(sub, name: str = "run", help_text: str | None = None):
     p.add_argument("--video", action="store_true", help="also write video.mp4 of robot 0 (closed-loop tasks)")
     p.add_argument("--quick", action="store_true", help="fewer robots and steps: about a minute")
     p.add_argument("--no-files", action="store_true", help="write nothing (print only)")
+    p.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                   help="a task option, e.g. randomise=true or soft_edges=true (repeatable; see the task's docs)")
     p.add_argument("--dynamics", choices=["kinematic", "mjx"], default="kinematic",
                    help="the robot's body: kinematic (default) or simulated by MuJoCo MJX (closed-loop tasks)")
     p.add_argument("--fps", type=finite_float("--fps", positive=True), default=10.0, help=argparse.SUPPRESS)
@@ -78,7 +80,7 @@ def load_params(params, *, params_file: str | None, sets) -> object:
 def command(a) -> int:
     from diffnav.robot import params as P
 
-    task = get_task(a.name, dynamics=a.dynamics)
+    task = get_task(a.name, dynamics=a.dynamics, option_items=a.option)
     if a.video and not task.closed_loop:
         raise UsageError(f"--video: {task.name} is an open-loop experiment (no robot moves); drop --video")
     setup, default = task.setup(quick=a.quick, horizon=a.steps)

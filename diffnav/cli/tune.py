@@ -27,7 +27,7 @@ from ._common import (
 __all__ = ["add_parser", "command", "default_names"]
 
 _RESUMABLE = ("name", "params", "iters", "optimizer", "lr", "robots", "val_robots", "steps", "seed", "quick", "set",
-              "params_file", "every", "gradient", "dynamics", "grid", "random", "bounds", "budget")
+              "params_file", "every", "gradient", "dynamics", "option", "grid", "random", "bounds", "budget")
 
 
 def add_parser(sub):
@@ -53,6 +53,8 @@ def add_parser(sub):
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
     p.add_argument("--gradient", choices=["auto", "forward", "reverse"], default="auto",
                    help="forward or reverse mode (auto: forward for up to 8 tuned numbers or with MJX)")
+    p.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                   help="a task option, e.g. randomise=true or soft_edges=true (repeatable; see the task's docs)")
     p.add_argument("--dynamics", choices=["kinematic", "mjx"], default="kinematic",
                    help="the robot's body: kinematic (default) or MuJoCo MJX (tuned by forward mode)")
     p.add_argument("--quick", action="store_true", help="few robots and iterations: about a minute")
@@ -132,7 +134,7 @@ def command(a) -> int:
     cfg = _settings(a)
     if cfg.get("grid") or cfg.get("random") or cfg.get("bounds") or cfg.get("budget"):
         return _search(a, cfg)
-    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic")
+    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic", option_items=cfg.get("option") or ())
     quick = bool(cfg["quick"])
     setup, default = task.setup(quick=quick, horizon=cfg["steps"])
     start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
@@ -215,7 +217,7 @@ def _search(a, cfg) -> int:
         raise UsageError("--bounds applies to --random only")
     if not (cfg.get("grid") or cfg.get("random")):
         raise UsageError("--budget applies to --grid or --random only")
-    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic")
+    task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic", option_items=cfg.get("option") or ())
     quick = bool(cfg["quick"])
     _, default = task.setup(quick=quick, horizon=cfg["steps"])
     start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
