@@ -190,17 +190,9 @@ def validation(task, *, robots: int | None = None, seed: int = 0, quick: bool = 
     return lambda params: float(_loss(P.as_arrays(params), w.scenes, w.info, s, key, task=task, setup=setup))
 
 
-def _option(v) -> str:
-    """A task option as text that is the same in every process (an array by its bytes)."""
-    if isinstance(v, (np.ndarray, jax.Array)):
-        a = np.asarray(v)
-        return f"array{a.shape}{a.dtype}:{hashlib.sha256(a.tobytes()).hexdigest()[:16]}"
-    return repr(v)
-
-
 def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) -> str:
     # the task's options too (a checkpoint of ``surface`` with ``levels=2`` is not one of ``levels=1``)
-    options = {k: _option(v) for k, v in sorted(vars(task).items()) if not k.startswith("_")}
+    options = {k: P.text(v) for k, v in sorted(vars(task).items()) if not k.startswith("_")}
     options["dynamics"] = repr(getattr(task, "dynamics", "kinematic"))  # set by tasks.get, or the default
     desc = json.dumps({"task": task.name, "options": options, "names": list(names), "optimizer": optimizer_name,
                        "robots": robots,

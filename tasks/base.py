@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import math
 from typing import Any, NamedTuple
 
@@ -35,6 +34,7 @@ import numpy as np
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
+from diffnav.robot import params as P
 
 __all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "rollouts", "first_crossing", "per_robot", "rng_from"]
 
@@ -228,13 +228,7 @@ class Task:
         """The class and every option as text (an array by its bytes): what makes two
         tasks the same experiment. ``jit`` takes a task as a static argument, so an equal
         task (``tasks.get`` called again) reuses the programs compiled for the first."""
-        def text(v):
-            if isinstance(v, (np.ndarray, jax.Array)):
-                a = np.asarray(v)
-                return f"array{a.shape}{a.dtype}:{hashlib.sha256(a.tobytes()).hexdigest()}"
-            return repr(v)
-
-        return type(self), tuple(sorted((k, text(v)) for k, v in vars(self).items()))
+        return type(self), tuple(sorted((k, P.text(v)) for k, v in vars(self).items()))
 
     def __eq__(self, other):
         return type(other) is type(self) and other._identity() == self._identity()

@@ -129,7 +129,9 @@ class Obstacle(Task):
             if not isinstance(v, bool):
                 raise ValueError(f"{name} must be True or False, got {v!r}")
         self.soft_edges, self.randomise = soft_edges, randomise
-        spreads = (("x_spread", x_spread, 1.5), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
+        # the box's far end within the run's reach (330 steps end near x = 4.2 m with the
+        # defaults): 2.5 + 1.0 + 0.5 = 4.0 m
+        spreads = (("x_spread", x_spread, 1.0), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
                    ("heading_spread", heading_spread, 0.5))
         for name, v, top in spreads:
             if not (isinstance(v, (int, float)) and 0 <= v <= top):

@@ -197,6 +197,8 @@ def test_randomised_obstacle_worlds_and_starts():
     assert np.asarray(f.info.side).tolist() == [1.0, -1.0, 1.0, -1.0]
     with pytest.raises(ValueError, match="offset_spread must be a number in"):
         tasks.get("obstacle", randomise=True, offset_spread=0.5)
+    with pytest.raises(ValueError, match=r"x_spread must be a number in \[0, 1\]"):  # the box's end out of reach
+        tasks.get("obstacle", randomise=True, x_spread=1.2)
     with pytest.raises(ValueError, match="randomise must be True or False"):
         tasks.get("obstacle", randomise=1)
 

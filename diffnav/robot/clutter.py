@@ -53,7 +53,7 @@ import numpy as np
 from rendering.checks import check_int, check_positive, safe_div
 
 from ..vision.gradient import gradient_ring
-from ..vision.ring import i2a_ring_local, relative_texture, ring_windows, shift_ring, texture_gate
+from ..vision.ring import i2a_ring_local, relative_texture, ring_windows, shift_ring
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -194,22 +194,27 @@ class ObstacleMap(Part):
         unit = 2 * math.pi / n
         # the rotation since the previous ring (known: the turn rate) is taken out first
         derotated = shift_ring(ring, turn * dt / unit)
+        # relative texture per unit energy (vision.relative_texture): 1 / the rings' contrast
+        per_energy = relative_texture(1.0, st.ring, derotated)
         # a prior of no motion worth the texture gate's threshold (relative energy
         # min_texture): the motion of a faint texture is ill-conditioned (num / den of
         # two small sums, its derivative going as 1 / energy)
-        floor = params.min_texture / relative_texture(1.0, st.ring, derotated)
+        floor = params.min_texture / per_energy
         if self.method == "gradient":  # the generalised gradient scheme, in one step
             est = gradient_ring(st.ring, derotated, window=windows, energy_floor=floor)
         else:  # iterated I2A (reaches further: the motions of near objects)
             est = i2a_ring_local(st.ring, derotated, window=windows, iterations=self.iterations,
                                  max_shift=self.max_shift, energy_floor=floor)
         delta = est.value * unit  # rad, positive counter-clockwise
-        g = texture_gate(est.confidence, st.ring, derotated, params.min_texture)  # r^2 / (r^2 + m^2)
-        # gated as r^4 / (r^4 + m^4): the motion of a sector of faint texture (relative
-        # energy r well under m) is ill-conditioned, its derivative going as 1 / r;
-        # measured (the obstacle variant): a soft edge's tail crossing a rear sector for
-        # one step, r = m / 5, read 3.9 units of motion changing at 2300 units per unit
-        # damping, passed at the r^2 gate's 0.04 (0.0016 at r^4)
+        # the texture gate r^4 / (r^4 + m^4) of the relative texture r (texture_gate's
+        # r^2 / (r^2 + m^2) squared in odds): the motion of a sector of faint texture
+        # (r well under m) is ill-conditioned, its derivative going as 1 / r; measured
+        # (the obstacle variant): a soft edge's tail crossing a rear sector for one step,
+        # r = m / 5, read 3.9 units of motion changing at 2300 units per unit damping,
+        # passed at the r^2 gate's 0.04 (0.0016 at r^4); written in odds of the r^2 gate
+        # g (texture_gate's), whose denominator is at least 1/2: r^4 and m^4 underflow
+        r2 = (est.confidence * per_energy) ** 2
+        g = r2 / (r2 + jnp.asarray(params.min_texture, jnp.float32) ** 2)
         gate = g * g / (g * g + (1 - g) * (1 - g))
         w = gate * jnp.exp(-((turn / params.turn_tolerance) ** 2))
         b = speed * dt * jnp.sin(centres)  # m: each sector's baseline this step

@@ -10,6 +10,7 @@ of its parts' parameters, by part name: ``params.centring.gain``.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -19,7 +20,7 @@ import numpy as np
 
 from rendering.checks import is_concrete, pytree_dataclass
 
-__all__ = ["Bundle", "Range", "as_arrays", "check", "flatten", "param", "params_dataclass", "ranges", "replace"]
+__all__ = ["Bundle", "Range", "as_arrays", "check", "flatten", "param", "params_dataclass", "ranges", "replace", "text"]
 
 
 class Range(NamedTuple):
@@ -184,3 +185,13 @@ def as_arrays(params):
     trace the same types: Python floats and arrays would compile twice)."""
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params)
 
+
+
+def text(v) -> str:
+    """An option's value as text that is the same in every process and run: ``repr``, an
+    array by its shape, dtype and bytes (a SHA-256 digest's first 16 hex digits). What
+    makes two tasks the same experiment, and a checkpoint one of the same run."""
+    if isinstance(v, (np.ndarray, jax.Array)):
+        a = np.asarray(v)
+        return f"array{a.shape}{a.dtype}:{hashlib.sha256(a.tobytes()).hexdigest()[:16]}"
+    return repr(v)
