@@ -186,15 +186,21 @@ def test_loss_gradient_is_finite():
 
 @pytest.mark.slow
 def test_tuning_the_direction_choice_helps_on_held_out_fields():
-    """From a cautious start (margin 0.16 m, zig-zag 0.7 rad), ten iterations of
-    ``diffnav.tune`` over the direction choice's parameters; measured on 100 held-out fields
-    (seed 7): success 93 -> 97 %, path 1.29 -> 1.17 times the straight line."""
+    """From a cautious start (margin 0.16 m, zig-zag 0.7 rad), 30 iterations of
+    ``diffnav.tune`` over the direction choice's parameters (the best of six validations
+    kept); measured on 48 held-out fields (seed 7), the tests' XLA level 0: success
+    92 -> 100 %, path 1.25 -> 1.08 times the straight line (validation loss 0.301 -> 0.242;
+    at XLA's default level 90 -> 98 %, 1.27 -> 1.09). The clutter rollout is chaotic in
+    float32: a change of the program's rounding (forward-mode gradients, 0255543) moved the
+    validation loss after 5 and 10 iterations from under the start's to 0.57 and 0.76
+    (a field's robot colliding), so ten iterations, as this test had, pass or fail by the
+    rounding; over 30 the validations read 0.57, 0.76, 0.51, 0.72, 0.243, 0.242."""
     from diffnav.tune import tune
 
     t = tasks.get("clutter")
     _, p0 = t.setup()
     start = P.replace(P.as_arrays(p0), {"seek.margin": 0.16, "seek.zigzag": 0.7})
-    res = tune(t, names=t.tunable, params=start, iterations=10, robots=8, val_robots=32, learning_rate=0.05, seed=0,
+    res = tune(t, names=t.tunable, params=start, iterations=30, robots=8, val_robots=32, learning_rate=0.05, seed=0,
                val_every=5, progress=False, quick=False)
     assert res.best_val_loss < res.start_val_loss
     before, after = (t.run(n=48, seed=7, params=p).metrics for p in (start, res.params))
