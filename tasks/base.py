@@ -222,6 +222,9 @@ class Task:
     horizon: int = 200  # steps of the full experiment's rollouts
     horizon_quick: int | None = None  # and of the quick one (None: the same)
     tunable: tuple[str, ...] | None = None  # what ``diffnav tune`` tunes by default (None: every parameter)
+    #: where the task's pathwise gradient is measured unreliable: why, in a sentence, and
+    #: what to use instead (``diffnav tune`` prints it before descending); None: reliable
+    gradient_note: str | None = None
 
     # -- a value: two tasks of one class and the same options are equal ----------------
     def _identity(self):

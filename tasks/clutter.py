@@ -82,6 +82,8 @@ class Clutter(Task):
     n_default, n_quick = 100, 8
     horizon = 600  # 60 s: at 0.15 m/s, 2.2 times the straight line
     tunable = ("seek.temperature", "seek.margin", "seek.danger", "seek.zigzag", "segment.length")
+    gradient_note = ("the gradient is right in sign, not in size (the direction choice's switches between ways "
+                     "round an obstacle): descending helps, best over 30+ iterations; --random N searches instead")
 
     def __init__(self, *, distance: float = 4.0, densities=(4, 16), goal_spread: float = 0.8, gap: float = 0.4,
                  radius=(0.05, 0.12), arrive: float = 0.15, method: str = "i2a"):

@@ -167,3 +167,23 @@ def test_task_options_parse_to_constructor_keywords():
         "randomise": True, "soft_edges": False, "x_spread": 0.2, "n": 3, "side": "left"}
     t = get_task("obstacle", option_items=["randomise=true", "x_spread=0.1"], dynamics="kinematic")
     assert t.randomise and t.x_spread == 0.1 and not t.soft_edges
+
+
+def test_tune_states_where_a_tasks_gradient_is_not_reliable(tmp_path, capsys, monkeypatch):
+    """Before descending, ``diffnav tune`` prints the task's ``gradient_note`` (obstacle and
+    clutter: measured unreliable, naming a search); none for a task whose gradient is right."""
+    import tasks
+    from diffnav import tune as T
+
+    notes = {name: tasks.get(name).gradient_note for name in tasks.list_tasks()}
+    assert {n for n, v in notes.items() if v} == {"obstacle", "clutter"}
+    assert all("--random" in notes[n] for n in ("obstacle", "clutter"))
+
+    def interrupted(*args, **kwargs):  # stop where the descent would start (no compilation)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(T, "tune", interrupted)
+    for name, expect in (("obstacle", True), ("centring", False)):
+        assert main(["--no-cache", "tune", name, "--quick", "--no-progress", "--out", str(tmp_path / name)]) == 130
+        err = capsys.readouterr().err
+        assert (f"note: {name}: " in err) is expect, err

@@ -152,6 +152,8 @@ def command(a) -> int:
         raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
     log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
         f"(lr {cfg['lr']:g}); first iteration compiles (tens of seconds); Ctrl-C leaves a checkpoint in {out}")
+    if getattr(task, "gradient_note", None):
+        log(f"note: {task.name}: {task.gradient_note}")
     t0 = time.perf_counter()
     res = _guarded(lambda: T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
                                   iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
