@@ -8,18 +8,20 @@ proportional fit with R^2 >= 0.95 and slope within 5 % of ``S / 4``.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds
+from .base import Ref, Task, Worlds, rng_from
 
 
-def world(width_start=0.8, width_end=0.3, length=6.0) -> R.Scene:
-    return R.worlds.tapered_corridor(length, width_start, width_end, left=R.textures.noise(0.04, seed=2),
-                                     right=R.textures.noise(0.04, seed=5), capacity=_corridor.lean())
+def world(width_start=0.8, width_end=0.3, length=6.0, *, seeds=(2, 5)) -> R.Scene:
+    """The tapered corridor; ``seeds``: of the left and the right wall's noise textures."""
+    return R.worlds.tapered_corridor(length, width_start, width_end, left=R.textures.noise(0.04, seed=seeds[0]),
+                                     right=R.textures.noise(0.04, seed=seeds[1]), capacity=_corridor.lean())
 
 
 class Speed(Task):
@@ -37,12 +39,43 @@ class Speed(Task):
     # measured from 0.2 m: the gradient 145 % off a central difference at gain 3)
     start_x = 1.0
 
-    def __init__(self, *, tapers=((0.8, 0.3),), length: float = 6.0):
-        self.tapers, self.length = tuple(tapers), length
+    def __init__(self, *, tapers=((0.8, 0.3),), length: float = 6.0, randomise: bool = False,
+                 width_spread: float = 0.1, offset_spread: float = 0.05, heading_spread: float = 0.1):
+        """``tapers``: (start, end) widths in m, one per robot in turn. ``randomise``:
+        worlds and starts drawn from the key (a taper of ``tapers`` with each end's width
+        within ``+-width_spread`` m, the walls' noise textures, the start within
+        ``+-offset_spread`` m of the midline heading within ``+-heading_spread`` rad), so
+        that each tuning iteration, and the validation, sees other corridors; without it
+        the corridors and the start are fixed (the reference's experiment)."""
+        self.tapers, self.length = tuple(tuple(t) for t in tapers), length
+        if not self.tapers or not all(len(t) == 2 and min(t) > 0 for t in self.tapers):
+            raise ValueError(f"tapers must be (start, end) widths > 0 in m, got {tapers!r}")
+        if not isinstance(randomise, bool):
+            raise ValueError(f"randomise must be True or False, got {randomise!r}")
+        self.randomise = randomise
+        narrow = min(min(t) for t in self.tapers)
+        # the narrowest corridor at least 0.2 m wide; the start inside it with 0.1 m to spare
+        spreads = (("width_spread", width_spread, max(round(narrow - 0.2, 6), 0.0)), ("offset_spread", offset_spread, 0.1),
+                   ("heading_spread", heading_spread, 0.3))
+        for name, v, top in spreads:
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
+                raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
+        self.width_spread, self.offset_spread, self.heading_spread = (float(width_spread), float(offset_spread),
+                                                                      float(heading_spread))
 
     def worlds(self, key, n):
-        t = [self.tapers[i % len(self.tapers)] for i in range(n)]
-        return Worlds(R.stack([world(a, b, self.length) for a, b in t]),
+        """World i: taper ``tapers[i % len]`` (with ``randomise``: drawn from ``key``, see
+        ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            base = [self.tapers[k] for k in rng.integers(0, len(self.tapers), n)]
+            d = rng.uniform(-self.width_spread, self.width_spread, (n, 2))
+            t = [(float(a + da), float(b + db)) for (a, b), (da, db) in zip(base, d)]
+            seeds = [tuple(int(v) for v in sd) for sd in rng.integers(0, 10_000, (n, 2))]
+        else:
+            t = [self.tapers[i % len(self.tapers)] for i in range(n)]
+            seeds = [(2, 5)] * n
+        return Worlds(R.stack([world(a, b, self.length, seeds=sd) for (a, b), sd in zip(t, seeds)]),
                       Bundle(width_start=jnp.asarray([a for a, _ in t], jnp.float32),
                              width_end=jnp.asarray([b for _, b in t], jnp.float32)))
 
@@ -55,7 +88,13 @@ class Speed(Task):
         return robot, p.replace(speed=p.speed.replace(initial=0.1), centring=p.centring.replace(damping=1.5))
 
     def starts(self, key, n, worlds):
-        return jnp.tile(jnp.array([[self.start_x, 0.0, 0.0]]), (n, 1))
+        """On the midline ``start_x`` m in, heading along it (with ``randomise``: a lateral
+        offset and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return jnp.tile(jnp.array([[self.start_x, 0.0, 0.0]]), (n, 1))
+        rng = rng_from(key)
+        return np.stack([np.full(n, self.start_x), rng.uniform(-self.offset_spread, self.offset_spread, n),
+                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -203,6 +203,25 @@ def test_randomised_obstacle_worlds_and_starts():
         tasks.get("obstacle", randomise=1)
 
 
+def test_randomised_speed_corridors_and_starts():
+    """The speed task's ``randomise``: tapers (each end within its spread), textures and
+    starts drawn from the key; the fixed experiment unchanged; a bad spread refused."""
+    task = tasks.get("speed", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 6, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 6, setup)
+    w0, w1 = np.asarray(a.info.width_start), np.asarray(a.info.width_end)
+    assert not np.allclose(w0, np.asarray(b.info.width_start)) and not np.allclose(sa, sb)
+    assert np.all(np.abs(w0 - 0.8) <= 0.1 + 1e-6) and np.all(np.abs(w1 - 0.3) <= 0.1 + 1e-6)
+    assert np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.1) and np.all(sa[:, 0] == 1.0)
+    f, sf = tasks.get("speed").batch(jax.random.PRNGKey(1), 2, setup)
+    assert np.all(np.asarray(f.info.width_start) == 0.8) and np.all(np.asarray(sf) == np.array([1.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match=r"width_spread must be a number in \[0, 0.1\]"):  # 0.2 m at the narrowest
+        tasks.get("speed", randomise=True, width_spread=0.15)
+    with pytest.raises(ValueError, match="randomise must be True or False"):
+        tasks.get("speed", randomise="yes")
+
+
 def test_randomised_worlds_differ_by_key():
     task = tasks.get("centring", randomise=True)
     setup, _ = task.robot()
