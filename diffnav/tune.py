@@ -25,6 +25,7 @@ import os
 import pickle
 import tempfile
 import time
+import warnings
 from typing import Any, NamedTuple, Sequence
 
 import jax
@@ -35,7 +36,7 @@ import optax
 
 from .robot import params as P
 
-__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
+__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "FixedWorldsWarning", "TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
@@ -188,6 +189,21 @@ def validation(task, *, robots: int | None = None, seed: int = 0, quick: bool = 
     key = _validation_key(seed)
     w, s = task.batch(key, n, setup)
     return lambda params: float(_loss(P.as_arrays(params), w.scenes, w.info, s, key, task=task, setup=setup))
+
+
+class FixedWorldsWarning(UserWarning):
+    """A task's validation worlds are its training worlds (its worlds and starts do not
+    depend on the key): ``tune``'s validation loss is then not a held-out one."""
+
+
+def _same_worlds(a, sa, b, sb) -> bool:
+    """Whether two batches' first robots (as many as the smaller has) have the same
+    starts and scenes, to the bit."""
+    k = min(len(sa), len(sb))
+    if not np.array_equal(np.asarray(sa)[:k], np.asarray(sb)[:k]):
+        return False
+    la, lb = jax.tree_util.tree_leaves(jax.device_get(a.scenes)), jax.tree_util.tree_leaves(jax.device_get(b.scenes))
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x)[:k], np.asarray(y)[:k]) for x, y in zip(la, lb))
 
 
 def _fingerprint(task, names, optimizer_name, robots, val_robots, seed, base) -> str:
@@ -349,6 +365,11 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
                                   gradient=gradient, **statics).lower()
             step = pool.submit(lowered.compile)
         vw, vs = task.batch(vkey, val_robots, setup)
+        if first is not None and _same_worlds(first[1], first[2], vw, vs):
+            hint = "; tasks.get(..., randomise=True) draws them" if "randomise" in vars(task) else ""
+            warnings.warn(f"{task.name}: the validation worlds are the training worlds (its worlds and starts do "
+                          f"not depend on the key{hint}): the validation loss is not held out",
+                          FixedWorldsWarning, stacklevel=2)
         val = lambda zz: float(_loss(P.as_arrays(_params(base, zz, names, dict(ranges))), vw.scenes, vw.info,  # noqa: E731
                                      vs, vkey, task=task, setup=setup))
         if start == 0:

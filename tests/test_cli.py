@@ -105,7 +105,8 @@ def test_tune_writes_params_a_loss_curve_and_resumes(tmp_path, capsys):
     assert json.loads((out / "history.json").read_text())["loss"].__len__() == 2
     params = json.loads((out / "params.json").read_text())
     assert params["tuned"] == ["peering.baseline"] and cv2.imread(str(out / "loss.png")) is not None
-    capsys.readouterr()
+    err = capsys.readouterr().err  # the surface task's planes are fixed: said in one line
+    assert "note: surface: the validation worlds are the training worlds" in err and "Warning" not in err, err
     assert main(["--no-cache", "tune", "--resume", str(out), "--iters", "3", "--no-progress", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["iterations"] == 3 and len(json.loads((out / "history.json").read_text())["loss"]) == 3

@@ -72,8 +72,9 @@ def test_bench_step_times_the_program_tune_compiles():
 
 def test_validation_is_the_loss_tuning_validates_on_and_val_every():
     task = _surface()
-    res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=3,
-                 val_every=2, seed=4, progress=False)
+    with pytest.warns(T.FixedWorldsWarning, match="surface: the validation worlds are the training worlds"):
+        res = T.tune(task, names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, iterations=3,
+                     val_every=2, seed=4, progress=False)
     val = T.validation(task, robots=2, seed=4)
     # the same worlds and loss; the parameters round-trip through tuning's logit coordinates
     # (float32), and the two programs are compiled apart: equal to 1e-5 relative here
@@ -220,6 +221,19 @@ def test_randomised_speed_corridors_and_starts():
         tasks.get("speed", randomise=True, width_spread=0.15)
     with pytest.raises(ValueError, match="randomise must be True or False"):
         tasks.get("speed", randomise="yes")
+
+
+def test_fixed_worlds_are_told_apart_from_randomised_ones():
+    """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
+    batch: the speed task's fixed corridors and start, not its randomised ones."""
+    from diffnav.tune import _same_worlds
+
+    for randomise, same in ((False, True), (True, False)):
+        task = tasks.get("speed", randomise=randomise)
+        setup, _ = task.robot()
+        a, sa = task.batch(jax.random.PRNGKey(1), 3, setup)
+        b, sb = task.batch(jax.random.PRNGKey(2), 2, setup)
+        assert _same_worlds(a, sa, b, sb) is same
 
 
 def test_randomised_worlds_differ_by_key():

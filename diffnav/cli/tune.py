@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 
 import numpy as np
 
@@ -113,6 +114,23 @@ def _number_list(opt: str, text: str) -> tuple[str, list[float]]:
                          f" (numbers), got {text!r}") from None
 
 
+def _noting(category, run):
+    """``run()``, printing each warning of ``category`` as one line (``note: ...``) on
+    stderr as it comes, not Python's two-line form."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", category)
+        shown = warnings.showwarning
+
+        def show(message, cat, *args, **kwargs):
+            if issubclass(cat, category):
+                log(f"note: {message}")
+            else:
+                shown(message, cat, *args, **kwargs)
+
+        warnings.showwarning = show
+        return run()
+
+
 def _guarded(run, saved: str):
     """``run()``'s result; its ValueError as a usage error (one line, exit status 2); on
     Ctrl-C, None after saying what is ``saved`` (the caller exits with 130)."""
@@ -155,11 +173,11 @@ def command(a) -> int:
     if getattr(task, "gradient_note", None):
         log(f"note: {task.name}: {task.gradient_note}")
     t0 = time.perf_counter()
-    res = _guarded(lambda: T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
+    res = _guarded(lambda: _noting(T.FixedWorldsWarning, lambda: T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
                                   iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
                                   seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
                                   progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
-                                  gradient=cfg.get("gradient") or "auto"),
+                                  gradient=cfg.get("gradient") or "auto")),
                    f"the last whole iteration is saved; continue with: diffnav tune --resume {out}")
     if res is None:
         return 130
