@@ -8,13 +8,14 @@ moving against it; the grating period does not matter. Reference: within 5 %.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds
+from .base import Ref, Task, Worlds, rng_from
 
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
@@ -36,17 +37,61 @@ class MovingGrating(Task):
     horizon = 300
     settle = 100
 
-    def __init__(self, *, ratios=RATIOS, periods=(0.1, 0.05), width: float = 0.6, speed: float = 0.12):
+    def __init__(self, *, ratios=RATIOS, periods=(0.1, 0.05), width: float = 0.6, speed: float = 0.12,
+                 randomise: bool = False, ratio_range=(-0.5, 0.5), period_range=(0.04, 0.12),
+                 width_range=(0.45, 0.8), offset_spread: float = 0.05, heading_spread: float = 0.1):
+        """``randomise``: worlds and starts drawn from the key (each robot's grating speed
+        ``g / speed`` uniform in ``ratio_range``, the period log-uniform in
+        ``period_range`` m, the width uniform in ``width_range`` m, the start within
+        ``+-offset_spread`` m of the midline heading within ``+-heading_spread`` rad), so
+        that each tuning iteration, and the validation, sees other gratings; without it
+        ``ratios`` x ``periods`` in a ``width`` m corridor from the midline (the reference's
+        experiment)."""
         self.ratios, self.periods, self.width, self.speed = tuple(ratios), tuple(periods), width, speed
+        if not isinstance(randomise, bool):
+            raise ValueError(f"randomise must be True or False, got {randomise!r}")
+        self.randomise = randomise
+        # the robot settles at d_moving / d_still = 1 - g / v: a ratio near 1 puts it on the
+        # moving wall; 0.3 m wide corridors at least, textures of a centimetre or more
+        for name, rng, lo, hi in (("ratio_range", ratio_range, -0.6, 0.6), ("period_range", period_range, 0.01, 1.0),
+                                  ("width_range", width_range, 0.3, 2.0)):
+            ok = (isinstance(rng, (tuple, list)) and len(rng) == 2
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rng)
+                  and lo <= rng[0] <= rng[1] <= hi)
+            if not ok:
+                raise ValueError(f"{name} must be (low, high) with {lo:g} <= low <= high <= {hi:g}, got {rng!r}")
+        self.ratio_range, self.period_range = tuple(map(float, ratio_range)), tuple(map(float, period_range))
+        self.width_range = tuple(map(float, width_range))
+        for name, v, top in (("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.3)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
+                raise ValueError(f"{name} must be a number in [0, {top:g}], got {v!r}")
+        self.offset_spread, self.heading_spread = float(offset_spread), float(heading_spread)
 
     def worlds(self, key, n):
-        """World i: grating speed ``ratios[i % 4] * speed``, period ``periods[i // 4]``."""
-        r = [self.ratios[i % len(self.ratios)] for i in range(n)]
-        per = [self.periods[(i // len(self.ratios)) % len(self.periods)] for i in range(n)]
-        scenes = R.stack([world(ri * self.speed, period=p, width=self.width) for ri, p in zip(r, per)])
+        """World i: grating speed ``ratios[i % 4] * speed``, period ``periods[i // 4]``
+        (with ``randomise``: drawn from ``key``, see ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            r = [float(v) for v in rng.uniform(*self.ratio_range, n)]
+            per = [float(v) for v in np.exp(rng.uniform(*np.log(self.period_range), n))]
+            width = [float(v) for v in rng.uniform(*self.width_range, n)]
+        else:
+            r = [self.ratios[i % len(self.ratios)] for i in range(n)]
+            per = [self.periods[(i // len(self.ratios)) % len(self.periods)] for i in range(n)]
+            width = [self.width] * n
+        scenes = R.stack([world(ri * self.speed, period=p, width=w) for ri, p, w in zip(r, per, width)])
         return Worlds(scenes, Bundle(g=jnp.asarray(r, jnp.float32) * self.speed,
                                      period=jnp.asarray(per, jnp.float32),
-                                     width=jnp.full((n,), self.width, jnp.float32)))
+                                     width=jnp.asarray(width, jnp.float32)))
+
+    def starts(self, key, n, worlds):
+        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
+        and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return super().starts(key, n, worlds)
+        rng = rng_from(key)
+        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
+                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
 
     def robot(self):
         robot = rb.corridor_robot()

@@ -223,6 +223,27 @@ def test_randomised_speed_corridors_and_starts():
         tasks.get("speed", randomise="yes")
 
 
+def test_randomised_gratings_and_starts():
+    """The moving grating's ``randomise``: grating speeds, periods and widths within their
+    ranges, starts within their spreads, from the key; the fixed experiment unchanged; a
+    range beyond what the law holds for refused by name."""
+    task = tasks.get("moving_grating", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 8, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 8, setup)
+    g, per, w = (np.asarray(a.info[k]) for k in ("g", "period", "width"))
+    assert not np.allclose(g, np.asarray(b.info.g)) and not np.allclose(sa, sb)
+    assert np.all(np.abs(g / 0.12) <= 0.5 + 1e-6) and np.all((per >= 0.04 - 1e-6) & (per <= 0.12 + 1e-6))
+    assert np.all((w >= 0.45) & (w <= 0.8)) and np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.1)
+    f, sf = tasks.get("moving_grating").batch(jax.random.PRNGKey(1), 4, setup)
+    assert np.allclose(np.asarray(f.info.g) / 0.12, [-0.5, -0.25, 0.25, 0.5]) and np.all(np.asarray(f.info.width) == 0.6)
+    assert np.all(np.asarray(sf) == np.array([0.3, 0.0, 0.0], np.float32))
+    with pytest.raises(ValueError, match="ratio_range must be"):
+        tasks.get("moving_grating", randomise=True, ratio_range=(-0.5, 0.9))
+    with pytest.raises(ValueError, match="heading_spread must be a number in"):
+        tasks.get("moving_grating", randomise=True, heading_spread=1.0)
+
+
 def test_fixed_worlds_are_told_apart_from_randomised_ones():
     """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
     batch: the speed task's fixed corridors and start, not its randomised ones."""
