@@ -366,7 +366,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             step = pool.submit(lowered.compile)
         vw, vs = task.batch(vkey, val_robots, setup)
         if first is not None and _same_worlds(first[1], first[2], vw, vs):
-            hint = "; tasks.get(..., randomise=True) draws them" if "randomise" in vars(task) else ""
+            hint = ("; the task's randomise=True draws them, on the command line --option randomise=true"
+                    if "randomise" in vars(task) else "")
             warnings.warn(f"{task.name}: the validation worlds are the training worlds (its worlds and starts do "
                           f"not depend on the key{hint}): the validation loss is not held out",
                           FixedWorldsWarning, stacklevel=2)
