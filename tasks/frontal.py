@@ -24,18 +24,20 @@ stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3)."""
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, per_robot
+from .base import Ref, Task, Worlds, per_robot, rng_from
 
 
-def world(length=3.0, width=0.6) -> R.Scene:
-    return R.worlds.corridor(length, width, closed=True, left=R.textures.noise(0.04, seed=2),
-                             right=R.textures.noise(0.04, seed=3), capacity=_corridor.lean(walls=3, textures=4))
+def world(length=3.0, width=0.6, *, seeds=(2, 3)) -> R.Scene:
+    """The closed corridor; ``seeds``: of the left and the right wall's noise textures."""
+    return R.worlds.corridor(length, width, closed=True, left=R.textures.noise(0.04, seed=seeds[0]),
+                             right=R.textures.noise(0.04, seed=seeds[1]), capacity=_corridor.lean(walls=3, textures=4))
 
 
 class Frontal(Task):
@@ -47,13 +49,50 @@ class Frontal(Task):
     horizon = 260
     tunable = ("stop.softness", "frontal.blur")  # the stop distance is each world's
 
-    def __init__(self, *, stop_distances=(0.3, 0.5), length: float = 3.0):
+    def __init__(self, *, stop_distances=(0.3, 0.5), length: float = 3.0, randomise: bool = False,
+                 stop_range=(0.3, 0.6), offset_spread: float = 0.05, heading_spread: float = 0.05):
+        """``randomise``: worlds and starts drawn from the key (each robot's stop distance
+        uniform in ``stop_range`` m, the side walls' noise textures, the start within
+        ``+-offset_spread`` m of the midline heading within ``+-heading_spread`` rad), so
+        that each tuning iteration, and the validation, sees other stops; without it
+        ``stop_distances`` in turn from one start (the reference's experiment). The range
+        is resolved to about 1.1 m (the end wall's squares): stops beyond 0.8 m are refused."""
         self.stop_distances, self.length = tuple(stop_distances), length
+        if not isinstance(randomise, bool):
+            raise ValueError(f"randomise must be True or False, got {randomise!r}")
+        self.randomise = randomise
+        ok = (isinstance(stop_range, (tuple, list)) and len(stop_range) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in stop_range)
+              and 0.15 <= stop_range[0] <= stop_range[1] <= 0.8)
+        if not ok:
+            raise ValueError(f"stop_range must be (low, high) m with 0.15 <= low <= high <= 0.8, got {stop_range!r}")
+        self.stop_range = tuple(map(float, stop_range))
+        for name, v, top in (("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.2)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
+                raise ValueError(f"{name} must be a number in [0, {top:g}], got {v!r}")
+        self.offset_spread, self.heading_spread = float(offset_spread), float(heading_spread)
 
     def worlds(self, key, n):
-        sd = [self.stop_distances[i % len(self.stop_distances)] for i in range(n)]
-        return Worlds(R.stack([world(self.length)] * n),
+        """World i: stop distance ``stop_distances[i % len]`` (with ``randomise``: drawn
+        from ``key``, see ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            sd = [float(v) for v in rng.uniform(*self.stop_range, n)]
+            seeds = [tuple(int(v) for v in k) for k in rng.integers(0, 10_000, (n, 2))]
+        else:
+            sd = [self.stop_distances[i % len(self.stop_distances)] for i in range(n)]
+            seeds = [(2, 3)] * n
+        return Worlds(R.stack([world(self.length, seeds=k) for k in seeds]),
                       Bundle(stop_distance=jnp.asarray(sd, jnp.float32), wall_x=jnp.full((n,), self.length)))
+
+    def starts(self, key, n, worlds):
+        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
+        and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return super().starts(key, n, worlds)
+        rng = rng_from(key)
+        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
+                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)

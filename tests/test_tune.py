@@ -244,6 +244,23 @@ def test_randomised_gratings_and_starts():
         tasks.get("moving_grating", randomise=True, heading_spread=1.0)
 
 
+def test_randomised_frontal_stops_and_starts():
+    """The frontal task's ``randomise``: stop distances within their range, wall textures
+    and starts from the key; the fixed experiment unchanged; a stop beyond the range's
+    resolution refused by name."""
+    task = tasks.get("frontal", randomise=True)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), 4, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), 4, setup)
+    d = np.asarray(a.info.stop_distance)
+    assert not np.allclose(d, np.asarray(b.info.stop_distance)) and not np.allclose(sa, sb)
+    assert np.all((d >= 0.3) & (d <= 0.6)) and np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.05)
+    f, sf = tasks.get("frontal").batch(jax.random.PRNGKey(1), 2, setup)
+    assert np.allclose(np.asarray(f.info.stop_distance), [0.3, 0.5]) and np.all(np.asarray(sf)[:, 1:] == 0)
+    with pytest.raises(ValueError, match="stop_range must be"):
+        tasks.get("frontal", randomise=True, stop_range=(0.3, 1.2))
+
+
 def test_fixed_worlds_are_told_apart_from_randomised_ones():
     """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
     batch: the speed task's fixed corridors and start, not its randomised ones."""
