@@ -24,7 +24,6 @@ stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3)."""
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
@@ -58,19 +57,15 @@ class Frontal(Task):
         ``stop_distances`` in turn from one start (the reference's experiment). The range
         is resolved to about 1.1 m (the end wall's squares): stops beyond 0.8 m are refused."""
         self.stop_distances, self.length = tuple(stop_distances), length
-        if not isinstance(randomise, bool):
-            raise ValueError(f"randomise must be True or False, got {randomise!r}")
-        self.randomise = randomise
+        self.randomise = _corridor.check_flag("randomise", randomise)
         ok = (isinstance(stop_range, (tuple, list)) and len(stop_range) == 2
               and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in stop_range)
               and 0.15 <= stop_range[0] <= stop_range[1] <= 0.8)
         if not ok:
             raise ValueError(f"stop_range must be (low, high) m with 0.15 <= low <= high <= 0.8, got {stop_range!r}")
         self.stop_range = tuple(map(float, stop_range))
-        for name, v, top in (("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.2)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:g}], got {v!r}")
-        self.offset_spread, self.heading_spread = float(offset_spread), float(heading_spread)
+        self.offset_spread, self.heading_spread = _corridor.check_spreads(
+            ("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.2))
 
     def worlds(self, key, n):
         """World i: stop distance ``stop_distances[i % len]`` (with ``randomise``: drawn
@@ -90,9 +85,7 @@ class Frontal(Task):
         and a heading drawn from ``key``)."""
         if not self.randomise:
             return super().starts(key, n, worlds)
-        rng = rng_from(key)
-        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
-                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
+        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)

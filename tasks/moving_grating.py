@@ -48,9 +48,7 @@ class MovingGrating(Task):
         ``ratios`` x ``periods`` in a ``width`` m corridor from the midline (the reference's
         experiment)."""
         self.ratios, self.periods, self.width, self.speed = tuple(ratios), tuple(periods), width, speed
-        if not isinstance(randomise, bool):
-            raise ValueError(f"randomise must be True or False, got {randomise!r}")
-        self.randomise = randomise
+        self.randomise = _corridor.check_flag("randomise", randomise)
         # the robot settles at d_moving / d_still = 1 - g / v: a ratio near 1 puts it on the
         # moving wall; 0.3 m wide corridors at least, textures of a centimetre or more
         for name, rng, lo, hi in (("ratio_range", ratio_range, -0.6, 0.6), ("period_range", period_range, 0.01, 1.0),
@@ -62,10 +60,8 @@ class MovingGrating(Task):
                 raise ValueError(f"{name} must be (low, high) with {lo:g} <= low <= high <= {hi:g}, got {rng!r}")
         self.ratio_range, self.period_range = tuple(map(float, ratio_range)), tuple(map(float, period_range))
         self.width_range = tuple(map(float, width_range))
-        for name, v, top in (("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.3)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:g}], got {v!r}")
-        self.offset_spread, self.heading_spread = float(offset_spread), float(heading_spread)
+        self.offset_spread, self.heading_spread = _corridor.check_spreads(
+            ("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.3))
 
     def worlds(self, key, n):
         """World i: grating speed ``ratios[i % 4] * speed``, period ``periods[i // 4]``
@@ -89,9 +85,7 @@ class MovingGrating(Task):
         and a heading drawn from ``key``)."""
         if not self.randomise:
             return super().starts(key, n, worlds)
-        rng = rng_from(key)
-        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
-                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
+        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot()
@@ -116,8 +110,6 @@ class MovingGrating(Task):
     def figure(self, result):
         """Fig. 4: the settled ratio d_moving / d_still against (v - g) / v, and the lateral
         positions over time."""
-        import numpy as np
-
         from . import _figures
 
         fig, (a, b) = _figures.plt().subplots(1, 2, figsize=(11, 4))

@@ -81,7 +81,6 @@ default does (offset 1.9 % of the gap, no collision). Tune the centring gains on
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
@@ -127,18 +126,13 @@ class Obstacle(Task):
         if not self.depths or not all(0 < d < width for d in self.depths):
             raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
         self.avoid = bool(avoid)
-        for name, v in (("soft_edges", soft_edges), ("randomise", randomise)):
-            if not isinstance(v, bool):
-                raise ValueError(f"{name} must be True or False, got {v!r}")
-        self.soft_edges, self.randomise = soft_edges, randomise
+        self.soft_edges = _corridor.check_flag("soft_edges", soft_edges)
+        self.randomise = _corridor.check_flag("randomise", randomise)
         # the box's far end within the run's reach (330 steps end near x = 4.2 m with the
         # defaults): 2.5 + 1.0 + 0.5 = 4.0 m
-        spreads = (("x_spread", x_spread, 1.0), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
-                   ("heading_spread", heading_spread, 0.5))
-        for name, v, top in spreads:
-            if not (isinstance(v, (int, float)) and 0 <= v <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
-        self.x_spread, self.offset_spread, self.heading_spread = float(x_spread), float(offset_spread), float(heading_spread)
+        self.x_spread, self.offset_spread, self.heading_spread = _corridor.check_spreads(
+            ("x_spread", x_spread, 1.0), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
+            ("heading_spread", heading_spread, 0.5))
 
     def worlds(self, key, n):
         """World i: the obstacle on the left wall for even i, on the right for odd i,
@@ -166,9 +160,7 @@ class Obstacle(Task):
         lateral offset and a heading drawn from ``key``)."""
         if not self.randomise:
             return super().starts(key, n, worlds)
-        rng = rng_from(key)
-        return np.stack([np.full(n, 0.3), rng.uniform(-self.offset_spread, self.offset_spread, n),
-                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
+        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         # soft edges: the map keeps its pathwise derivative (see the module docstring)

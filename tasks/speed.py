@@ -8,7 +8,6 @@ proportional fit with R^2 >= 0.95 and slope within 5 % of ``S / 4``.
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
@@ -50,18 +49,12 @@ class Speed(Task):
         self.tapers, self.length = tuple(tuple(t) for t in tapers), length
         if not self.tapers or not all(len(t) == 2 and min(t) > 0 for t in self.tapers):
             raise ValueError(f"tapers must be (start, end) widths > 0 in m, got {tapers!r}")
-        if not isinstance(randomise, bool):
-            raise ValueError(f"randomise must be True or False, got {randomise!r}")
-        self.randomise = randomise
+        self.randomise = _corridor.check_flag("randomise", randomise)
         narrow = min(min(t) for t in self.tapers)
         # the narrowest corridor at least 0.2 m wide; the start inside it with 0.1 m to spare
-        spreads = (("width_spread", width_spread, max(round(narrow - 0.2, 6), 0.0)), ("offset_spread", offset_spread, 0.1),
-                   ("heading_spread", heading_spread, 0.3))
-        for name, v, top in spreads:
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
-        self.width_spread, self.offset_spread, self.heading_spread = (float(width_spread), float(offset_spread),
-                                                                      float(heading_spread))
+        self.width_spread, self.offset_spread, self.heading_spread = _corridor.check_spreads(
+            ("width_spread", width_spread, max(round(narrow - 0.2, 6), 0.0)), ("offset_spread", offset_spread, 0.1),
+            ("heading_spread", heading_spread, 0.3))
 
     def worlds(self, key, n):
         """World i: taper ``tapers[i % len]`` (with ``randomise``: drawn from ``key``, see
@@ -92,9 +85,7 @@ class Speed(Task):
         offset and a heading drawn from ``key``)."""
         if not self.randomise:
             return jnp.tile(jnp.array([[self.start_x, 0.0, 0.0]]), (n, 1))
-        rng = rng_from(key)
-        return np.stack([np.full(n, self.start_x), rng.uniform(-self.offset_spread, self.offset_spread, n),
-                         rng.uniform(-self.heading_spread, self.heading_spread, n)], 1).astype(np.float32)
+        return _corridor.random_starts(key, n, self.start_x, self.offset_spread, self.heading_spread)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -180,14 +180,21 @@ def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss()
     assert all(np.isfinite(res.history["loss"]))
 
 
+def _two_batches(name, n, **options):
+    """Two batches of ``n`` robots of ``tasks.get(name, randomise=True, **options)``, by
+    keys 1 and 2, and the robot they were checked against."""
+    task = tasks.get(name, randomise=True, **options)
+    setup, _ = task.robot()
+    a, sa = task.batch(jax.random.PRNGKey(1), n, setup)
+    b, sb = task.batch(jax.random.PRNGKey(2), n, setup)
+    return (a, sa), (b, sb), setup
+
+
 def test_randomised_obstacle_worlds_and_starts():
     """The obstacle task's ``randomise``: worlds (side, depth, the box's place, textures)
     and starts drawn from the key, each within its spread; the fixed experiment unchanged
     (four worlds, the box at 2.5 m, one start); a bad spread refused by name."""
-    task = tasks.get("obstacle", randomise=True)
-    setup, _ = task.robot()
-    a, sa = task.batch(jax.random.PRNGKey(1), 6, setup)
-    b, sb = task.batch(jax.random.PRNGKey(2), 6, setup)
+    (a, sa), (b, sb), setup = _two_batches("obstacle", 6)
     xa = np.asarray(a.info.obstacle_x)
     assert not np.allclose(xa, np.asarray(b.info.obstacle_x)) and not np.allclose(sa, sb)
     assert np.all(np.abs(xa - 2.5) <= 0.3) and np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.1)
@@ -207,10 +214,7 @@ def test_randomised_obstacle_worlds_and_starts():
 def test_randomised_speed_corridors_and_starts():
     """The speed task's ``randomise``: tapers (each end within its spread), textures and
     starts drawn from the key; the fixed experiment unchanged; a bad spread refused."""
-    task = tasks.get("speed", randomise=True)
-    setup, _ = task.robot()
-    a, sa = task.batch(jax.random.PRNGKey(1), 6, setup)
-    b, sb = task.batch(jax.random.PRNGKey(2), 6, setup)
+    (a, sa), (b, sb), setup = _two_batches("speed", 6)
     w0, w1 = np.asarray(a.info.width_start), np.asarray(a.info.width_end)
     assert not np.allclose(w0, np.asarray(b.info.width_start)) and not np.allclose(sa, sb)
     assert np.all(np.abs(w0 - 0.8) <= 0.1 + 1e-6) and np.all(np.abs(w1 - 0.3) <= 0.1 + 1e-6)
@@ -227,10 +231,7 @@ def test_randomised_gratings_and_starts():
     """The moving grating's ``randomise``: grating speeds, periods and widths within their
     ranges, starts within their spreads, from the key; the fixed experiment unchanged; a
     range beyond what the law holds for refused by name."""
-    task = tasks.get("moving_grating", randomise=True)
-    setup, _ = task.robot()
-    a, sa = task.batch(jax.random.PRNGKey(1), 8, setup)
-    b, sb = task.batch(jax.random.PRNGKey(2), 8, setup)
+    (a, sa), (b, sb), setup = _two_batches("moving_grating", 8)
     g, per, w = (np.asarray(a.info[k]) for k in ("g", "period", "width"))
     assert not np.allclose(g, np.asarray(b.info.g)) and not np.allclose(sa, sb)
     assert np.all(np.abs(g / 0.12) <= 0.5 + 1e-6) and np.all((per >= 0.04 - 1e-6) & (per <= 0.12 + 1e-6))
@@ -248,10 +249,7 @@ def test_randomised_frontal_stops_and_starts():
     """The frontal task's ``randomise``: stop distances within their range, wall textures
     and starts from the key; the fixed experiment unchanged; a stop beyond the range's
     resolution refused by name."""
-    task = tasks.get("frontal", randomise=True)
-    setup, _ = task.robot()
-    a, sa = task.batch(jax.random.PRNGKey(1), 4, setup)
-    b, sb = task.batch(jax.random.PRNGKey(2), 4, setup)
+    (a, sa), (b, sb), setup = _two_batches("frontal", 4)
     d = np.asarray(a.info.stop_distance)
     assert not np.allclose(d, np.asarray(b.info.stop_distance)) and not np.allclose(sa, sb)
     assert np.all((d >= 0.3) & (d <= 0.6)) and np.all(np.abs(sa[:, 1]) <= 0.05) and np.all(np.abs(sa[:, 2]) <= 0.05)
