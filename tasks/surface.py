@@ -18,7 +18,8 @@ import rendering as R
 from diffnav.robot import Bundle, param, params_dataclass
 from diffnav.vision import surface_orientation
 
-from .base import OpenLoopTask, Ref, Worlds
+from . import _corridor
+from .base import OpenLoopTask, Ref, Worlds, rng_from
 
 CASES = ((-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0))  # (slope, tilt) deg
 
@@ -75,20 +76,42 @@ class Surface(OpenLoopTask):
                  "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
     n_default, n_quick = 4, 2
 
-    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.01, levels: int = 2):
+    def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.01, levels: int = 2,
+                 randomise: bool = False, max_slope: float = 60.0, max_tilt: float = 60.0,
+                 distance_spread: float = 0.1):
         """``texture_period``: the noise texture's (m; the plane builder's default, 1 cm);
         ``levels``: the I2A pyramid's (``PeeringCamera.levels``; 1 tunes in about 60 % of
         the time, measured on the README's tuning example, and holds for textures of 5 cm
-        and coarser)."""
+        and coarser). ``randomise``: planes drawn from the key (slope and tilt uniform
+        within ``+-max_slope`` and ``+-max_tilt`` deg, the distance within
+        ``+-distance_spread`` m of ``distance``, the texture's seed), so that each tuning
+        iteration, and the validation, sees other planes; without it ``cases`` at
+        ``distance`` (the reference's experiment)."""
         self.cases, self.distance, self.period, self.levels = tuple(cases), distance, texture_period, int(levels)
+        self.randomise = _corridor.check_flag("randomise", randomise)
+        # the estimate holds to 70 deg (README); the camera 5 cm from the nearest plane at least
+        self.max_slope, self.max_tilt, self.distance_spread = _corridor.check_spreads(
+            ("max_slope", max_slope, 70.0), ("max_tilt", max_tilt, 70.0),
+            ("distance_spread", distance_spread, max(round(distance - 0.05, 6), 0.0)))
 
     def worlds(self, key, n):
-        c = [self.cases[i % len(self.cases)] for i in range(n)]
-        scenes = [R.worlds.textured_plane(self.distance, slope=math.radians(s), tilt=math.radians(t), half_size=(2, 2),
-                                          texture=R.textures.noise(self.period, seed=3)) for s, t in c]
+        """World i: the plane ``cases[i % len]`` (slope, tilt in deg) at ``distance`` (with
+        ``randomise``: drawn from ``key``, see ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            c = [(float(a), float(b)) for a, b in zip(rng.uniform(-self.max_slope, self.max_slope, n),
+                                                      rng.uniform(-self.max_tilt, self.max_tilt, n))]
+            dist = [float(d) for d in rng.uniform(self.distance - self.distance_spread,
+                                                  self.distance + self.distance_spread, n)]
+            seeds = [int(k) for k in rng.integers(0, 10_000, n)]
+        else:
+            c, dist, seeds = [self.cases[i % len(self.cases)] for i in range(n)], [self.distance] * n, [3] * n
+        scenes = [R.worlds.textured_plane(d, slope=math.radians(s), tilt=math.radians(t), half_size=(2, 2),
+                                          texture=R.textures.noise(self.period, seed=k))
+                  for (s, t), d, k in zip(c, dist, seeds)]
         return Worlds(R.stack(scenes), Bundle(slope=jnp.radians(jnp.asarray([s for s, _ in c], jnp.float32)),
                                               tilt=jnp.radians(jnp.asarray([t for _, t in c], jnp.float32)),
-                                              depth=jnp.full((n,), self.distance, jnp.float32)))
+                                              depth=jnp.asarray(dist, jnp.float32)))
 
     def robot(self):
         # a 5 mm peering step: the 1 cm texture moves 0.8 px, under half its period (see ``PeeringCamera``)

@@ -259,6 +259,21 @@ def test_randomised_frontal_stops_and_starts():
         tasks.get("frontal", randomise=True, stop_range=(0.3, 1.2))
 
 
+def test_randomised_surface_planes():
+    """The surface task's ``randomise``: slopes, tilts and distances within their spreads
+    from the key; the fixed experiment unchanged; a slope beyond the estimate's range
+    refused by name."""
+    (a, _), (b, _), _ = _two_batches("surface", 8)
+    sl, ti, d = (np.degrees(np.asarray(a.info.slope)), np.degrees(np.asarray(a.info.tilt)), np.asarray(a.info.depth))
+    assert not np.allclose(sl, np.degrees(np.asarray(b.info.slope)))
+    assert np.all(np.abs(sl) <= 60 + 1e-4) and np.all(np.abs(ti) <= 60 + 1e-4) and np.all(np.abs(d - 0.4) <= 0.1 + 1e-6)
+    f = tasks.get("surface").worlds(jax.random.PRNGKey(1), 4)
+    assert np.allclose(np.degrees(np.asarray(f.info.slope)), [-60, 0, 0, 25], atol=1e-4)
+    assert np.all(np.asarray(f.info.depth) == np.float32(0.4))
+    with pytest.raises(ValueError, match=r"max_slope must be a number in \[0, 70\]"):
+        tasks.get("surface", randomise=True, max_slope=80.0)
+
+
 def test_fixed_worlds_are_told_apart_from_randomised_ones():
     """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
     batch: the speed task's fixed corridors and start, not its randomised ones."""
