@@ -21,8 +21,8 @@ import rendering as R
 from diffnav.robot import Bundle
 from diffnav.vision import peering_range
 
-from . import peering
-from .base import OpenLoopTask, Ref, Worlds
+from . import _corridor, peering
+from .base import OpenLoopTask, Ref, Worlds, rng_from
 from .surface import PeeringParams
 
 MOTIONS = (-0.5, -0.25, 0.25, 0.5)  # the target's motion in units of the peer: + in phase
@@ -68,17 +68,33 @@ class Locust(OpenLoopTask):
                                                       "factor 1 / (1 - m) (Sobel 1990)")}
     n_default, n_quick = 8, 4
 
-    def __init__(self, *, motions=MOTIONS, box: float = 0.5, wall: float = 1.0):
+    def __init__(self, *, motions=MOTIONS, box: float = 0.5, wall: float = 1.0, randomise: bool = False,
+                 max_motion: float = 0.5, box_spread: float = 0.1):
+        """``randomise``: each robot's box motion uniform within ``+-max_motion`` peers and
+        its distance within ``+-box_spread`` m of ``box``, drawn from the key, so that each
+        tuning iteration, and the validation, sees other targets; without it ``motions`` at
+        ``box`` and 1.2 ``box`` (the reference's experiment)."""
         motions = tuple(float(m) for m in motions)
         if not motions or any(not (-0.8 <= m <= 0.8) for m in motions):
             raise ValueError(f"motions must be non-empty, each in [-0.8, 0.8] peers, got {motions}")
         self.motions, self.box, self.wall = motions, float(box), float(wall)
+        self.randomise = _corridor.check_flag("randomise", randomise)
+        # the box at least 0.2 m from the camera and 0.1 m before the wall
+        self.max_motion, self.box_spread = _corridor.check_spreads(
+            ("max_motion", max_motion, 0.8),
+            ("box_spread", box_spread, max(round(min(self.box - 0.2, self.wall - 0.1 - self.box), 6), 0.0)))
 
     def worlds(self, key, n):
         """World i: the box ``box`` m (every other world 1.2x that) ahead, moving
-        ``motions[i % len]`` peers."""
-        box = [self.box * (1.0 if (i // len(self.motions)) % 2 == 0 else 1.2) for i in range(n)]
-        m = [self.motions[i % len(self.motions)] for i in range(n)]
+        ``motions[i % len]`` peers (with ``randomise``: drawn from ``key``, see
+        ``__init__``)."""
+        if self.randomise:
+            rng = rng_from(key)
+            box = [float(b) for b in rng.uniform(self.box - self.box_spread, self.box + self.box_spread, n)]
+            m = [float(v) for v in rng.uniform(-self.max_motion, self.max_motion, n)]
+        else:
+            box = [self.box * (1.0 if (i // len(self.motions)) % 2 == 0 else 1.2) for i in range(n)]
+            m = [self.motions[i % len(self.motions)] for i in range(n)]
         return Worlds(R.stack([peering.box_before_wall(self.wall, b) for b in box]),
                       Bundle(box=jnp.asarray(box, jnp.float32), motion=jnp.asarray(m, jnp.float32)))
 

@@ -274,6 +274,20 @@ def test_randomised_surface_planes():
         tasks.get("surface", randomise=True, max_slope=80.0)
 
 
+def test_randomised_locust_targets():
+    """The locust task's ``randomise``: box motions and distances within their spreads
+    from the key; the fixed experiment unchanged; a spread that would put the box at the
+    wall refused by name."""
+    (a, _), (b, _), _ = _two_batches("locust", 8)
+    m, box = np.asarray(a.info.motion), np.asarray(a.info.box)
+    assert not np.allclose(m, np.asarray(b.info.motion))
+    assert np.all(np.abs(m) <= 0.5) and np.all(np.abs(box - 0.5) <= 0.1 + 1e-6)
+    f = tasks.get("locust").worlds(jax.random.PRNGKey(1), 2)
+    assert np.all(np.asarray(f.info.box) == np.float32(0.5))
+    with pytest.raises(ValueError, match=r"box_spread must be a number in \[0, 0.3\]"):
+        tasks.get("locust", randomise=True, box_spread=0.35)
+
+
 def test_fixed_worlds_are_told_apart_from_randomised_ones():
     """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
     batch: the speed task's fixed corridors and start, not its randomised ones."""
