@@ -8,6 +8,8 @@ import numpy as np
 import rendering as R
 from diffnav import robot as rb
 
+from .base import rng_from
+
 
 #: m: where corridor runs start, that far past the walls' start. The lateral windows
 #: (70-110 deg either side) of a robot turned toward the midline look back along the wall:
@@ -36,27 +38,9 @@ def check_in_corridor(scene: R.Scene, pose, setup) -> None:
         raise ValueError(f"start pose {p.tolist()} is outside the corridor (no wall to its left or right)")
 
 
-def check_flag(name: str, value) -> bool:
-    """``value`` if it is True or False, else ``ValueError`` naming ``name``."""
-    if not isinstance(value, bool):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return value
-
-
-def check_spreads(*spreads) -> tuple[float, ...]:
-    """Each ``(name, value, top)`` a number in [0, top] (else ``ValueError`` naming it and
-    the range), as floats."""
-    for name, v, top in spreads:
-        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
-            raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
-    return tuple(float(v) for _, v, _ in spreads)
-
-
 def random_starts(key, n: int, x: float, offset_spread: float, heading_spread: float) -> np.ndarray:
     """(n, 3) starts ``x`` m in, each within ``+-offset_spread`` m of the midline and
     heading within ``+-heading_spread`` rad of along it, drawn from ``key``."""
-    from .base import rng_from
-
     rng = rng_from(key)
     return np.stack([np.full(n, x), rng.uniform(-offset_spread, offset_spread, n),
                      rng.uniform(-heading_spread, heading_spread, n)], 1).astype(np.float32)

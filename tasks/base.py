@@ -36,7 +36,8 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 from diffnav.robot import params as P
 
-__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "rollouts", "first_crossing", "per_robot", "rng_from"]
+__all__ = ["Check", "OpenLoopTask", "Ref", "Result", "Task", "Worlds", "batched_rollout", "check_flag", "check_range_pair",
+           "check_spreads", "first_crossing", "per_robot", "rng_from", "rollouts"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +184,33 @@ def per_robot(params, n: int):
 def rng_from(key) -> np.random.Generator:
     """A NumPy generator seeded by a JAX key (for building randomised worlds in Python)."""
     return np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
+
+
+def check_flag(name: str, value) -> bool:
+    """``value`` if it is True or False, else ``ValueError`` naming ``name``."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
+def check_spreads(*spreads) -> tuple[float, ...]:
+    """Each ``(name, value, top)`` a number in [0, top] (else ``ValueError`` naming it and
+    the range), as floats."""
+    for name, v, top in spreads:
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= top):
+            raise ValueError(f"{name} must be a number in [0, {top:.3g}], got {v!r}")
+    return tuple(float(v) for _, v, _ in spreads)
+
+
+def check_range_pair(name: str, value, lo: float, hi: float, *, unit: str = "") -> tuple[float, float]:
+    """``value`` a (low, high) pair of numbers with ``lo <= low <= high <= hi`` (else
+    ``ValueError`` naming ``name`` and the bounds), as floats."""
+    ok = (isinstance(value, (tuple, list)) and len(value) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+          and lo <= value[0] <= value[1] <= hi)
+    if not ok:
+        raise ValueError(f"{name} must be (low, high){unit} with {lo:g} <= low <= high <= {hi:g}, got {value!r}")
+    return float(value[0]), float(value[1])
 
 
 def first_crossing(values, along, level):

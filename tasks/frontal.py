@@ -30,7 +30,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, per_robot, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, per_robot, rng_from
 
 
 def world(length=3.0, width=0.6, *, seeds=(2, 3)) -> R.Scene:
@@ -57,14 +57,9 @@ class Frontal(Task):
         ``stop_distances`` in turn from one start (the reference's experiment). The range
         is resolved to about 1.1 m (the end wall's squares): stops beyond 0.8 m are refused."""
         self.stop_distances, self.length = tuple(stop_distances), length
-        self.randomise = _corridor.check_flag("randomise", randomise)
-        ok = (isinstance(stop_range, (tuple, list)) and len(stop_range) == 2
-              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in stop_range)
-              and 0.15 <= stop_range[0] <= stop_range[1] <= 0.8)
-        if not ok:
-            raise ValueError(f"stop_range must be (low, high) m with 0.15 <= low <= high <= 0.8, got {stop_range!r}")
-        self.stop_range = tuple(map(float, stop_range))
-        self.offset_spread, self.heading_spread = _corridor.check_spreads(
+        self.randomise = check_flag("randomise", randomise)
+        self.stop_range = check_range_pair("stop_range", stop_range, 0.15, 0.8, unit=" m")
+        self.offset_spread, self.heading_spread = check_spreads(
             ("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.2))
 
     def worlds(self, key, n):

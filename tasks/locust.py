@@ -21,8 +21,8 @@ import rendering as R
 from diffnav.robot import Bundle
 from diffnav.vision import peering_range
 
-from . import _corridor, peering
-from .base import OpenLoopTask, Ref, Worlds, rng_from
+from . import peering
+from .base import OpenLoopTask, Ref, Worlds, check_flag, check_spreads, rng_from
 from .surface import PeeringParams
 
 MOTIONS = (-0.5, -0.25, 0.25, 0.5)  # the target's motion in units of the peer: + in phase
@@ -78,9 +78,9 @@ class Locust(OpenLoopTask):
         if not motions or any(not (-0.8 <= m <= 0.8) for m in motions):
             raise ValueError(f"motions must be non-empty, each in [-0.8, 0.8] peers, got {motions}")
         self.motions, self.box, self.wall = motions, float(box), float(wall)
-        self.randomise = _corridor.check_flag("randomise", randomise)
+        self.randomise = check_flag("randomise", randomise)
         # the box at least 0.2 m from the camera and 0.1 m before the wall
-        self.max_motion, self.box_spread = _corridor.check_spreads(
+        self.max_motion, self.box_spread = check_spreads(
             ("max_motion", max_motion, 0.8),
             ("box_spread", box_spread, max(round(min(self.box - 0.2, self.wall - 0.1 - self.box), 6), 0.0)))
 

@@ -15,7 +15,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, rng_from
 
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
@@ -48,19 +48,13 @@ class MovingGrating(Task):
         ``ratios`` x ``periods`` in a ``width`` m corridor from the midline (the reference's
         experiment)."""
         self.ratios, self.periods, self.width, self.speed = tuple(ratios), tuple(periods), width, speed
-        self.randomise = _corridor.check_flag("randomise", randomise)
+        self.randomise = check_flag("randomise", randomise)
         # the robot settles at d_moving / d_still = 1 - g / v: a ratio near 1 puts it on the
         # moving wall; 0.3 m wide corridors at least, textures of a centimetre or more
-        for name, rng, lo, hi in (("ratio_range", ratio_range, -0.6, 0.6), ("period_range", period_range, 0.01, 1.0),
-                                  ("width_range", width_range, 0.3, 2.0)):
-            ok = (isinstance(rng, (tuple, list)) and len(rng) == 2
-                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rng)
-                  and lo <= rng[0] <= rng[1] <= hi)
-            if not ok:
-                raise ValueError(f"{name} must be (low, high) with {lo:g} <= low <= high <= {hi:g}, got {rng!r}")
-        self.ratio_range, self.period_range = tuple(map(float, ratio_range)), tuple(map(float, period_range))
-        self.width_range = tuple(map(float, width_range))
-        self.offset_spread, self.heading_spread = _corridor.check_spreads(
+        self.ratio_range = check_range_pair("ratio_range", ratio_range, -0.6, 0.6)
+        self.period_range = check_range_pair("period_range", period_range, 0.01, 1.0, unit=" m")
+        self.width_range = check_range_pair("width_range", width_range, 0.3, 2.0, unit=" m")
+        self.offset_spread, self.heading_spread = check_spreads(
             ("offset_spread", offset_spread, 0.1), ("heading_spread", heading_spread, 0.3))
 
     def worlds(self, key, n):

@@ -87,7 +87,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle, clutter
 
 from . import _corridor
-from .base import Ref, Task, Worlds, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_spreads, rng_from
 
 
 def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, *, seeds=(2, 3, 9)) -> R.Scene:
@@ -126,11 +126,11 @@ class Obstacle(Task):
         if not self.depths or not all(0 < d < width for d in self.depths):
             raise ValueError(f"depths must be obstacle depths in (0, width={width}) m, got {depths}")
         self.avoid = bool(avoid)
-        self.soft_edges = _corridor.check_flag("soft_edges", soft_edges)
-        self.randomise = _corridor.check_flag("randomise", randomise)
+        self.soft_edges = check_flag("soft_edges", soft_edges)
+        self.randomise = check_flag("randomise", randomise)
         # the box's far end within the run's reach (330 steps end near x = 4.2 m with the
         # defaults): 2.5 + 1.0 + 0.5 = 4.0 m
-        self.x_spread, self.offset_spread, self.heading_spread = _corridor.check_spreads(
+        self.x_spread, self.offset_spread, self.heading_spread = check_spreads(
             ("x_spread", x_spread, 1.0), ("offset_spread", offset_spread, (width - max(self.depths)) / 2 - 0.08),
             ("heading_spread", heading_spread, 0.5))
 

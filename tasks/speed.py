@@ -14,7 +14,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_spreads, rng_from
 
 
 def world(width_start=0.8, width_end=0.3, length=6.0, *, seeds=(2, 5)) -> R.Scene:
@@ -49,10 +49,10 @@ class Speed(Task):
         self.tapers, self.length = tuple(tuple(t) for t in tapers), length
         if not self.tapers or not all(len(t) == 2 and min(t) > 0 for t in self.tapers):
             raise ValueError(f"tapers must be (start, end) widths > 0 in m, got {tapers!r}")
-        self.randomise = _corridor.check_flag("randomise", randomise)
+        self.randomise = check_flag("randomise", randomise)
         narrow = min(min(t) for t in self.tapers)
         # the narrowest corridor at least 0.2 m wide; the start inside it with 0.1 m to spare
-        self.width_spread, self.offset_spread, self.heading_spread = _corridor.check_spreads(
+        self.width_spread, self.offset_spread, self.heading_spread = check_spreads(
             ("width_spread", width_spread, max(round(narrow - 0.2, 6), 0.0)), ("offset_spread", offset_spread, 0.1),
             ("heading_spread", heading_spread, 0.3))
 

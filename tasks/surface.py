@@ -18,8 +18,7 @@ import rendering as R
 from diffnav.robot import Bundle, param, params_dataclass
 from diffnav.vision import surface_orientation
 
-from . import _corridor
-from .base import OpenLoopTask, Ref, Worlds, rng_from
+from .base import OpenLoopTask, Ref, Worlds, check_flag, check_spreads, rng_from
 
 CASES = ((-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0))  # (slope, tilt) deg
 
@@ -88,9 +87,9 @@ class Surface(OpenLoopTask):
         iteration, and the validation, sees other planes; without it ``cases`` at
         ``distance`` (the reference's experiment)."""
         self.cases, self.distance, self.period, self.levels = tuple(cases), distance, texture_period, int(levels)
-        self.randomise = _corridor.check_flag("randomise", randomise)
+        self.randomise = check_flag("randomise", randomise)
         # the estimate holds to 70 deg (README); the camera 5 cm from the nearest plane at least
-        self.max_slope, self.max_tilt, self.distance_spread = _corridor.check_spreads(
+        self.max_slope, self.max_tilt, self.distance_spread = check_spreads(
             ("max_slope", max_slope, 70.0), ("max_tilt", max_tilt, 70.0),
             ("distance_spread", distance_spread, max(round(distance - 0.05, 6), 0.0)))
 

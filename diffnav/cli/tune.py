@@ -170,14 +170,17 @@ def command(a) -> int:
         raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
     log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
         f"(lr {cfg['lr']:g}); first iteration compiles (tens of seconds); Ctrl-C leaves a checkpoint in {out}")
-    if getattr(task, "gradient_note", None):
+    if task.gradient_note:
         log(f"note: {task.name}: {task.gradient_note}")
     t0 = time.perf_counter()
-    res = _guarded(lambda: _noting(T.FixedWorldsWarning, lambda: T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
-                                  iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
-                                  seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
-                                  progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
-                                  gradient=cfg.get("gradient") or "auto")),
+    def descend():
+        return T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
+                      iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
+                      seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
+                      progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
+                      gradient=cfg.get("gradient") or "auto")
+
+    res = _guarded(lambda: _noting(T.FixedWorldsWarning, descend),
                    f"the last whole iteration is saved; continue with: diffnav tune --resume {out}")
     if res is None:
         return 130

@@ -186,7 +186,6 @@ def as_arrays(params):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params)
 
 
-
 def text(v) -> str:
     """An option's value as text that is the same in every process and run: ``repr``, an
     array by its shape, dtype and bytes (a SHA-256 digest's first 16 hex digits). What
