@@ -16,7 +16,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, first_crossing
+from .base import Ref, Task, Worlds, check_flag, check_spreads, first_crossing, rng_from
 
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
 
@@ -37,11 +37,26 @@ class BeeTunnel(Task):
     tunable = ("ring.blur", "lateral.ref_step")
 
     def __init__(self, *, widths=(0.07, 0.14, 0.22), calibration_width: float = 0.14, target: float = 0.6,
-                 speed: float = 0.02, texture_seeds=(6, 7, 8, 9)):
+                 speed: float = 0.02, texture_seeds=(6, 7, 8, 9), randomise: bool = False,
+                 width_spread: float = 0.1, offset_spread: float = 0.005, heading_spread: float = 0.05):
+        """``randomise``: tunnels and starts drawn from the key, so that each tuning
+        iteration, and the validation, sees other tunnels: ``len(texture_seeds)`` noise
+        textures (one per column of robots, shared by its robots in every width, as the
+        fixed experiment pairs them), each test tunnel's width within ``+-width_spread`` of
+        its nominal width (a fraction; the calibration tunnel stays ``calibration_width``),
+        each start within ``+-offset_spread`` m of the midline heading within
+        ``+-heading_spread`` rad; without it the tunnels are ``texture_seeds`` x ``widths``
+        and the robots start on the midline (the reference's experiment)."""
         if calibration_width not in widths:
             raise ValueError(f"calibration_width {calibration_width} must be one of widths {widths}")
         self.widths, self.cal, self.target, self.speed = tuple(widths), calibration_width, target, speed
         self.seeds = tuple(texture_seeds)
+        self.randomise = check_flag("randomise", randomise)
+        (self.width_spread,) = check_spreads(("width_spread", width_spread, 0.3))
+        # the robot (radius 1 cm) starts at least 5 mm from a wall of the narrowest tunnel
+        room = max(round(min(self.widths) * (1 - self.width_spread) / 2 - 0.015, 6), 0.0)
+        self.offset_spread, self.heading_spread = check_spreads(
+            ("offset_spread", offset_spread, room), ("heading_spread", heading_spread, 0.2))
 
     @property
     def n_default(self):
@@ -51,17 +66,37 @@ class BeeTunnel(Task):
     fixed_robots = True  # widths x texture seeds + the stripes
 
     def worlds(self, key, n):  # n is n_default (fixed_robots: Task.batch refuses any other)
-        scenes, width, seed = [], [], []
-        for w in self.widths:
-            for s in self.seeds:
+        """Robot ``j * len(texture_seeds) + i``: width ``widths[j]``, texture seed
+        ``texture_seeds[i]`` (with ``randomise``: drawn from ``key``, see ``__init__``);
+        ``info.nominal``: the width each robot's stop is judged against, ``info.width``
+        the width it drives in."""
+        k = len(self.seeds)
+        if self.randomise:
+            rng = rng_from(key)
+            seeds = [int(v) for v in rng.integers(0, 10_000, k)]
+            scale = 1 + rng.uniform(-self.width_spread, self.width_spread, (len(self.widths), k))
+        else:
+            seeds, scale = list(self.seeds), [[1.0] * k for _ in self.widths]
+        scenes, width, nominal = [], [], []
+        for j, w in enumerate(self.widths):
+            for i, s in enumerate(seeds):
+                wi = w if w == self.cal else float(w * scale[j][i])
                 t = R.textures.noise(0.02, seed=s)
-                scenes.append(R.worlds.corridor(4.0, w, left=t, right=t, capacity=CAPACITY))
-                width.append(w)
-                seed.append(s)
+                scenes.append(R.worlds.corridor(4.0, wi, left=t, right=t, capacity=CAPACITY))
+                width.append(wi)
+                nominal.append(w)
         stripe = R.textures.axial_stripes(0.02)
         scenes.append(R.worlds.corridor(4.0, self.cal, left=stripe, right=stripe, capacity=CAPACITY))
         return Worlds(R.stack(scenes), Bundle(width=jnp.asarray(width + [self.cal], jnp.float32),
+                                              nominal=jnp.asarray(nominal + [self.cal], jnp.float32),
                                               stripes=jnp.asarray([False] * (n - 1) + [True])))
+
+    def starts(self, key, n, worlds):
+        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
+        and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return super().starts(key, n, worlds)
+        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot(radius=0.01)
@@ -78,9 +113,12 @@ class BeeTunnel(Task):
         setv = jnp.stack([jnp.interp(self.target, tr[i], d2[i]) for i in range(cal.start, cal.stop)])
         ratio = {}
         stop_cal = first_crossing(d2[cal], tr[cal], setv)
+        width = signals.world.width
         for j, w in enumerate(self.widths):
             rows = slice(j * k, (j + 1) * k)
-            ratio[w] = jnp.mean(first_crossing(d2[rows], tr[rows], setv) / stop_cal)
+            # each stop against its own tunnel's width (the nominal one's without randomise),
+            # scaled back to the nominal width
+            ratio[w] = jnp.mean(first_crossing(d2[rows], tr[rows], setv) / stop_cal * (w / width[rows]))
         gathered, travelled = d2[-1, -1], tr[-1, -1]
         normal = jnp.mean(jnp.stack([jnp.interp(travelled, tr[i], d2[i]) for i in range(cal.start, cal.stop)]))
         return ratio, gathered / normal, gathered >= jnp.min(setv)

@@ -288,6 +288,27 @@ def test_randomised_locust_targets():
         tasks.get("locust", randomise=True, box_spread=0.35)
 
 
+def test_randomised_bee_tunnels_and_starts():
+    """The bee tunnel's ``randomise``: one texture per column of robots (shared across the
+    widths, as the fixed experiment pairs them), each test tunnel's width within its spread
+    (the calibration tunnel and the striped one as they are), starts within their spreads,
+    from the key; the fixed experiment unchanged; an offset that would reach the wall of the
+    narrowest tunnel refused by name."""
+    (a, sa), (b, sb), _ = _two_batches("bee_tunnel", 13)
+    w, nom = np.asarray(a.info.width), np.asarray(a.info.nominal)
+    assert not np.allclose(w, np.asarray(b.info.width)) and not np.allclose(sa, sb)
+    assert np.all(np.abs(w / nom - 1) <= 0.1 + 1e-6) and np.all(w[4:8] == np.float32(0.14)) and w[-1] == np.float32(0.14)
+    assert np.all(np.abs(sa[:, 1]) <= 0.005) and np.all(np.abs(sa[:, 2]) <= 0.05)
+    seed = np.asarray(a.scenes.textures.seed)[:, 0]  # each wall's texture (the walls share theirs)
+    assert np.all(seed[:12].reshape(3, 4) == seed[:4]) and len(set(seed[:4])) == 4
+    assert not np.array_equal(seed[:4], np.asarray(b.scenes.textures.seed)[:4, 0])
+    f, fs = tasks.get("bee_tunnel").batch(jax.random.PRNGKey(1), 13, tasks.get("bee_tunnel").robot()[0])
+    assert np.all(np.asarray(f.info.width) == np.asarray(f.info.nominal)) and np.all(fs[:, 1:] == 0)
+    assert np.all(np.asarray(f.scenes.textures.seed)[:12, 0] == np.tile([6, 7, 8, 9], 3))
+    with pytest.raises(ValueError, match=r"offset_spread must be a number in \[0, 0.0165\]"):
+        tasks.get("bee_tunnel", randomise=True, width_spread=0.1, offset_spread=0.02)
+
+
 def test_fixed_worlds_are_told_apart_from_randomised_ones():
     """``tune`` warns (``FixedWorldsWarning``) where the validation batch is the training
     batch: the speed task's fixed corridors and start, not its randomised ones."""
