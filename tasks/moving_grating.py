@@ -18,6 +18,8 @@ from . import _corridor
 from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, rng_from
 
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
+MIN_SPEED = 1e-3  # m/s: the settled speed a stopped robot's prediction is taken at
+MIN_RATIO = 0.1  # the least prediction an error is relative to (the references': 0.5-1.5)
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
 
 
@@ -89,10 +91,16 @@ class MovingGrating(Task):
     check_start = staticmethod(_corridor.check_in_corridor)
 
     def _ratios(self, signals):
+        """(measured, predicted) d_moving / d_still per robot. The prediction ``1 - g / v``
+        is taken at a settled speed of at least ``MIN_SPEED`` and is at least
+        ``MIN_RATIO`` (a robot much slower than a grating moving with it, or stopped at a
+        wall: the law puts it on the moving wall), so that it, the errors relative to it
+        and the loss stay finite (measured: 46 of 50 batches of random parameters, some
+        fast enough to hit a wall, had a NaN loss from ``g / 0``)."""
         y = _corridor.settled_mean(signals.pose[..., 1], self.settle)
         v = _corridor.settled_mean(signals.speed, self.settle)
         half = signals.world.width / 2
-        return (half - y) / (half + y), 1 - signals.world.g / v
+        return (half - y) / (half + y), jnp.maximum(1 - signals.world.g / jnp.maximum(v, MIN_SPEED), MIN_RATIO)
 
     def _errors(self, signals):
         measured, predicted = self._ratios(signals)

@@ -2,6 +2,7 @@
 default; the full experiments behind -m slow."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -266,3 +267,27 @@ def test_obstacle_soft_edges_variant_is_its_own_task():
     assert tasks.get("obstacle", soft_edges=True) != tasks.get("obstacle")
     with pytest.raises(ValueError, match="soft_edges must be True or False"):
         tasks.get("obstacle", soft_edges=1)
+
+
+def test_moving_grating_loss_is_finite_for_a_stopped_or_slow_robot():
+    """A robot stopped at a wall (settled speed 0) or slower than a grating moving with it
+    (``1 - g / v`` below 0) has a finite error and loss, with a finite gradient; the
+    others' errors are the law's (measured in random-parameter batches: ``g / 0`` made the
+    loss NaN in 46 of 50)."""
+    from diffnav.robot import Bundle
+
+    t = tasks.get("moving_grating")
+    T = t.settle
+    speed = np.array([0.12, 0.0, 0.02, 0.12], np.float32)[:, None] * np.ones((1, T), np.float32)
+    pose = np.zeros((4, T, 3), np.float32)
+    pose[:, :, 1] = np.array([0.0, -0.2, 0.25, 0.05], np.float32)[:, None]
+    world = Bundle(g=jnp.asarray([0.06, 0.06, 0.06, -0.06]), width=jnp.full(4, 0.6))
+
+    def loss(v):
+        return t.loss(Bundle(pose=jnp.asarray(pose), speed=v, world=world))
+
+    value, grad = jax.value_and_grad(loss)(jnp.asarray(speed))
+    err = np.asarray(t._errors(Bundle(pose=jnp.asarray(pose), speed=jnp.asarray(speed), world=world)))
+    assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(grad))) and np.all(np.isfinite(err))
+    # the robots the law holds for: (0.3 - y) / (0.3 + y) against 1 - g / v
+    np.testing.assert_allclose(err[[0, 3]], [(1.0 - 0.5) / 0.5, ((0.25 / 0.35) - 1.5) / 1.5], rtol=1e-5)
