@@ -326,3 +326,50 @@ def test_no_nan_over_1000_random_worlds_starts_and_parameters():
         assert np.isfinite(float(loss)), b
         for name, v in P.flatten(g).items():
             assert np.all(np.isfinite(np.asarray(v))), (b, name)
+
+
+def _randomised(name):
+    """The task ``name`` with ``randomise=True`` where it has the option."""
+    import inspect
+
+    cls = type(tasks.get(name))
+    return tasks.get(name, randomise=True) if "randomise" in inspect.signature(cls.__init__).parameters else tasks.get(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", tasks.list_tasks())
+def test_every_task_is_finite_over_random_worlds_and_parameters(name):
+    """Every task, its worlds randomised where it can be (``randomise=True``), every
+    parameter drawn anywhere in its declared range (one draw per batch: the tasks with
+    their own ``simulate`` take shared parameters): the loss and its gradient by the
+    tunable parameters (every parameter where a task names none; forward mode, as
+    ``tune`` takes it) finite over 8 batches of 6
+    robots (the bee tunnel: its 13). Measured over 50 batches of 20 robots on every task
+    (2026-12-22): the moving grating's loss was NaN in 46 (a robot stopped at a wall:
+    ``g / 0``), none elsewhere."""
+    import numpy as np
+
+    from diffnav import tune as T
+    from diffnav.robot import params as P
+    from tasks.base import Worlds
+
+    task = _randomised(name)
+    setup, p0 = task.setup(quick=True)
+    p0 = P.as_arrays(p0)
+    names = tuple(task.tunable or P.flatten(p0))  # no ``tunable``: every parameter, as ``tune``
+    rng = np.random.default_rng(0)
+
+    @jax.jit
+    def run(params, scenes, info, starts, key):
+        def f(z):
+            return task.loss(task.simulate(setup, P.replace(params, z), Worlds(scenes, info), starts, key))
+
+        return T.value_and_grad(f, {k: P.flatten(params)[k] for k in names}, gradient="forward")
+
+    for b in range(8):
+        key = jax.random.PRNGKey(1000 + b)
+        w, s = task.batch(key, task.n_default if task.fixed_robots else 6, setup)
+        draw = jax.tree_util.tree_map(lambda x: x[0], _random_params(p0, 1, rng))
+        loss, g = run(draw, w.scenes, w.info, s, key)
+        values = [float(loss)] + [float(v) for v in g.values()]
+        assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
