@@ -373,3 +373,22 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
         loss, g = run(draw, w.scenes, w.info, s, key)
         values = [float(loss)] + [float(v) for v in g.values()]
         assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
+
+
+@pytest.mark.slow  # under 2 minutes with two workers
+@pytest.mark.parametrize("name,param,values,options", [
+    ("speed", "centring.gain", [0.5, 2.0, 5.0], dict(robots=4, floor=1e-4, samples=4)),
+    ("speed", "speed.gain", [0.1, 1.0], dict(robots=4, floor=1e-4, samples=4)),
+    ("moving_grating", "centring.damping", [0.5, 3.0, 6.0], dict(rel_step=0.03, samples=4)),
+    ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
+    ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
+])
+def test_gradients_hold_on_randomised_worlds(name, param, values, options):
+    """The worlds tuning with ``randomise=True`` descends (random widths, textures,
+    gratings, planes and starts, seed 0): within 5 % of central differences where they
+    were measured to hold (2026-12-22: speed 4.4 / 0.1 %, the grating's damping 0.1 %,
+    centring's gain 2.5 %, surface 0.3 %). Not here, measured and in the README: centring's
+    damping from 6 s (a start near a wall touches it or not), frontal's blur at 0.8 px,
+    the locust's baseline from 1 cm."""
+    for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
+        assert p.error < 0.05, (name, param, p)
