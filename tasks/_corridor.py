@@ -46,6 +46,22 @@ def random_starts(key, n: int, x: float, offset_spread: float, heading_spread: f
                      rng.uniform(-heading_spread, heading_spread, n)], 1).astype(np.float32)
 
 
+class MidlineStarts:
+    """A task's ``starts`` for a corridor run from the midline ``start_x`` m in, heading
+    along it; with the task's ``randomise``, within its ``offset_spread`` (m) and
+    ``heading_spread`` (rad) of that, drawn from the key (``random_starts``). Mixed in
+    before ``Task``."""
+
+    start_x = 0.3
+
+    def starts(self, key, n, worlds):
+        """On the midline ``start_x`` m in, heading along it (with ``randomise``: a lateral
+        offset and a heading drawn from ``key``)."""
+        if not self.randomise:
+            return np.tile(np.array([[self.start_x, 0.0, 0.0]], np.float32), (n, 1))
+        return random_starts(key, n, self.start_x, self.offset_spread, self.heading_spread)
+
+
 def settled_mean(x, settle: int):
     """Mean over the last ``settle`` steps of per-robot series (n, T): (n,)."""
     return jnp.mean(x[:, -settle:], axis=1)

@@ -21,7 +21,7 @@ from .base import Ref, Task, Worlds, check_flag, check_spreads, first_crossing, 
 CAPACITY = R.Capacity(walls=2, boxes=0, cylinders=0, planes=1, spheres=0, quads=0, textures=3)
 
 
-class BeeTunnel(Task):
+class BeeTunnel(_corridor.MidlineStarts, Task):
     """Robots ``i < len(widths) * len(texture_seeds)``: tunnel ``widths[i // seeds]``,
     texture ``texture_seeds[i % seeds]``; the last robot: the striped tunnel."""
 
@@ -90,13 +90,6 @@ class BeeTunnel(Task):
         return Worlds(R.stack(scenes), Bundle(width=jnp.asarray(width + [self.cal], jnp.float32),
                                               nominal=jnp.asarray(nominal + [self.cal], jnp.float32),
                                               stripes=jnp.asarray([False] * (n - 1) + [True])))
-
-    def starts(self, key, n, worlds):
-        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
-        and a heading drawn from ``key``)."""
-        if not self.randomise:
-            return super().starts(key, n, worlds)
-        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot(radius=0.01)

@@ -39,7 +39,7 @@ def world(length=3.0, width=0.6, *, seeds=(2, 3)) -> R.Scene:
                              right=R.textures.noise(0.04, seed=seeds[1]), capacity=_corridor.lean(walls=3, textures=4))
 
 
-class Frontal(Task):
+class Frontal(_corridor.MidlineStarts, Task):
     name = "frontal"
     description = "A wall ahead (Section 3): range by virtual peering, the robot stops at a set distance"
     reference = {"max_relative_error": Ref.at_most(0.10, "stop within 10 % of the set distance"),
@@ -74,13 +74,6 @@ class Frontal(Task):
             seeds = [(2, 3)] * n
         return Worlds(R.stack([world(self.length, seeds=k) for k in seeds]),
                       Bundle(stop_distance=jnp.asarray(sd, jnp.float32), wall_x=jnp.full((n,), self.length)))
-
-    def starts(self, key, n, worlds):
-        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
-        and a heading drawn from ``key``)."""
-        if not self.randomise:
-            return super().starts(key, n, worlds)
-        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)

@@ -29,7 +29,7 @@ def world(g: float, *, period: float = 0.05, width: float = 0.6, length: float =
                              right=R.textures.square_grating(period), capacity=CAPACITY)
 
 
-class MovingGrating(Task):
+class MovingGrating(_corridor.MidlineStarts, Task):
     name = "moving_grating"
     description = "Moving gratings (Fig. 4): the robot settles where d_moving / d_still = (v - g) / v"
     reference = {"max_relative_error": Ref.at_most(0.05, "Fig. 4: within 5 % of (v - g) / v"),
@@ -75,13 +75,6 @@ class MovingGrating(Task):
         return Worlds(scenes, Bundle(g=jnp.asarray(r, jnp.float32) * self.speed,
                                      period=jnp.asarray(per, jnp.float32),
                                      width=jnp.asarray(width, jnp.float32)))
-
-    def starts(self, key, n, worlds):
-        """On the midline 0.3 m in, heading along it (with ``randomise``: a lateral offset
-        and a heading drawn from ``key``)."""
-        if not self.randomise:
-            return super().starts(key, n, worlds)
-        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         robot = rb.corridor_robot()

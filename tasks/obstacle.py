@@ -100,7 +100,7 @@ def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, *, seed
                                            capacity=_corridor.lean(walls=2, boxes=1, textures=4))
 
 
-class Obstacle(Task):
+class Obstacle(_corridor.MidlineStarts, Task):
     name = "obstacle"
     description = "An obstacle beside one wall (Section 3): the robot passes through the middle of the gap"
     reference = {"max_offset_over_gap": Ref.at_most(0.10, "Section 3: through the gap's middle"),
@@ -154,13 +154,6 @@ class Obstacle(Task):
         d = jnp.asarray(depth, jnp.float32)
         return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d,
                                      obstacle_x=jnp.asarray(xs, jnp.float32)))
-
-    def starts(self, key, n, worlds):
-        """On the midline 0.3 m into the corridor, heading along it (with ``randomise``: a
-        lateral offset and a heading drawn from ``key``)."""
-        if not self.randomise:
-            return super().starts(key, n, worlds)
-        return _corridor.random_starts(key, n, 0.3, self.offset_spread, self.heading_spread)
 
     def robot(self):
         # soft edges: the map keeps its pathwise derivative (see the module docstring)

@@ -23,7 +23,7 @@ def world(width_start=0.8, width_end=0.3, length=6.0, *, seeds=(2, 5)) -> R.Scen
                                      right=R.textures.noise(0.04, seed=seeds[1]), capacity=_corridor.lean())
 
 
-class Speed(Task):
+class Speed(_corridor.MidlineStarts, Task):
     name = "speed"
     description = "Speed control in a tapered corridor: speed in proportion to the width, v = S W / 4"
     reference = {"r2": Ref.at_least(0.95, "proportional fit of speed to width"),
@@ -79,13 +79,6 @@ class Speed(Task):
         # speeds' step-to-step noise at high centring gains (measured: the loss's gradient
         # 4 and 5 off by 38x and 19x central differences, within 1.8 % at 1.5 s)
         return robot, p.replace(speed=p.speed.replace(initial=0.1), centring=p.centring.replace(damping=1.5))
-
-    def starts(self, key, n, worlds):
-        """On the midline ``start_x`` m in, heading along it (with ``randomise``: a lateral
-        offset and a heading drawn from ``key``)."""
-        if not self.randomise:
-            return jnp.tile(jnp.array([[self.start_x, 0.0, 0.0]]), (n, 1))
-        return _corridor.random_starts(key, n, self.start_x, self.offset_spread, self.heading_spread)
 
     check_start = staticmethod(_corridor.check_in_corridor)
 
