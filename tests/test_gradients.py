@@ -329,11 +329,10 @@ def test_no_nan_over_1000_random_worlds_starts_and_parameters():
 
 
 def _randomised(name):
-    """The task ``name`` with ``randomise=True`` where it has the option."""
-    import inspect
-
-    cls = type(tasks.get(name))
-    return tasks.get(name, randomise=True) if "randomise" in inspect.signature(cls.__init__).parameters else tasks.get(name)
+    """The task ``name`` with ``randomise=True`` where it has the option (as ``tune``
+    tells it: an attribute of the task)."""
+    task = tasks.get(name)
+    return tasks.get(name, randomise=True) if "randomise" in vars(task) else task
 
 
 @pytest.mark.slow
