@@ -105,18 +105,41 @@ class Locust(OpenLoopTask):
         the target's motion during the peer is the experiment). At 64 x 48 px and one
         level only two 8 px patches saw a 0.5 m box away from its silhouette and the
         gradient by the baseline was 15 / 0.7 / 19 % off central differences at 0.5 / 1 /
-        2 cm; here 4.3 / 0.3 / 0.6 % (the worst factor error 2.8 -> 1.1 %)."""
+        2 cm; here 4.3 / 0.3 / 0.6 % (the worst factor error 2.8 -> 1.1 %; 0.8 % since the
+        median takes only the patches away from the box's silhouette: ``_interior``)."""
         return (peering.PeeringRangefinder(width=128, height=96, iterations=8, levels=2, blur=1.5, step=1.0,
                                            prepeer=0.0),  # one peer: the target moves with it
                 Bundle(peering=PeeringParams()))
 
     def simulate(self, setup, params, worlds, starts, key):
         still, moving, true = _batch(setup, params, worlds.scenes, worlds.info.motion)
-        # the patches whose centre sees the box's face (the true depth at the patch centre)
+        on = self._interior(setup, true, worlds.info.box)
+        return Bundle(still=still, moving=moving, on_box=on, world=worlds.info, params=params)
+
+    @staticmethod
+    def _interior(setup, true, box):
+        """(n, rows, cols) bool: the patches whose 3 x 3 patch neighbourhood sees the box's
+        face (the true depth along the optical axis at each patch centre within 2 % of
+        ``box``): away from its silhouette; in a world with none (a box beyond about
+        0.9 m), the patches whose centre sees the face. A patch at the silhouette straddled
+        the box and the wall behind, its coarse level's motion switched between the two,
+        and the median over the box's patches jumped with it (the loss 2.27e-5 -> 2.05e-5
+        between baselines 1e-5 m apart, random worlds: the gradient 25 % off at 1 cm, 444 %
+        at 2 cm). A constant of the scene: no patch enters or leaves with the baseline."""
         cx, cy = peering.patch_centers(setup.height, setup.width, setup.patch)
         ix, iy = np.round(cx).astype(int), np.round(cy).astype(int)
-        on = jnp.abs(true[:, iy][:, :, ix] - worlds.info.box[:, None, None]) < 0.05 * worlds.info.box[:, None, None]
-        return Bundle(still=still, moving=moving, on_box=on, world=worlds.info, params=params)
+        F = setup.focal
+        x, y = ix - (setup.width - 1) / 2, iy - (setup.height - 1) / 2
+        cos = F / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + F * F)
+        z = true[:, iy][:, :, ix] * jnp.asarray(cos, jnp.float32)[None]
+        face = jnp.abs(z - box[:, None, None]) < 0.02 * box[:, None, None]
+        r, c = face.shape[-2:]
+        pad = jnp.pad(face, ((0, 0), (1, 1), (1, 1)), constant_values=False)
+        inner = face
+        for i in range(3):
+            for j in range(3):
+                inner &= pad[:, i:i + r, j:j + c]
+        return jnp.where(jnp.any(inner, axis=(1, 2), keepdims=True), inner, face)
 
     def factors(self, signals):
         """(n,): each world's median box range moving over its median range still."""

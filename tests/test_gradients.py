@@ -239,9 +239,10 @@ def test_surface_baseline_sweep_matches_finite_differences():
 @pytest.mark.slow  # about a minute: 8 worlds, three renders and two maps each
 def test_locust_baseline_sweep_matches_finite_differences():
     """The locust test's loss (8 worlds, the box moved during the peer) by the baseline,
-    0.5 to 2 cm: within 5 % of central differences (measured 4.3 / 0.3 / 0.6 %; at 64 x 48
-    px and one level, where two patches saw the box away from its silhouette, 15 / 0.7 /
-    19 %)."""
+    0.5 to 2 cm: within 5 % of central differences (measured 2.0 / 0.3 / 0.8 % over the
+    patches whose 3 x 3 neighbourhood sees the box, 4.3 / 0.3 / 0.6 % over those whose
+    centre did; at 64 x 48 px and one level, where two patches saw the box away from its
+    silhouette, 15 / 0.7 / 19 %)."""
     task = tasks.get("locust")
     for p in gradcheck.sweep(task, "peering.baseline", [0.005, 0.01, 0.02], robots=8, samples=4, floor=1e-4):
         assert p.error < 0.05, p
@@ -388,6 +389,6 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     were measured to hold (2026-12-22: speed 4.4 / 0.1 %, the grating's damping 0.1 %,
     centring's gain 2.5 %, surface 0.3 %). Not here, measured and in the README: centring's
     damping from 6 s (a start near a wall touches it or not), frontal's blur at 0.8 px,
-    the locust's baseline from 1 cm."""
+    the locust's baseline (3-15 % off where its loss is 1e-5 and differences scatter)."""
     for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
         assert p.error < 0.05, (name, param, p)

@@ -291,3 +291,35 @@ def test_moving_grating_loss_is_finite_for_a_stopped_or_slow_robot():
     assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(grad))) and np.all(np.isfinite(err))
     # the robots the law holds for: (0.3 - y) / (0.3 + y) against 1 - g / v
     np.testing.assert_allclose(err[[0, 3]], [(1.0 - 0.5) / 0.5, ((0.25 / 0.35) - 1.5) / 1.5], rtol=1e-5)
+
+
+def test_locust_median_leaves_out_the_box_silhouette():
+    """The locust test reads each world's box range over the patches whose 3 x 3
+    neighbourhood sees the box's face (no patch straddling its silhouette, whose motion
+    switched between the box's and the wall's), and over the face's patches where no
+    such neighbourhood exists (a far box): the readings finite either way."""
+    import rendering as R
+    from tasks.peering import patch_centers
+
+    for box, wall, interior in ((0.5, 1.0, True), (1.5, 3.0, False)):
+        task = tasks.get("locust", box=box, wall=wall, box_spread=0.0)
+        setup, default = task.setup(quick=True)
+        w, s = task.batch(jax.random.PRNGKey(0), 2, setup)
+        sig = task.simulate(setup, P.as_arrays(default), w, s, None)
+        on = np.asarray(sig.on_box)
+        assert np.isfinite(np.asarray(task.factors(sig))).all() and np.isfinite(float(task.loss(sig)))
+        # the face, independently: patch centres whose ray meets the box's face plane
+        depth = np.asarray(R.render_depth(jax.tree_util.tree_map(lambda a: a[0], w.scenes),
+                                          setup.camera(), jnp.zeros(3)).depth)
+        cx, cy = patch_centers(setup.height, setup.width, setup.patch)
+        ix, iy = np.round(cx).astype(int), np.round(cy).astype(int)
+        x, y = ix - (setup.width - 1) / 2, iy - (setup.height - 1) / 2
+        z = depth[iy][:, ix] * setup.focal / np.sqrt(x[None] ** 2 + y[:, None] ** 2 + setup.focal ** 2)
+        face = np.abs(z - box) < 0.02 * box
+        assert face.any() and not (on[0] & ~face).any()
+        if interior:  # every chosen patch's eight neighbours see the face: none at the silhouette
+            pad = np.pad(face, 1)
+            nb = sum(pad[i:i + face.shape[0], j:j + face.shape[1]].astype(int) for i in range(3) for j in range(3))
+            assert on[0].sum() >= 8 and (nb[on[0]] == 9).all() and (on[0] == (nb == 9)).all()
+        else:  # a far box: no such neighbourhood, the face's patches
+            assert (on[0] == face).all()
