@@ -382,13 +382,16 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("moving_grating", "centring.damping", [0.5, 3.0, 6.0], dict(rel_step=0.03, samples=4)),
     ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
     ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
+    ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
     gratings, planes and starts, seed 0): within 5 % of central differences where they
     were measured to hold (2026-12-22: speed 4.4 / 0.1 %, the grating's damping 0.1 %,
-    centring's gain 2.5 %, surface 0.3 %). Not here, measured and in the README: centring's
-    damping from 6 s (a start near a wall touches it or not), frontal's blur at 0.8 px,
-    the locust's baseline (3-15 % off where its loss is 1e-5 and differences scatter)."""
+    centring's gain 2.5 %, surface 0.3 %; 2026-12-24: frontal's blur 1 / 3 px 2.5 / 0.2 %,
+    its 2 robots). Not here, measured and in the README: centring's damping from 6 s (a
+    start near a wall touches it or not), frontal's blur below 1 px (0.9 px 19 %: aliased
+    false ranges read 1.2-1.6 m from the end wall), the locust's baseline (3-15 % off
+    where its loss is 1e-5 and differences scatter)."""
     for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
         assert p.error < 0.05, (name, param, p)
