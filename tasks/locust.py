@@ -106,7 +106,8 @@ class Locust(OpenLoopTask):
         level only two 8 px patches saw a 0.5 m box away from its silhouette and the
         gradient by the baseline was 15 / 0.7 / 19 % off central differences at 0.5 / 1 /
         2 cm; here 4.3 / 0.3 / 0.6 % (the worst factor error 2.8 -> 1.1 %; 0.8 % since the
-        median takes only the patches away from the box's silhouette: ``_interior``)."""
+        median took only the patches away from the box's silhouette, ``_interior``, and
+        0.7 % as their mean: ``factors``)."""
         return (peering.PeeringRangefinder(width=128, height=96, iterations=8, levels=2, blur=1.5, step=1.0,
                                            prepeer=0.0),  # one peer: the target moves with it
                 Bundle(peering=PeeringParams()))
@@ -123,7 +124,7 @@ class Locust(OpenLoopTask):
         ``box``): away from its silhouette; in a world with none (a box beyond about
         0.9 m), the patches whose centre sees the face. A patch at the silhouette straddled
         the box and the wall behind, its coarse level's motion switched between the two,
-        and the median over the box's patches jumped with it (the loss 2.27e-5 -> 2.05e-5
+        and the median (now the mean) over the box's patches jumped with it (the loss 2.27e-5 -> 2.05e-5
         between baselines 1e-5 m apart, random worlds: the gradient 25 % off at 1 cm, 444 %
         at 2 cm). A constant of the scene: no patch enters or leaves with the baseline."""
         cx, cy = peering.patch_centers(setup.height, setup.width, setup.patch)
@@ -142,11 +143,23 @@ class Locust(OpenLoopTask):
         return jnp.where(jnp.any(inner, axis=(1, 2), keepdims=True), inner, face)
 
     def factors(self, signals):
-        """(n,): each world's median box range moving over its median range still."""
-        def med(d):
-            return jnp.nanmedian(jnp.where(signals.on_box, d, jnp.nan).reshape(d.shape[0], -1), axis=1)
+        """(n,): each world's mean box range moving over its mean range still, over the
+        patches away from the box's silhouette (``_interior``).
 
-        return med(signals.moving) / med(signals.still)
+        The mean, not the median: the median's derivative switched from patch to patch as
+        their ranges' order changed, a kink in the loss every few 1e-5 m of baseline
+        (random worlds, 8 robots, 21 baselines within 1 % of 1 cm: the pathwise gradient
+        -8.3e-3 to -2.3e-2, a standard deviation of 30 % of its mean, against 3 % with the
+        mean). Without the silhouette's patches the mean is as accurate: the worst factor
+        error 0.69 % against 0.81 % (the experiment), 1.00 % against 1.02 % (32 random
+        worlds)."""
+        on = signals.on_box.reshape(signals.on_box.shape[0], -1)
+        count = jnp.maximum(jnp.sum(on, axis=1), 1)
+
+        def mean(d):
+            return jnp.sum(jnp.where(on, d.reshape(on.shape), 0.0), axis=1) / count
+
+        return mean(signals.moving) / mean(signals.still)
 
     def predicted(self, signals):
         return 1.0 / (1.0 - signals.world.motion)
@@ -163,7 +176,7 @@ class Locust(OpenLoopTask):
         fig, ax = _figures.plt().subplots(figsize=(5, 3.6))
         grid = np.linspace(min(m.min(), 0) - 0.05, max(m.max(), 0) + 0.05, 100)
         ax.plot(grid, 1 / (1 - grid), "k-", lw=1, label="1 / (1 - m): the changed image motion")
-        ax.plot(m, f, "o", label="measured (median over the box's patches)")
+        ax.plot(m, f, "o", label="measured (mean over the box's patches)")
         ax.axhline(1, color="0.7", lw=0.5)
         ax.set_xlabel("target motion m (peers; + in phase, - out of phase)")
         ax.set_ylabel("judged range / range of a still target")

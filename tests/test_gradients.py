@@ -239,10 +239,11 @@ def test_surface_baseline_sweep_matches_finite_differences():
 @pytest.mark.slow  # about a minute: 8 worlds, three renders and two maps each
 def test_locust_baseline_sweep_matches_finite_differences():
     """The locust test's loss (8 worlds, the box moved during the peer) by the baseline,
-    0.5 to 2 cm: within 5 % of central differences (measured 2.0 / 0.3 / 0.8 % over the
-    patches whose 3 x 3 neighbourhood sees the box, 4.3 / 0.3 / 0.6 % over those whose
-    centre did; at 64 x 48 px and one level, where two patches saw the box away from its
-    silhouette, 15 / 0.7 / 19 %)."""
+    0.5 to 2 cm: within 5 % of central differences (measured at 0.5 / 1 / 1.5 / 2 cm: 0.0 /
+    0.3 / 0.4 / 3.1 % as the mean over the patches whose 3 x 3 neighbourhood sees the box;
+    2.0 / 0.3 / 4.2 / 0.8 % as their median; at 0.5 / 1 / 2 cm 4.3 / 0.3 / 0.6 % as the
+    median over those whose centre did; at 64 x 48 px and one level, where two patches saw
+    the box away from its silhouette, 15 / 0.7 / 19 %)."""
     task = tasks.get("locust")
     for p in gradcheck.sweep(task, "peering.baseline", [0.005, 0.01, 0.02], robots=8, samples=4, floor=1e-4):
         assert p.error < 0.05, p
@@ -383,15 +384,17 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
     ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
     ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
+    ("locust", "peering.baseline", [0.005, 0.01, 0.015, 0.02], dict(robots=4, floor=1e-4, samples=4)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
     gratings, planes and starts, seed 0): within 5 % of central differences where they
     were measured to hold (2026-12-22: speed 4.4 / 0.1 %, the grating's damping 0.1 %,
     centring's gain 2.5 %, surface 0.3 %; 2026-12-24: frontal's blur 1 / 3 px 2.5 / 0.2 %,
-    its 2 robots). Not here, measured and in the README: centring's damping from 6 s (a
-    start near a wall touches it or not), frontal's blur below 1 px (0.9 px 19 %: aliased
-    false ranges read 1.2-1.6 m from the end wall), the locust's baseline (3-15 % off
-    where its loss is 1e-5 and differences scatter)."""
+    its 2 robots; the locust's baseline 0.5 / 1 / 1.5 / 2 cm 1.2 / 0.1 / 1.6 / 0.3 %, 4
+    robots, its box range the patches' mean). Not here, measured and in the README:
+    centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
+    below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall), the
+    locust's 8 robots at 1.5 cm (27 %, the loss's minimum: the gradient 4e-4 against 5e-4)."""
     for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
         assert p.error < 0.05, (name, param, p)

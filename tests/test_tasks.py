@@ -293,11 +293,11 @@ def test_moving_grating_loss_is_finite_for_a_stopped_or_slow_robot():
     np.testing.assert_allclose(err[[0, 3]], [(1.0 - 0.5) / 0.5, ((0.25 / 0.35) - 1.5) / 1.5], rtol=1e-5)
 
 
-def test_locust_median_leaves_out_the_box_silhouette():
-    """The locust test reads each world's box range over the patches whose 3 x 3
-    neighbourhood sees the box's face (no patch straddling its silhouette, whose motion
-    switched between the box's and the wall's), and over the face's patches where no
-    such neighbourhood exists (a far box): the readings finite either way."""
+def test_locust_range_leaves_out_the_box_silhouette():
+    """The locust test reads each world's box range as the mean over the patches whose
+    3 x 3 neighbourhood sees the box's face (no patch straddling its silhouette, whose
+    motion switched between the box's and the wall's), and over the face's patches where
+    no such neighbourhood exists (a far box): the readings finite either way."""
     import rendering as R
     from tasks.peering import patch_centers
 
@@ -308,6 +308,10 @@ def test_locust_median_leaves_out_the_box_silhouette():
         sig = task.simulate(setup, P.as_arrays(default), w, s, None)
         on = np.asarray(sig.on_box)
         assert np.isfinite(np.asarray(task.factors(sig))).all() and np.isfinite(float(task.loss(sig)))
+        sel = np.asarray(sig.on_box)  # the factor: the chosen patches' mean, moving over still
+        means = [np.asarray(d)[k][sel[k]].mean() for k in range(2) for d in (sig.moving, sig.still)]
+        np.testing.assert_allclose(np.asarray(task.factors(sig)), [means[0] / means[1], means[2] / means[3]],
+                                   rtol=1e-5)
         # the face, independently: patch centres whose ray meets the box's face plane
         depth = np.asarray(R.render_depth(jax.tree_util.tree_map(lambda a: a[0], w.scenes),
                                           setup.camera(), jnp.zeros(3)).depth)
