@@ -376,7 +376,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
         assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
 
 
-@pytest.mark.slow  # under 2 minutes with two workers
+@pytest.mark.slow  # about 4 minutes with two workers (frontal's softness 3, its blur 2)
 @pytest.mark.parametrize("name,param,values,options", [
     ("speed", "centring.gain", [0.5, 2.0, 5.0], dict(robots=4, floor=1e-4, samples=4)),
     ("speed", "speed.gain", [0.1, 1.0], dict(robots=4, floor=1e-4, samples=4)),
@@ -384,17 +384,20 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
     ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
     ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
+    ("frontal", "stop.softness", [0.05, 0.15, 0.5], dict(floor=1e-4, samples=4)),
     ("locust", "peering.baseline", [0.005, 0.01, 0.015, 0.02], dict(robots=4, floor=1e-4, samples=4)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
     gratings, planes and starts, seed 0): within 5 % of central differences where they
     were measured to hold (2026-12-22: speed 4.4 / 0.1 %, the grating's damping 0.1 %,
-    centring's gain 2.5 %, surface 0.3 %; 2026-12-24: frontal's blur 1 / 3 px 2.5 / 0.2 %,
-    its 2 robots; the locust's baseline 0.5 / 1 / 1.5 / 2 cm 1.2 / 0.1 / 1.6 / 0.3 %, 4
-    robots, its box range the patches' mean). Not here, measured and in the README:
+    centring's gain 2.5 %, surface 0.3 %; 2026-12-24: frontal's blur 1 / 3 px 2.5 / 0.2 %
+    and softness 0.05 / 0.15 / 0.5 m 1.0 / 3.8 / 2.7 %, its 2 robots; the locust's
+    baseline 0.5 / 1 / 1.5 / 2 cm 1.2 / 0.1 / 1.6 / 0.3 %, 4 robots, its box range the
+    patches' mean). Not here, measured and in the README:
     centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
-    below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall), the
+    below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
+    1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
     locust's 8 robots at 1.5 cm (27 %, the loss's minimum: the gradient 4e-4 against 5e-4)."""
     for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
         assert p.error < 0.05, (name, param, p)
