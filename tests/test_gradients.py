@@ -376,11 +376,12 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
         assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
 
 
-@pytest.mark.slow  # about 4 minutes with two workers (frontal's softness 3, its blur 2)
+@pytest.mark.slow  # about 5 minutes with two workers (frontal's softness 3, its blur 2)
 @pytest.mark.parametrize("name,param,values,options", [
     ("speed", "centring.gain", [0.5, 2.0, 5.0], dict(robots=4, floor=1e-4, samples=4)),
     ("speed", "speed.gain", [0.1, 1.0], dict(robots=4, floor=1e-4, samples=4)),
     ("moving_grating", "centring.damping", [0.5, 3.0, 6.0], dict(rel_step=0.03, samples=4)),
+    ("moving_grating", "centring.gain", [0.5, 1.0, 2.0, 3.0], dict(rel_step=0.1, samples=8, floor=2e-6)),
     ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
     ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
     ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
@@ -394,7 +395,11 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     centring's gain 2.5 %, surface 0.3 %; 2026-12-24: frontal's blur 1 / 3 px 2.5 / 0.2 %
     and softness 0.05 / 0.15 / 0.5 m 1.0 / 3.8 / 2.7 %, its 2 robots; the locust's
     baseline 0.5 / 1 / 1.5 / 2 cm 1.2 / 0.1 / 1.6 / 0.3 %, 4 robots, its box range the
-    patches' mean). Not here, measured and in the README:
+    patches' mean; 2026-12-25: the grating's gain 0.5 / 1 / 2 / 3 0.1 / 11.0 / 0.4 / 1.2 %
+    at 10 % steps, within 4.2 % of the floor 2e-6 at 1, where the loss is flat: slopes of
+    1e-6 against 1.1e-3 at 0.5, the loss changing by 3e-4 of itself over +-10 %, and two
+    compilations of the same loss disagreeing on that change by 12 % while, robot by robot,
+    the gradient agreed within 1 % with a cubic through 21 losses). Not here, measured and in the README:
     centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
