@@ -36,7 +36,8 @@ import optax
 
 from .robot import params as P
 
-__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "FixedWorldsWarning", "TuneResult", "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
+__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorldsWarning", "TuneResult", "bounded",
+           "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
@@ -102,6 +103,15 @@ def _params(base, z, names, ranges):
 
 GRADIENTS = ("auto", "forward", "reverse")
 FORWARD_MAX = 8  # ``gradient="auto"``: forward mode up to this many tuned numbers
+# forward mode: each robot's state tangents bounded at every step (``Robot.tangent_bound``).
+# Measured (odometry, every parameter drawn in its range, centring gains 16.3-16.5 with
+# dampings 8-18 s: the robots weave): the derivative grew by about 1.35x a step, 2e34 at
+# step 262 of 480, and the loss's gradient was NaN in 3 of 50 draws. With the bound
+# (2026-12-25, odometry's 25 robots, 480 steps): at gains 0.7 and 2 the gradient the same
+# within float32 rounding (1e-5 of it), at 12 and 18, where the robots weave, 6e11 and
+# 1e12 instead of 6e17 and 1e19 (``tune`` clips the norm to 1 anyway); 1e12 is far below
+# float32's 3e38 for a loss that sums 480 steps of a batch
+TANGENT_BOUND = 1e12
 
 
 def value_and_grad(f, z, *, gradient: str = "reverse"):
@@ -125,6 +135,17 @@ def value_and_grad(f, z, *, gradient: str = "reverse"):
     return value, unravel(tangents)
 
 
+def bounded(setup, gradient: str):
+    """The setup a ``gradient``-mode step runs: in forward mode a ``Robot``'s tangents
+    bounded at ``TANGENT_BOUND`` (unless it sets its own ``tangent_bound``); otherwise
+    ``setup`` as it is."""
+    from .robot import Robot
+
+    if gradient == "forward" and isinstance(setup, Robot) and setup.tangent_bound is None:
+        return setup.replace(tangent_bound=TANGENT_BOUND)
+    return setup
+
+
 def _resolve_gradient(gradient, z, setup):
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)}, got {gradient!r}")
@@ -144,9 +165,11 @@ def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setu
 
     TRACES["step"] += 1
 
+    sim = bounded(setup, gradient)
+
     def f(zz):
         p = _params(base, zz, names, dict(ranges))
-        return task.loss(task.simulate(setup, p, Worlds(scenes, info), starts, key))
+        return task.loss(task.simulate(sim, p, Worlds(scenes, info), starts, key))
 
     loss, g = value_and_grad(f, z, gradient=gradient)
     gnorm = optax.tree.norm(g)
@@ -317,7 +340,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     holds NaN between); the returned parameters are the best on the validation worlds.
     ``gradient``: ``"forward"`` or ``"reverse"`` mode (``value_and_grad``); ``"auto"``
     (default) takes forward mode for up to ``FORWARD_MAX`` tuned numbers or with the MJX
-    body (whose solver reverse mode cannot pass), reverse mode beyond.
+    body (whose solver reverse mode cannot pass), reverse mode beyond. In forward mode
+    each robot's state tangent is bounded at ``TANGENT_BOUND`` every step (``bounded``):
+    a chaotic run's derivative stays finite instead of overflowing.
     """
     from tasks.base import Task
 

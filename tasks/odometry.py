@@ -19,7 +19,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, first_crossing, per_robot, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, first_crossing, per_robot, rng_from
 
 PAPER_TABLE1 = {  # SD as % of mean
     "started centred": {"distance1": 2.375, "distance2": 0.717},
@@ -90,24 +90,46 @@ class Odometry(Task):
     runs = 8
 
     def __init__(self, *, target: float = 2.0, width: float = 0.6, offset: float = 0.18, centring_gain: float = 0.7,
-                 photograph: str | None = None, photo_size: float = 0.5):
+                 photograph: str | None = None, photo_size: float = 0.5, randomise: bool = False,
+                 width_range=(0.4, 1.0), period_range=(0.02, 0.08)):
         """``photograph``: a real photograph on both walls (``rendering.textures.PHOTOGRAPHS``,
-        one copy per ``photo_size`` m; needs scikit-image) instead of procedural noise."""
+        one copy per ``photo_size`` m; needs scikit-image) instead of procedural noise.
+        ``randomise``: each batch (the calibration run and its trials) in a corridor drawn
+        from the key, so that each tuning iteration, and the validation, calibrates in
+        another corridor: the width uniform in ``width_range`` m, the walls' noise of a
+        period log-uniform in ``period_range`` m and a random seed (a photograph stays),
+        the off-centre starts ``offset`` m in a ``width`` m corridor, scaled to the width;
+        without it one ``width`` m corridor (the reference's experiment)."""
         if photograph is not None and photograph not in R.textures.PHOTOGRAPHS:
             raise ValueError(f"photograph must be one of {list(R.textures.PHOTOGRAPHS)} or None, got {photograph!r}")
         self.target, self.width, self.offset, self.centring_gain = target, width, offset, centring_gain
         self.photograph, self.photo_size = photograph, float(photo_size)
+        self.randomise = check_flag("randomise", randomise)
+        # the off-centre starts (offset / width = 0.3 of the width) clear the footprint from 0.4 m
+        self.width_range = check_range_pair("width_range", width_range, 0.4, 2.0, unit=" m")
+        self.period_range = check_range_pair("period_range", period_range, 0.01, 0.2, unit=" m")
 
     @property
     def n_default(self):
         return 1 + 3 * self.runs
 
     def worlds(self, key, n):
-        """One corridor for all; ``info``: each robot's condition (-1: calibration), speed."""
+        """One corridor for all (with ``randomise``: drawn from ``key``, see ``__init__``);
+        ``info``: each robot's condition (-1: calibration), speed (m/s) and the corridor's
+        width (m)."""
         cond = np.array([-1] + [i % 3 for i in range(n - 1)])
         speed = np.array([0.12] + [CONDITIONS[list(CONDITIONS)[c]][1] for c in cond[1:]], np.float32)
         tex = None if self.photograph is None else R.textures.photograph(self.photograph, size=self.photo_size)
-        return Worlds(R.stack([world(self.width, texture=tex)] * n), Bundle(condition=jnp.asarray(cond), speed=jnp.asarray(speed)))
+        width = self.width
+        if self.randomise:
+            rng = rng_from(key)
+            width = float(rng.uniform(*self.width_range))
+            period = float(np.exp(rng.uniform(*np.log(self.period_range))))
+            seed = int(rng.integers(0, 2**31 - 1))
+            tex = tex or R.textures.noise(period, seed=seed)
+        return Worlds(R.stack([world(width, texture=tex)] * n),
+                      Bundle(condition=jnp.asarray(cond), speed=jnp.asarray(speed),
+                             width=jnp.full((n,), width, jnp.float32)))
 
     def robot(self):
         robot = rb.corridor_robot(noise=True)
@@ -123,10 +145,12 @@ class Odometry(Task):
         return robot, p
 
     def starts(self, key, n, worlds):
-        """Off-centre starts: random sides and distances up to ``offset`` from the midline."""
+        """Off-centre starts: random sides and distances up to ``offset`` from the midline
+        (in proportion to the corridor's width: ``offset`` in a ``width`` m corridor)."""
         rng = rng_from(key)
         cond = np.asarray(worlds.info.condition)
-        y0 = np.array([0.0 if c < 0 else CONDITIONS[list(CONDITIONS)[c]][0] * self.offset for c in cond])
+        offset = self.offset * (np.asarray(worlds.info.width, np.float64) / self.width if self.randomise else 1.0)
+        y0 = np.array([0.0 if c < 0 else CONDITIONS[list(CONDITIONS)[c]][0] for c in cond]) * offset
         ys = y0 * rng.choice([-1.0, 1.0], n) * rng.uniform(0.3, 1.0, n)
         return np.stack([np.full(n, _corridor.START_X), ys, np.zeros(n)], 1)
 

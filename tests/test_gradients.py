@@ -347,7 +347,9 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ``tune`` takes it) finite over 8 batches of 6
     robots (the bee tunnel: its 13). Measured over 50 batches of 20 robots on every task
     (2026-12-22): the moving grating's loss was NaN in 46 (a robot stopped at a wall:
-    ``g / 0``), none elsewhere."""
+    ``g / 0``), none elsewhere; the odometry gradient in 3, where weaving robots' derivative
+    overflowed (in the randomised odometry task, 2026-12-25, this test's first batch),
+    before ``tune`` bounded forward mode's tangents (``tune.bounded``)."""
     import numpy as np
 
     from diffnav import tune as T
@@ -356,6 +358,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
 
     task = _randomised(name)
     setup, p0 = task.setup(quick=True)
+    setup = T.bounded(setup, "forward")  # as ``tune``'s step runs it
     p0 = P.as_arrays(p0)
     names = tuple(task.tunable or P.flatten(p0))  # no ``tunable``: every parameter, as ``tune``
     rng = np.random.default_rng(0)

@@ -334,6 +334,51 @@ def test_grad_decay_keeps_values_and_scales_the_carried_gradient():
         rb.corridor_robot().replace(grad_decay=0.0)
 
 
+def test_tangent_bound_scales_only_tangents_beyond_it():
+    from diffnav.robot.env import bound_tangent
+
+    def f(v):
+        return bound_tangent({"big": v * jnp.array([1e15, -2e15, 0.0]), "small": 3.0 * v,
+                              "key": jax.random.PRNGKey(0)}, 1e12)
+
+    out, dt = jax.jvp(f, (jnp.float32(2.0),), (jnp.float32(1.0),))
+    np.testing.assert_array_equal(np.asarray(out["big"]), np.asarray([2e15, -4e15, 0.0], np.float32))  # values kept
+    np.testing.assert_allclose(np.asarray(dt["big"]), [0.5e12, -1e12, 0.0], rtol=1e-6)  # its largest to the bound
+    assert float(dt["small"]) == 3.0  # a leaf within the bound is exact
+    # under vmap each tangent on its own; a NaN tangent passes (it is flagged, not hidden)
+    _, dts = jax.vmap(lambda t: jax.jvp(f, (jnp.float32(2.0),), (t,)))(jnp.array([1e-6, 1.0, jnp.nan], jnp.float32))
+    big = np.asarray(dts["big"])
+    np.testing.assert_allclose(big[0], [1e9, -2e9, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(big[1], [0.5e12, -1e12, 0.0], rtol=1e-6)
+    assert np.all(np.isnan(big[2][:2]))
+    with pytest.raises(ValueError, match="tangent_bound must be None or a finite number > 0"):
+        rb.corridor_robot().replace(tangent_bound=0.0)
+
+
+def test_tangent_bound_leaves_an_ordinary_rollouts_derivative_exact(corridor):
+    """A rollout's forward-mode derivative is the same, to float32 rounding, with the
+    bound that ``tune`` takes (1e12) as without."""
+    from diffnav import tune as T
+
+    robot = rb.corridor_robot(n_units=60, horizon=12)
+    params = P.as_arrays(robot.default_params())
+    pose = jnp.array([1.5, 0.05, 0.1], jnp.float32)
+
+    @jax.jit
+    def run(robot, gain, scene, pose):
+        def f(g):
+            p = P.replace(params, {"centring.gain": g})
+            return rb.rollout(robot, p, scene, jax.random.PRNGKey(0), pose)[1].pose[-1]
+
+        return jax.jvp(f, (gain,), (jnp.float32(1.0),))[1]
+
+    g = jnp.float32(2.0)
+    exact = np.asarray(run(robot, g, corridor, pose))
+    assert np.abs(exact).max() > 0
+    # another program (XLA fuses the scale's multiply by 1 differently): measured 4e-6 apart
+    np.testing.assert_allclose(np.asarray(run(T.bounded(robot, "forward"), g, corridor, pose)), exact, rtol=1e-4)
+
+
 def test_weaving_turn_is_its_formula_and_traced():
     part = C.WeavingTurn()
     p = part.Params().replace(bias=0.1, amplitude=0.4, period=4.0)

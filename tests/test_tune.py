@@ -288,6 +288,26 @@ def test_randomised_locust_targets():
         tasks.get("locust", randomise=True, box_spread=0.35)
 
 
+def test_randomised_odometry_corridors_and_starts():
+    """The odometry task's ``randomise``: each batch one corridor (the calibration run's
+    and its trials') whose width and wall texture come from the key, the off-centre starts
+    in proportion to the width; the fixed experiment unchanged (0.6 m, 0.18 m offsets); a
+    width too narrow for the off-centre starts refused by name."""
+    (a, sa), (b, sb), setup = _two_batches("odometry", 7)
+    wa, wb = np.asarray(a.info.width), np.asarray(b.info.width)
+    assert np.all(wa == wa[0]) and wa[0] != wb[0] and 0.4 <= wa[0] <= 1.0 and not np.allclose(sa, sb)
+    assert not np.allclose(np.asarray(a.scenes.textures.period)[0], np.asarray(b.scenes.textures.period)[0])  # another noise
+    cond = np.asarray(a.info.condition)
+    assert sa[0, 1] == 0 and np.all(np.abs(sa[1:, 1]) <= 0.3 * wa[0] + 1e-6)
+    assert np.all(np.abs(sa[cond == 0, 1]) == 0)  # the centred runs
+    f, sf = tasks.get("odometry").batch(jax.random.PRNGKey(1), 7, setup)
+    assert np.all(np.asarray(f.info.width) == np.float32(0.6)) and np.all(np.abs(sf[:, 1]) <= 0.18)
+    g, sg = tasks.get("odometry").batch(jax.random.PRNGKey(1), 7, setup)
+    assert np.array_equal(sf, sg)
+    with pytest.raises(ValueError, match="width_range must be"):
+        tasks.get("odometry", randomise=True, width_range=(0.3, 1.0))
+
+
 def test_randomised_bee_tunnels_and_starts():
     """The bee tunnel's ``randomise``: one texture per column of robots (shared across the
     widths, as the fixed experiment pairs them), each test tunnel's width within its spread

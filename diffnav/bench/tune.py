@@ -185,9 +185,13 @@ def run(quick: bool = False) -> dict:
     # the rotation step's 1 % differences are float32 scatter: at 0.01 the loss (1e-3)
     # changes by 8e-8 over the interval; measured (16 robots, the gradient averaged over 8
     # points): 8.8 % off the 1 % difference, 0.9 % off the 3 % one, 1.6 % off the 5 % one,
-    # the averaged gradient the same to 1e-4 over all three intervals
+    # the averaged gradient the same to 1e-4 over all three intervals. 2026-12-25, this
+    # program (XLA's default level): 8.4 % off the 3 % difference (1.6 % at the tests'
+    # level 0), 0.4 / 0.1 / 0.2 % off the 10 % ones at 0.01 / 0.03 / 0.1; a quadratic
+    # through 41 losses over +-10 % at 0.01 left residuals of 5.5e-9, so a 3 % difference
+    # (a change of 2.5e-7) is uncertain by about 3 %
     out["gradient_check"] = _gradient_check([("cruise", cruise, p0, sweeps, 32, {}),
-                                             ("egomotion", ego, e0, esweeps, 16, {"egomotion.rotation_step": 0.03})],
+                                             ("egomotion", ego, e0, esweeps, 16, {"egomotion.rotation_step": 0.1})],
                                             samples=2 if quick else 8)
     return out
 

@@ -19,6 +19,7 @@ parts document each one's shape and unit (``robot.signal_names()``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -70,7 +71,13 @@ class Robot:
     (default: every part's ``signals``). ``grad_decay`` in (0, 1]: the gradient carried
     back through the state is multiplied by it at every step (values unchanged): below 1
     the distant past's influence fades, which bounds the exponential growth of a closed
-    loop's pathwise gradient at high gains; 1 (default): the exact gradient."""
+    loop's pathwise gradient at high gains; 1 (default): the exact gradient.
+    ``tangent_bound`` (forward mode only: a ``jvp``, as ``diffnav.tune`` takes gradients
+    for a few parameters): before every step the tangent of each of the state's arrays is
+    scaled down, where it is larger, to a largest element of ``tangent_bound`` (values unchanged),
+    so that a chaotic run's derivative, which grows by a factor every step, stays finite
+    in float32 instead of overflowing to inf and NaN; None (default): the exact
+    derivative. Reverse mode cannot pass it (JAX: no transpose rule)."""
 
     parts: tuple[Part, ...]
     body: Part = dataclasses.field(default_factory=Kinematic)
@@ -79,6 +86,7 @@ class Robot:
     checkpoint: bool = True
     record: tuple[str, ...] | None = None
     grad_decay: float = 1.0
+    tangent_bound: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "parts", tuple(self.parts))
@@ -87,6 +95,9 @@ class Robot:
         check_int("robot horizon", self.horizon, minimum=1)
         if not (isinstance(self.grad_decay, (int, float)) and 0 < self.grad_decay <= 1):
             raise ValueError(f"robot grad_decay must be a number in (0, 1], got {self.grad_decay!r}")
+        b = self.tangent_bound
+        if b is not None and not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b > 0):
+            raise ValueError(f"robot tangent_bound must be None or a finite number > 0, got {b!r}")
         names = [p.name for p in self.all_parts]
         for p in self.all_parts:
             if not isinstance(p, Part):
@@ -199,6 +210,29 @@ def _fade(x, a: float):
     return sg + a * (x - sg)
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def bound_tangent(x, bound: float):
+    """``x`` (a pytree) in value; in forward mode the tangent of each of its leaves scaled
+    down, where its largest element exceeds ``bound``, to that (a NaN tangent passes).
+    Under ``vmap`` each batch element (a robot, a tangent of a batched ``jvp``) is scaled
+    on its own. (Leaf by leaf: one scale for the whole state, batched over robots, made
+    the tangents of leaves the robots share batched, which a ``scan``'s carry refuses.)"""
+    return x
+
+
+def _bound_leaf(v, bound):
+    if not jnp.issubdtype(v.dtype, jnp.inexact) or not v.size:
+        return v
+    m = jnp.max(jnp.abs(v))
+    return v * jnp.where(m > bound, bound / jnp.where(m > bound, m, 1.0), 1.0)
+
+
+@bound_tangent.defjvp
+def _bound_tangent_jvp(bound, primals, tangents):
+    (x,), (t,) = primals, tangents
+    return x, jax.tree_util.tree_map(lambda v: _bound_leaf(v, bound), t)
+
+
 def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.Bundle]:
     """Run ``robot.horizon`` steps from ``pose``: the final state and the per-step signals
     stacked along a leading time axis. Batch with ``vmap`` over ``params``, ``scene``,
@@ -209,6 +243,8 @@ def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.B
     def body(s, _):
         if a != 1.0:
             s = jax.tree_util.tree_map(lambda x: _fade(x, a), s)
+        if robot.tangent_bound is not None:
+            s = bound_tangent(s, float(robot.tangent_bound))
         return robot.step(s, params, scene)
 
     if robot.checkpoint:
