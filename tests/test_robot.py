@@ -355,6 +355,7 @@ def test_tangent_bound_scales_only_tangents_beyond_it():
         rb.corridor_robot().replace(tangent_bound=0.0)
 
 
+@pytest.mark.slow  # 8-11 s (two rollouts' forward-mode programs): the default run's 10-minute budget
 def test_tangent_bound_leaves_an_ordinary_rollouts_derivative_exact(corridor):
     """A rollout's forward-mode derivative is the same, to float32 rounding, with the
     bound that ``tune`` takes (1e12) as without."""
