@@ -379,7 +379,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
         assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
 
 
-@pytest.mark.slow  # about 5 minutes with two workers (frontal's softness 3, its blur 2)
+@pytest.mark.slow  # about 6-7 minutes with two workers (frontal's softness 3, its blur 2)
 @pytest.mark.parametrize("name,param,values,options", [
     ("speed", "centring.gain", [0.5, 2.0, 5.0], dict(robots=4, floor=1e-4, samples=4)),
     ("speed", "speed.gain", [0.1, 1.0], dict(robots=4, floor=1e-4, samples=4)),
@@ -390,6 +390,8 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
     ("frontal", "stop.softness", [0.05, 0.15, 0.5], dict(floor=1e-4, samples=4)),
     ("locust", "peering.baseline", [0.005, 0.01, 0.015, 0.02], dict(robots=4, floor=1e-4, samples=4)),
+    ("odometry", "centring.gain", [0.3, 2.25], dict(rel_step=0.03, samples=8)),
+    ("odometry", "ring.blur", [0.8, 3.0], dict(rel_step=0.03, samples=8)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
@@ -402,7 +404,9 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     at 10 % steps, within 4.2 % of the floor 2e-6 at 1, where the loss is flat: slopes of
     1e-6 against 1.1e-3 at 0.5, the loss changing by 3e-4 of itself over +-10 %, and two
     compilations of the same loss disagreeing on that change by 12 % while, robot by robot,
-    the gradient agreed within 1 % with a cubic through 21 losses). Not here, measured and in the README:
+    the gradient agreed within 1 % with a cubic through 21 losses; the odometry task's
+    corridors, its 13 quick robots, 3 % steps: gain 0.1 / 0.3 / 0.7 / 1.5 / 2.25 0.6 / 0.7 /
+    0.2 / 0.0 / 1.3 %, blur 0.8 / 1.5 / 3 0.5 / 0.4 / 0.1 %). Not here, measured and in the README:
     centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
