@@ -153,9 +153,13 @@ def _resolve_gradient(gradient, z, setup):
     if gradient == "reverse" and mjx:
         raise ValueError("gradient: reverse mode does not pass MJX's constraint solver (a while_loop); use "
                          "gradient='forward' (or 'auto') with the MJX body")
+    bound = getattr(setup, "tangent_bound", None) is not None
+    if gradient == "reverse" and bound:
+        raise ValueError("gradient: reverse mode does not pass a robot's tangent_bound (forward mode only); use "
+                         "gradient='forward' (or 'auto'), or tangent_bound=None")
     if gradient == "auto":
         n = sum(int(np.size(v)) for v in jax.tree_util.tree_leaves(z))
-        return "forward" if (mjx or n <= FORWARD_MAX) else "reverse"
+        return "forward" if (mjx or bound or n <= FORWARD_MAX) else "reverse"
     return gradient
 
 

@@ -353,6 +353,14 @@ def test_tangent_bound_scales_only_tangents_beyond_it():
     assert np.all(np.isnan(big[2][:2]))
     with pytest.raises(ValueError, match="tangent_bound must be None or a finite number > 0"):
         rb.corridor_robot().replace(tangent_bound=0.0)
+    # reverse mode cannot pass the bound: tune refuses it by name, and "auto" takes forward mode
+    from diffnav import tune as T
+
+    robot, z = rb.corridor_robot().replace(tangent_bound=1e6), {"a": jnp.zeros(T.FORWARD_MAX + 1)}
+    with pytest.raises(ValueError, match="reverse mode does not pass a robot's tangent_bound"):
+        T._resolve_gradient("reverse", z, robot)
+    assert T._resolve_gradient("auto", z, robot) == "forward"
+    assert T._resolve_gradient("auto", z, rb.corridor_robot()) == "reverse"
 
 
 @pytest.mark.slow  # 8-11 s (two rollouts' forward-mode programs): the default run's 10-minute budget

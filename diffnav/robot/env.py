@@ -77,7 +77,9 @@ class Robot:
     scaled down, where it is larger, to a largest element of ``tangent_bound`` (values unchanged),
     so that a chaotic run's derivative, which grows by a factor every step, stays finite
     in float32 instead of overflowing to inf and NaN; None (default): the exact
-    derivative. Reverse mode cannot pass it (JAX: no transpose rule)."""
+    derivative. Reverse mode cannot pass it (its rule is not linear in the tangent: JAX
+    fails with an AssertionError); ``diffnav.tune`` refuses ``gradient="reverse"`` for such
+    a robot and takes forward mode for it with ``"auto"``."""
 
     parts: tuple[Part, ...]
     body: Part = dataclasses.field(default_factory=Kinematic)
