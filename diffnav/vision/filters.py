@@ -11,6 +11,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rendering.checks import check_image
 
@@ -59,6 +60,19 @@ def blur_image(f, sigma, *, radius: int | None = None) -> jax.Array:
 
     def along(x, axis):
         n = x.shape[axis]
+        if n <= 3 * (2 * r + 1):
+            # a short axis: one product with the (n, n) banded matrix of the taps, edges
+            # folded in. Measured (the frontal task's 32 x 24 px pair, radius 8, one
+            # forward-mode tuning step of 8 robots, 2026-12-25): tracing 1.2 s faster, the
+            # step 18-22 % and the forward rollout 12-35 % faster than the sum of 17 slices
+            # per axis (the same compile time); a long axis costs n / (2 r + 1) times the
+            # slices' multiplications
+            t = np.arange(2 * r + 1)[:, None]
+            band = np.zeros((2 * r + 1, n, n), np.float32)
+            band[t, np.arange(n)[None, :], np.clip(np.arange(n)[None, :] + t - r, 0, n - 1)] = 1.0
+            K = jnp.tensordot(k, jnp.asarray(band), axes=1)  # out[i] = sum_j K[i, j] x[j]
+            return jnp.moveaxis(jnp.tensordot(jnp.moveaxis(x, axis, -1), K, axes=((-1,), (1,)),
+                                              precision=jax.lax.Precision.HIGHEST), -1, axis)
         pad = [(0, 0)] * x.ndim
         pad[axis] = (r, r)
         xp = jnp.pad(x, pad, mode="edge")

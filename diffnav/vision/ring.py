@@ -243,9 +243,8 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
     mass = jnp.sum(ww, axis=-1)
     prior = jnp.broadcast_to(jnp.asarray(energy_floor, jnp.float32), (W,)) * mass * (2 * step) ** 2
-    s = init
-    energy = jnp.zeros_like(s)
-    for _ in range(iterations):
+    def iterate(_, carry):
+        s, _energy = carry
         r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
         k_ref = _unit_taps(taps, r)  # (W, T)
         k_d = _unit_taps(taps, r + step) - _unit_taps(taps, r - step)
@@ -253,6 +252,12 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         d = _tap_corr(k_d, seg)
         num = _sum_unrolled(ww * (fw - ref) * d)
         den = _sum_unrolled(ww * d * d)
-        s = s + 2 * step * safe_div(num, den + prior)
-        energy = safe_div(den, mass * (2 * step) ** 2)
+        return s + 2 * step * safe_div(num, den + prior), safe_div(den, mass * (2 * step) ** 2)
+
+    # a loop, not unrolled: measured (cruise, one forward-mode tuning step of 8 robots,
+    # 2026-12-25) tracing 3.3 s and compiling 10.7 s against 7.0 and 15.3 s unrolled; the
+    # step runs 11 % slower (0.074 against 0.066 s) and the forward rollout 23 %
+    # (obstacle: 8.1 and 21.3 s against 13.0 and 27.0 s, run time the same); the 64-robot
+    # rollout of ``diffnav bench rollout --quick``: 79k against 96k robot-steps/s
+    s, energy = jax.lax.fori_loop(0, iterations, iterate, (init, jnp.zeros_like(init)))
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
