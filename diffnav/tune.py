@@ -103,14 +103,16 @@ def _params(base, z, names, ranges):
 
 GRADIENTS = ("auto", "forward", "reverse")
 FORWARD_MAX = 8  # ``gradient="auto"``: forward mode up to this many tuned numbers
-# forward mode: each robot's state tangents bounded at every step (``Robot.tangent_bound``).
+# forward mode: each robot's state tangents bounded at every step (``Robot.tangent_bound``);
 # Measured (odometry, every parameter drawn in its range, centring gains 16.3-16.5 with
 # dampings 8-18 s: the robots weave): the derivative grew by about 1.35x a step, 2e34 at
 # step 262 of 480, and the loss's gradient was NaN in 3 of 50 draws. With the bound
 # (2026-12-25, odometry's 25 robots, 480 steps): at gains 0.7 and 2 the gradient the same
 # within float32 rounding (1e-5 of it), at 12 and 18, where the robots weave, 6e11 and
 # 1e12 instead of 6e17 and 1e19 (``tune`` clips the norm to 1 anyway); 1e12 is far below
-# float32's 3e38 for a loss that sums 480 steps of a batch
+# float32's 3e38 for a loss that sums 480 steps of a batch. Reverse mode: the cotangents
+# (``Robot.cotangent_bound``), the same robots: gain 0.7 the same to the bit, 12 and 18
+# 5.4e10 and -7.9e10 instead of 4.9e15 and -8.5e17
 TANGENT_BOUND = 1e12
 
 
@@ -136,13 +138,18 @@ def value_and_grad(f, z, *, gradient: str = "reverse"):
 
 
 def bounded(setup, gradient: str):
-    """The setup a ``gradient``-mode step runs: in forward mode a ``Robot``'s tangents
-    bounded at ``TANGENT_BOUND`` (unless it sets its own ``tangent_bound``); otherwise
-    ``setup`` as it is."""
+    """The setup a ``gradient``-mode step runs: a ``Robot``'s derivative bounded at
+    ``TANGENT_BOUND`` every step, its tangents in forward mode (``Robot.tangent_bound``),
+    its cotangents in reverse mode (``Robot.cotangent_bound``), unless it sets either
+    bound itself; otherwise ``setup`` as it is."""
     from .robot import Robot
 
-    if gradient == "forward" and isinstance(setup, Robot) and setup.tangent_bound is None:
+    if not isinstance(setup, Robot) or setup.tangent_bound is not None or setup.cotangent_bound is not None:
+        return setup
+    if gradient == "forward":
         return setup.replace(tangent_bound=TANGENT_BOUND)
+    if gradient == "reverse":
+        return setup.replace(cotangent_bound=TANGENT_BOUND)
     return setup
 
 
@@ -154,11 +161,20 @@ def _resolve_gradient(gradient, z, setup):
         raise ValueError("gradient: reverse mode does not pass MJX's constraint solver (a while_loop); use "
                          "gradient='forward' (or 'auto') with the MJX body")
     bound = getattr(setup, "tangent_bound", None) is not None
+    cobound = getattr(setup, "cotangent_bound", None) is not None
     if gradient == "reverse" and bound:
         raise ValueError("gradient: reverse mode does not pass a robot's tangent_bound (forward mode only); use "
                          "gradient='forward' (or 'auto'), or tangent_bound=None")
+    if gradient == "forward" and cobound:
+        raise ValueError("gradient: forward mode does not pass a robot's cotangent_bound (reverse mode only); use "
+                         "gradient='reverse' (or 'auto'), or cotangent_bound=None")
+    if mjx and cobound:
+        raise ValueError("gradient: the MJX body needs forward mode, which a robot's cotangent_bound (reverse mode "
+                         "only) does not pass; set cotangent_bound=None")
     if gradient == "auto":
         n = sum(int(np.size(v)) for v in jax.tree_util.tree_leaves(z))
+        if cobound:
+            return "reverse"
         return "forward" if (mjx or bound or n <= FORWARD_MAX) else "reverse"
     return gradient
 
@@ -344,9 +360,10 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     holds NaN between); the returned parameters are the best on the validation worlds.
     ``gradient``: ``"forward"`` or ``"reverse"`` mode (``value_and_grad``); ``"auto"``
     (default) takes forward mode for up to ``FORWARD_MAX`` tuned numbers or with the MJX
-    body (whose solver reverse mode cannot pass), reverse mode beyond. In forward mode
-    each robot's state tangent is bounded at ``TANGENT_BOUND`` every step (``bounded``):
-    a chaotic run's derivative stays finite instead of overflowing.
+    body (whose solver reverse mode cannot pass), reverse mode beyond. Each robot's
+    state tangent (forward mode) or cotangent (reverse mode) is bounded at
+    ``TANGENT_BOUND`` every step (``bounded``): a chaotic run's derivative stays finite
+    instead of overflowing.
     """
     from tasks.base import Task
 

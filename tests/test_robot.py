@@ -363,6 +363,38 @@ def test_tangent_bound_scales_only_tangents_beyond_it():
     assert T._resolve_gradient("auto", z, rb.corridor_robot()) == "reverse"
 
 
+def test_cotangent_bound_scales_only_cotangents_beyond_it():
+    """Reverse mode's twin of the tangent bound: what each leaf passes back is scaled down
+    to the bound where its largest element exceeds it, per robot under ``vmap``."""
+    from diffnav import tune as T
+    from diffnav.robot.env import bound_cotangent
+
+    w = jnp.array([1e15, -2e15, 0.0], jnp.float32)
+
+    def f(v, scale):
+        x = bound_cotangent({"big": v * jnp.ones(3), "small": v, "key": jax.random.PRNGKey(0)}, 1e12)
+        return scale * jnp.sum(w * x["big"]) + 3.0 * x["small"]
+
+    np.testing.assert_allclose(float(jax.grad(f)(jnp.float32(2.0), 1.0)), 1e12 * (0.5 - 1.0) + 3.0, rtol=1e-6)
+    assert float(jax.grad(f)(jnp.float32(2.0), 1e-6)) == pytest.approx(1e9 * (1 - 2) + 3.0, rel=1e-6)  # within
+    g = jax.vmap(jax.grad(f), in_axes=(None, 0))(jnp.float32(2.0), jnp.array([1e-6, 1.0, jnp.nan], jnp.float32))
+    np.testing.assert_allclose(np.asarray(g[:2]), [1e9 * (1 - 2) + 3.0, 1e12 * (0.5 - 1.0) + 3.0], rtol=1e-6)
+    assert np.isnan(float(g[2]))  # a NaN cotangent passes (flagged, not hidden)
+    with pytest.raises(ValueError, match="cotangent_bound must be None or a finite number > 0"):
+        rb.corridor_robot().replace(cotangent_bound=-1.0)
+    with pytest.raises(ValueError, match="exclude each other"):
+        rb.corridor_robot().replace(tangent_bound=1e6, cotangent_bound=1e6)
+    # tune bounds the mode it runs; forward mode cannot pass a cotangent bound
+    plain = rb.corridor_robot()
+    assert T.bounded(plain, "reverse").cotangent_bound == T.TANGENT_BOUND
+    assert T.bounded(plain, "forward").tangent_bound == T.TANGENT_BOUND
+    robot, z = plain.replace(cotangent_bound=1e6), {"a": jnp.zeros(2)}
+    with pytest.raises(ValueError, match="forward mode does not pass a robot's cotangent_bound"):
+        T._resolve_gradient("forward", z, robot)
+    assert T._resolve_gradient("auto", z, robot) == "reverse"
+    assert T.bounded(robot, "reverse") is robot  # its own bound kept
+
+
 @pytest.mark.slow  # 8-11 s (two rollouts' forward-mode programs): the default run's 10-minute budget
 def test_tangent_bound_leaves_an_ordinary_rollouts_derivative_exact(corridor):
     """A rollout's forward-mode derivative is the same, to float32 rounding, with the
@@ -386,6 +418,21 @@ def test_tangent_bound_leaves_an_ordinary_rollouts_derivative_exact(corridor):
     assert np.abs(exact).max() > 0
     # another program (XLA fuses the scale's multiply by 1 differently): measured 4e-6 apart
     np.testing.assert_allclose(np.asarray(run(T.bounded(robot, "forward"), g, corridor, pose)), exact, rtol=1e-4)
+
+    @jax.jit
+    def grad(robot, gain, scene, pose):
+        def f(g):
+            p = P.replace(params, {"centring.gain": g})
+            return rb.rollout(robot, p, scene, jax.random.PRNGKey(0), pose)[1].pose[-1, 1]
+
+        return jax.grad(f)(gain)
+
+    # reverse mode's bound the same. (Reverse mode's program rolls out a trajectory 1e-5 of
+    # itself away from forward mode's, float32 fused otherwise: measured -0.008459 against
+    # -0.008327, a central difference at 0.5 % steps -0.008355)
+    rev = float(grad(robot, g, corridor, pose))
+    assert rev == pytest.approx(float(exact[1]), rel=0.03)
+    assert float(grad(T.bounded(robot, "reverse"), g, corridor, pose)) == pytest.approx(rev, rel=1e-4)
 
 
 def test_weaving_turn_is_its_formula_and_traced():

@@ -79,7 +79,11 @@ class Robot:
     in float32 instead of overflowing to inf and NaN; None (default): the exact
     derivative. Reverse mode cannot pass it (its rule is not linear in the tangent: JAX
     fails with an AssertionError); ``diffnav.tune`` refuses ``gradient="reverse"`` for such
-    a robot and takes forward mode for it with ``"auto"``."""
+    a robot and takes forward mode for it with ``"auto"``. ``cotangent_bound`` is its
+    reverse-mode twin (a ``grad``, as ``diffnav.tune`` takes gradients for many
+    parameters): the cotangent each step passes back to the one before, leaf by leaf,
+    scaled down to a largest element of ``cotangent_bound``; forward mode cannot pass it
+    (a ``custom_vjp``), and ``diffnav.tune`` takes reverse mode for it."""
 
     parts: tuple[Part, ...]
     body: Part = dataclasses.field(default_factory=Kinematic)
@@ -89,6 +93,7 @@ class Robot:
     record: tuple[str, ...] | None = None
     grad_decay: float = 1.0
     tangent_bound: float | None = None
+    cotangent_bound: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "parts", tuple(self.parts))
@@ -97,9 +102,14 @@ class Robot:
         check_int("robot horizon", self.horizon, minimum=1)
         if not (isinstance(self.grad_decay, (int, float)) and 0 < self.grad_decay <= 1):
             raise ValueError(f"robot grad_decay must be a number in (0, 1], got {self.grad_decay!r}")
-        b = self.tangent_bound
-        if b is not None and not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b > 0):
-            raise ValueError(f"robot tangent_bound must be None or a finite number > 0, got {b!r}")
+        for nm in ("tangent_bound", "cotangent_bound"):
+            b = getattr(self, nm)
+            if b is not None and not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b)
+                                      and b > 0):
+                raise ValueError(f"robot {nm} must be None or a finite number > 0, got {b!r}")
+        if self.tangent_bound is not None and self.cotangent_bound is not None:
+            raise ValueError("robot tangent_bound (forward mode) and cotangent_bound (reverse mode) exclude each "
+                             "other: set one")
         names = [p.name for p in self.all_parts]
         for p in self.all_parts:
             if not isinstance(p, Part):
@@ -235,6 +245,25 @@ def _bound_tangent_jvp(bound, primals, tangents):
     return x, jax.tree_util.tree_map(lambda v: _bound_leaf(v, bound), t)
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def bound_cotangent(x, bound: float):
+    """``x`` (a pytree) in value; in reverse mode the cotangent of each of its leaves
+    scaled down, where its largest element exceeds ``bound``, to that (a NaN cotangent
+    passes): ``bound_tangent``'s twin. Under ``vmap`` each robot is scaled on its own."""
+    return x
+
+
+def _bound_cotangent_fwd(x, bound):
+    return x, None
+
+
+def _bound_cotangent_bwd(bound, _, ct):
+    return (jax.tree_util.tree_map(lambda v: _bound_leaf(v, bound), ct),)
+
+
+bound_cotangent.defvjp(_bound_cotangent_fwd, _bound_cotangent_bwd)
+
+
 def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.Bundle]:
     """Run ``robot.horizon`` steps from ``pose``: the final state and the per-step signals
     stacked along a leading time axis. Batch with ``vmap`` over ``params``, ``scene``,
@@ -247,6 +276,8 @@ def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.B
             s = jax.tree_util.tree_map(lambda x: _fade(x, a), s)
         if robot.tangent_bound is not None:
             s = bound_tangent(s, float(robot.tangent_bound))
+        if robot.cotangent_bound is not None:
+            s = bound_cotangent(s, float(robot.cotangent_bound))
         return robot.step(s, params, scene)
 
     if robot.checkpoint:
