@@ -363,6 +363,32 @@ def test_tangent_bound_scales_only_tangents_beyond_it():
     assert T._resolve_gradient("auto", z, rb.corridor_robot()) == "reverse"
 
 
+def test_bounds_keep_zero_derivatives_symbolic():
+    """A leaf no parameter reaches (a detached map) keeps a symbolic zero through either
+    bound, so a ``scan`` carries no derivative for it. (Instantiated zeros cost the
+    clutter task's step 1.50 s against 0.58 s, path integration's 2.06 s against 0.61 s.)"""
+    from diffnav.robot.env import bound_cotangent, bound_tangent
+
+    def run(bound):
+        def f(x):
+            def body(c, _):
+                c = bound(c, 1e12)
+                return (2.0 * c[0], c[1] + 1.0), None
+
+            return jax.lax.scan(body, (x, jnp.zeros(5)), None, length=3)[0][0]
+        return f
+
+    def carries(jaxpr):
+        return [e.params["num_carry"] for e in jaxpr.jaxpr.eqns if e.primitive.name == "scan"]
+
+    fwd = jax.make_jaxpr(lambda x: jax.jvp(run(bound_tangent), (x,), (jnp.float32(1.0),)))(jnp.float32(1.0))
+    assert carries(fwd) == [3]  # x, the zeros and x's tangent: none for the zeros
+    assert float(jax.jvp(run(bound_tangent), (jnp.float32(1.0),), (jnp.float32(1.0),))[1]) == 8.0
+    rev = jax.make_jaxpr(jax.grad(run(bound_cotangent)))(jnp.float32(1.0))
+    assert all(n <= 1 for n in carries(rev)[1:])  # the backward scan carries x's cotangent alone
+    assert float(jax.grad(run(bound_cotangent))(jnp.float32(1.0))) == 8.0
+
+
 def test_cotangent_bound_scales_only_cotangents_beyond_it():
     """Reverse mode's twin of the tangent bound: what each leaf passes back is scaled down
     to the bound where its largest element exceeds it, per robot under ``vmap``."""

@@ -239,29 +239,47 @@ def _bound_leaf(v, bound):
     return v * jnp.where(m > bound, bound / jnp.where(m > bound, m, 1.0), 1.0)
 
 
-@bound_tangent.defjvp
+def _bound_or_zero(v, bound):
+    # a symbolic zero (a leaf no tuned parameter reaches, such as a detached map) stays one:
+    # instantiated, every leaf's tangent would be carried through the whole loop
+    if isinstance(v, jax.custom_derivatives.SymbolicZero):
+        return v
+    return _bound_leaf(v, bound)
+
+
 def _bound_tangent_jvp(bound, primals, tangents):
     (x,), (t,) = primals, tangents
-    return x, jax.tree_util.tree_map(lambda v: _bound_leaf(v, bound), t)
+    is_zero = lambda v: isinstance(v, jax.custom_derivatives.SymbolicZero)  # noqa: E731
+    return x, jax.tree_util.tree_map(lambda v: _bound_or_zero(v, bound), t, is_leaf=is_zero)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+bound_tangent.defjvp(_bound_tangent_jvp, symbolic_zeros=True)
+
+
 def bound_cotangent(x, bound: float):
     """``x`` (a pytree) in value; in reverse mode the cotangent of each of its leaves
     scaled down, where its largest element exceeds ``bound``, to that (a NaN cotangent
-    passes): ``bound_tangent``'s twin. Under ``vmap`` each robot is scaled on its own."""
-    return x
+    passes): ``bound_tangent``'s twin. Under ``vmap`` each robot is scaled on its own.
+    (A ``custom_vjp`` a leaf: a leaf no parameter reaches stays without a derivative,
+    which one call for the whole state gave every leaf, carried through the loop.)"""
+    return jax.tree_util.tree_map(
+        lambda v: _bound_cotangent_leaf(v, bound) if jnp.issubdtype(jnp.result_type(v), jnp.inexact) else v, x)
 
 
-def _bound_cotangent_fwd(x, bound):
-    return x, None
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _bound_cotangent_leaf(v, bound: float):
+    return v
+
+
+def _bound_cotangent_fwd(v, bound):
+    return v, None
 
 
 def _bound_cotangent_bwd(bound, _, ct):
-    return (jax.tree_util.tree_map(lambda v: _bound_leaf(v, bound), ct),)
+    return (_bound_leaf(ct, bound),)
 
 
-bound_cotangent.defvjp(_bound_cotangent_fwd, _bound_cotangent_bwd)
+_bound_cotangent_leaf.defvjp(_bound_cotangent_fwd, _bound_cotangent_bwd)
 
 
 def rollout(robot: Robot, params, scene: R.Scene, key, pose) -> tuple[State, P.Bundle]:
