@@ -402,14 +402,18 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     step, first = None, None
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         if start < iterations:
-            # the step is traced here and compiled in the background while the validation
-            # worlds are built and their forward rollout compiled and run: XLA's compiler
-            # leaves the interpreter free (measured, cruise: 41 -> 29 s for 40 iterations)
-            first = batch(start)
-            key0, w0, s0 = first
+            # the step is traced here and compiled in the background while the first batch's
+            # starts are checked and the validation worlds built and their forward rollout
+            # compiled and run: XLA's compiler leaves the interpreter free (measured, cruise:
+            # 41 -> 29 s for 40 iterations; the first batch's checks, 1.35 s of its 2.1 s,
+            # in the background since 2026-12-25)
+            key0 = jax.random.fold_in(jax.random.PRNGKey(seed), start)
+            w0, s0 = task.draw(key0, robots, setup)
             lowered = _step.trace(z, opt_state, base, w0.scenes, w0.info, s0, key0, jnp.float32(0), opt=opt,
                                   gradient=gradient, **statics).lower()
             step = pool.submit(lowered.compile)
+            task.check_batch(w0, s0, setup)  # a start that fails raises once the compile is done
+            first = (key0, w0, s0)
         vw, vs = task.batch(vkey, val_robots, setup)
         if first is not None and _same_worlds(first[1], first[2], vw, vs):
             hint = ("; the task's randomise=True draws them, on the command line --option randomise=true"

@@ -337,7 +337,13 @@ class Task:
 
     def batch(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:
         """Worlds and checked starts for ``n`` robots (a ``fixed_robots`` task: ``n_default``
-        and no other number)."""
+        and no other number): ``draw`` then ``check_batch``."""
+        worlds, starts = self.draw(key, n, setup)
+        self.check_batch(worlds, starts, setup)
+        return worlds, starts
+
+    def draw(self, key, n: int, setup) -> tuple[Worlds, np.ndarray]:
+        """``batch``'s worlds and starts, the starts not yet checked (``check_batch``)."""
         if self.fixed_robots and n != self.n_default:
             raise ValueError(f"{self.name} runs exactly {self.n_default} robots, got {n}")
         kw, ks = jax.random.split(key)
@@ -345,11 +351,15 @@ class Task:
         starts = np.asarray(self.starts(ks, n, worlds), np.float32)
         if starts.shape != (n, 3):
             raise ValueError(f"{self.name}: starts must have shape ({n}, 3), got {starts.shape}")
+        return worlds, starts
+
+    def check_batch(self, worlds: Worlds, starts, setup) -> None:
+        """``check_start`` for each robot of a drawn batch (``ValueError`` naming the first
+        start that fails)."""
         host = jax.device_get(worlds.scenes)  # sliced on the host: 42 leaves x n robots of jnp
-        for i in range(n):                    # slicing cost 2.7 s of 128 rooms' 5.4 s
+        for i in range(len(starts)):          # slicing cost 2.7 s of 128 rooms' 5.4 s
             scene = jax.tree_util.tree_map(lambda a, i=i: a[i], host)
             self.check_start(scene, starts[i], setup)
-        return worlds, starts
 
     def run(self, *, n: int | None = None, seed: int = 0, params=None, quick: bool = False,
             horizon: int | None = None) -> Result:

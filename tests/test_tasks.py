@@ -327,3 +327,20 @@ def test_locust_range_leaves_out_the_box_silhouette():
             assert on[0].sum() >= 8 and (nb[on[0]] == 9).all() and (on[0] == (nb == 9)).all()
         else:  # a far box: no such neighbourhood, the face's patches
             assert (on[0] == face).all()
+
+
+def test_batch_is_draw_then_check():
+    """``batch`` = ``draw`` (worlds and starts) then ``check_batch`` (each start checked):
+    ``tune`` traces its step on a drawn batch and checks it while the step compiles."""
+    task = tasks.get("centring", randomise=True)
+    setup, _ = task.setup(quick=True)
+    key = jax.random.PRNGKey(3)
+    w, s = task.batch(key, 3, setup)
+    w2, s2 = task.draw(key, 3, setup)
+    np.testing.assert_array_equal(s, s2)
+    np.testing.assert_array_equal(np.asarray(w.scenes.walls.p0), np.asarray(w2.scenes.walls.p0))
+    task.check_batch(w2, s2, setup)
+    bad = s2.copy()
+    bad[1, 1] = 5.0  # beyond the corridor's wall
+    with pytest.raises(ValueError, match="start pose"):
+        task.check_batch(w2, bad, setup)
