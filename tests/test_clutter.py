@@ -82,6 +82,11 @@ def _map_segment(amp, *, n=360, steps=4):
     return out["sector_range"], st.confidence[:36]
 
 
+@jax.jit
+def _map_segment_jvp(amp):
+    return jax.jvp(_map_segment, (amp,), (jnp.float32(1.0),))  # one program for every amplitude
+
+
 @pytest.mark.parametrize("amp", [1e-3, 3e-3, 1e-2])
 def test_an_ill_posed_sector_reads_far_with_a_bounded_derivative(amp):
     """A faint incoherent texture where there is next to no baseline reads no obstacle
@@ -89,7 +94,7 @@ def test_an_ill_posed_sector_reads_far_with_a_bounded_derivative(amp):
     0.5 m. Without the map's priors (``prior_baseline``, the image motion's energy floor)
     the rear sector read 0.75 / 1.6 / 2.5 m changing at 1.6e4 / 2.3e4 / 1.7e4 m per unit
     of the texture's amplitude."""
-    (r, c), (dr, dc) = jax.jvp(_map_segment, (jnp.float32(amp),), (jnp.float32(1.0),))
+    (r, c), (dr, dc) = _map_segment_jvp(jnp.float32(amp))
     assert float(r[17]) > 2.9 and abs(float(dr[17])) < 1.0 and float(c[17]) < 1e-6 and abs(float(dc[17])) < 1e-4
     assert abs(float(r[9]) - 0.5) < 0.03 and float(c[9]) > 0.4
 

@@ -135,12 +135,14 @@ def test_local_sector_i2a_gradients_batching_and_bad_input():
     fs = jax.vmap(dn.shift_ring)(f0s, sh)
     run = lambda a, b, r: dn.vision.i2a_ring_local(a, b, window=LATERAL, initial=r).value  # noqa: E731
     batched = jax.jit(jax.vmap(run))(f0s, fs, sh - 0.2)
-    looped = np.stack([np.asarray(run(f0s[i], fs[i], sh[i] - 0.2)) for i in range(3)])
+    one = jax.jit(run)  # compiled once for the three (op by op it took most of the test's time)
+    looped = np.stack([np.asarray(one(f0s[i], fs[i], sh[i] - 0.2)) for i in range(3)])
     np.testing.assert_allclose(batched, looped, atol=1e-5)
     flat = jnp.full((N,), 0.5)
-    est = dn.vision.i2a_ring_local(flat, flat, window=LATERAL)
+    est = jax.jit(lambda a: dn.vision.i2a_ring_local(a, a, window=LATERAL))(flat)
     assert np.all(np.abs(np.asarray(est.value)) < 1e-6) and np.all(np.asarray(est.confidence) < 1e-10)
-    assert np.isfinite(float(jax.grad(lambda c: jnp.sum(dn.vision.i2a_ring_local(flat, flat + c, window=LATERAL).value))(0.0)))
+    g = jax.jit(jax.grad(lambda c: jnp.sum(dn.vision.i2a_ring_local(flat, flat + c, window=LATERAL).value)))
+    assert np.isfinite(float(g(0.0)))
     with pytest.raises(ValueError, match="contiguous"):
         dn.vision.i2a_ring_local(f0, f0, window=np.asarray(LATERAL[0] + LATERAL[1]))
     with pytest.raises(ValueError, match="concrete window"):
