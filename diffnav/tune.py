@@ -396,8 +396,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             z, opt_state, history, start = st["z"], st["opt_state"], st["history"], st["iteration"]
             best = (st["best_val"], st["best_z"])
             start_val = st["start_val"]
-    batch = lambda it: (lambda key: (key, *task.batch(key, robots, setup)))(  # noqa: E731
-        jax.random.fold_in(jax.random.PRNGKey(seed), it))
+    key_of = lambda it: jax.random.fold_in(jax.random.PRNGKey(seed), it)  # noqa: E731 (iteration it's batch)
+    batch = lambda it: (lambda key: (key, *task.batch(key, robots, setup)))(key_of(it))  # noqa: E731
     vkey = _validation_key(seed)
     step, first = None, None
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
@@ -407,7 +407,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             # compiled and run: XLA's compiler leaves the interpreter free (measured, cruise:
             # 41 -> 29 s for 40 iterations; the first batch's checks, 1.35 s of its 2.1 s,
             # in the background since 2026-12-25)
-            key0 = jax.random.fold_in(jax.random.PRNGKey(seed), start)
+            key0 = key_of(start)
             w0, s0 = task.draw(key0, robots, setup)
             lowered = _step.trace(z, opt_state, base, w0.scenes, w0.info, s0, key0, jnp.float32(0), opt=opt,
                                   gradient=gradient, **statics).lower()

@@ -239,18 +239,15 @@ def _bound_leaf(v, bound):
     return v * jnp.where(m > bound, bound / jnp.where(m > bound, m, 1.0), 1.0)
 
 
-def _bound_or_zero(v, bound):
-    # a symbolic zero (a leaf no tuned parameter reaches, such as a detached map) stays one:
-    # instantiated, every leaf's tangent would be carried through the whole loop
-    if isinstance(v, jax.custom_derivatives.SymbolicZero):
-        return v
-    return _bound_leaf(v, bound)
+def _is_zero(v) -> bool:
+    return isinstance(v, jax.custom_derivatives.SymbolicZero)
 
 
 def _bound_tangent_jvp(bound, primals, tangents):
+    # a symbolic zero (a leaf no tuned parameter reaches, such as a detached map) stays one:
+    # instantiated, every leaf's tangent would be carried through the whole loop
     (x,), (t,) = primals, tangents
-    is_zero = lambda v: isinstance(v, jax.custom_derivatives.SymbolicZero)  # noqa: E731
-    return x, jax.tree_util.tree_map(lambda v: _bound_or_zero(v, bound), t, is_leaf=is_zero)
+    return x, jax.tree_util.tree_map(lambda v: v if _is_zero(v) else _bound_leaf(v, bound), t, is_leaf=_is_zero)
 
 
 bound_tangent.defjvp(_bound_tangent_jvp, symbolic_zeros=True)

@@ -254,10 +254,10 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         den = _sum_unrolled(ww * d * d)
         return s + 2 * step * safe_div(num, den + prior), safe_div(den, mass * (2 * step) ** 2)
 
-    # a loop, not unrolled: measured (cruise, one forward-mode tuning step of 8 robots,
-    # 2026-12-25) tracing 3.3 s and compiling 10.7 s against 7.0 and 15.3 s unrolled; the
-    # step runs 11 % slower (0.074 against 0.066 s) and the forward rollout 23 %
-    # (obstacle: 8.1 and 21.3 s against 13.0 and 27.0 s, run time the same); the 64-robot
-    # rollout of ``diffnav bench rollout --quick``: 79k against 96k robot-steps/s
+    # a loop, not unrolled: measured 2026-12-25 (one forward-mode tuning step of 8 robots)
+    # cruise traced in 3.3 s and compiled in 10.7 s against 7.0 and 15.3 s unrolled, the
+    # step 11 % slower (0.074 against 0.066 s) and 8 robots' forward rollout 23 %; obstacle
+    # 8.1 and 21.3 s against 13.0 and 27.0 s, run time the same; centring's forward
+    # rollouts of 256 and 1024 robots 0.576 / 2.52 s against 0.570 / 2.73 s unrolled
     s, energy = jax.lax.fori_loop(0, iterations, iterate, (init, jnp.zeros_like(init)))
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
