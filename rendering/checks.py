@@ -16,6 +16,15 @@ import numpy as np
 
 TINY = 1e-12
 
+
+def to_device(a) -> jax.Array:
+    """A host (NumPy) array on the default device, as it is (its dtype canonicalised).
+
+    For building scenes and tables on the host: ``jnp.asarray`` of a NumPy array compiles a
+    conversion for every new shape the first time (27 ms each, measured 2026-12-25; a
+    corridor task's first batch took 2.6 s), ``jax.device_put`` copies (0.3 ms)."""
+    return jax.device_put(np.asarray(a))
+
 def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
     """Make ``cls`` a frozen dataclass registered as a pytree.
 

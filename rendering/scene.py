@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import textures as tx
-from .checks import check_finite, check_int, check_positive, pytree_dataclass
+from .checks import check_finite, check_int, check_positive, pytree_dataclass, to_device
 
 KIND_NAMES = ("walls", "boxes", "cylinders", "planes", "spheres", "quads")
 
@@ -180,7 +180,7 @@ def stack(scenes: Sequence[Scene]) -> Scene:
     def _stack(*xs):
         if any(isinstance(x, jax.core.Tracer) for x in xs):
             return jnp.stack(xs)
-        return jnp.asarray(np.stack([np.asarray(x) for x in xs]))
+        return to_device(np.stack([np.asarray(x) for x in xs]))
 
     return jax.tree_util.tree_map(_stack, *scenes)
 
@@ -213,12 +213,13 @@ def pad(scene: Scene, capacity: Capacity) -> Scene:
 
     def fill(full, part):
         part, full = xp.asarray(part), np.asarray(full)
+        put = jnp.asarray if traced else to_device
         if part.shape == full.shape:
-            return jnp.asarray(part)
+            return put(part)
         if full.ndim == part.ndim == 4 and own.images == 0:  # an image-free atlas: all zeros
-            return jnp.asarray(full)
+            return put(full)
         n = part.shape[0]
-        return jnp.asarray(xp.concatenate([part, xp.asarray(full[n:], part.dtype)], 0))
+        return put(xp.concatenate([part, xp.asarray(full[n:], part.dtype)], 0))
 
     out = {}
     for f in dataclasses.fields(Scene):
@@ -394,8 +395,8 @@ class SceneBuilder:
         q = pad_default(q, "quads", 3, 1.0)
         # packed in numpy, converted once (jnp updates dispatched one by one: 1.4 of the 2.2 ms
         # a room took to build)
-        w, b, c, p, s, q = ([jnp.asarray(a) for a in arrs] for arrs in (w, b, c, p, s, q))
+        w, b, c, p, s, q = ([to_device(a) for a in arrs] for arrs in (w, b, c, p, s, q))
         table = tx.build_table(self._tex, capacity=cap.textures, components=cap.components,
                                images=cap.images, image_size=cap.image_size)
         return Scene(Walls(*w), Boxes(*b), Cylinders(*c), Planes(*p), Spheres(*s), Quads(*q),
-                     table, jnp.asarray(self.background, jnp.float32), cap)
+                     table, to_device(np.float32(self.background)), cap)

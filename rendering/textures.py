@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._cpu import cos_cycles, take
-from .checks import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt
+from .checks import check_finite, check_int, check_positive, pytree_dataclass, safe_sqrt, to_device
 
 KINDS = ("constant", "sine", "square", "checker", "noise", "image")
 KIND_ID = {name: i for i, name in enumerate(KINDS)}
@@ -238,7 +238,7 @@ def build_table(specs: Sequence[TextureSpec], *, capacity: int, components: int,
             img_idx[i], img_size[i] = j, s.size
             j += 1
     arrs = (kind, mean, contrast, period, orient, phase, vel, seed, nz, img_idx, img_size, atlas)
-    return Textures(*(jnp.asarray(a) for a in arrs))
+    return Textures(*(to_device(a) for a in arrs))
 
 
 def spec_of(tex: Textures, i: int) -> TextureSpec:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -28,12 +29,17 @@ def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
     return R.Capacity(walls=walls, boxes=boxes, cylinders=0, planes=1, spheres=0, quads=0, textures=textures)
 
 
+# compiled (once a capacity): run op by op, this four-ray cast compiled each of its
+# operations on a task's first batch (0.4 s) and took 7 ms a start after
+_side_depths = jax.jit(lambda scene, pose: R.render_depth(scene, R.Ring(n_units=4), pose).depth)
+
+
 def check_in_corridor(scene: R.Scene, pose, setup) -> None:
     """A corridor start: the footprint clear of every object (``check_clearance``) and a
     wall to the robot's left and right (a start outside the corridor sees none on one side)."""
     rb.check_clearance(scene, pose, getattr(getattr(setup, "body", None), "radius", 0.0))
     p = np.asarray(pose, np.float64)
-    dep = np.asarray(R.render_depth(scene, R.Ring(n_units=4), jnp.asarray(p, jnp.float32)).depth)
+    dep = np.asarray(_side_depths(scene, jnp.asarray(p, jnp.float32)))
     if dep[1] >= R.MAX_RANGE or dep[3] >= R.MAX_RANGE:
         raise ValueError(f"start pose {p.tolist()} is outside the corridor (no wall to its left or right)")
 

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 from diffnav.robot import params as P
@@ -181,9 +182,20 @@ def per_robot(params, n: int):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
 
 
+def host_array(x, dtype=np.float32) -> jax.Array:
+    """``x`` (numbers, a list, a NumPy array) as a device array of ``dtype``, converted on
+    the host: ``jnp.asarray`` of a list, or jnp arithmetic on a batch's info, compiles a
+    program for every new batch size the first time (about 40 ms each)."""
+    return to_device(np.asarray(x, dtype))
+
+
 def rng_from(key) -> np.random.Generator:
     """A NumPy generator seeded by a JAX key (for building randomised worlds in Python)."""
-    return np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
+    return np.random.default_rng(int(_seed_of(key)))
+
+
+# compiled once: op by op, the draw compiled each of its operations on first use (0.2 s)
+_seed_of = jax.jit(lambda key: jax.random.randint(key, (), 0, 2**31 - 1))
 
 
 def check_flag(name: str, value) -> bool:

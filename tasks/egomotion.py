@@ -25,7 +25,7 @@ from diffnav.robot.params import param, params_dataclass
 from diffnav.vision import blur_ring
 from diffnav.vision import egomotion as ego
 
-from .base import OpenLoopTask, Ref, Worlds
+from .base import OpenLoopTask, Ref, Worlds, host_array
 
 STEPS = ((0.04, 1.0), (0.03, -5.0), (0.04, 10.0))  # (distance m, turn deg)
 
@@ -156,8 +156,9 @@ class EgomotionSteps(OpenLoopTask):
             st = [self.steps[i % len(self.steps)] for i in range(n)]
             seeds = [self.room_seeds[i % len(self.room_seeds)] for i in range(n)]
         rooms = [R.worlds.textured_room(n_objects=4, seed=int(sd)) for sd in seeds]
-        return Worlds(R.stack(rooms), Bundle(distance=jnp.asarray([d for d, _ in st], jnp.float32),
-                                             rotation=jnp.radians(jnp.asarray([t for _, t in st], jnp.float32))))
+        rad = np.float32(math.pi / 180)  # as jnp.radians: a float32 product
+        return Worlds(R.stack(rooms), Bundle(distance=host_array([d for d, _ in st]),
+                                             rotation=host_array(np.asarray([t for _, t in st], np.float32) * rad)))
 
     def robot(self):
         return RingPairRig(), Bundle(ring=RigParams(), egomotion=EgomotionParams())

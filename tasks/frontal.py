@@ -24,13 +24,14 @@ stop distances 0.25-0.6 m: 54-76 % off at 0.1-0.3)."""
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, per_robot, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, host_array, per_robot, rng_from
 
 
 def world(length=3.0, width=0.6, *, seeds=(2, 3)) -> R.Scene:
@@ -73,7 +74,7 @@ class Frontal(_corridor.MidlineStarts, Task):
             sd = [self.stop_distances[i % len(self.stop_distances)] for i in range(n)]
             seeds = [(2, 3)] * n
         return Worlds(R.stack([world(self.length, seeds=k) for k in seeds]),
-                      Bundle(stop_distance=jnp.asarray(sd, jnp.float32), wall_x=jnp.full((n,), self.length)))
+                      Bundle(stop_distance=host_array(sd), wall_x=host_array(np.full(n, self.length))))
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)

@@ -15,7 +15,7 @@ from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, host_array, rng_from
 
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
 MIN_SPEED = 1e-3  # m/s: the settled speed a stopped robot's prediction is taken at
@@ -72,9 +72,8 @@ class MovingGrating(_corridor.MidlineStarts, Task):
             per = [self.periods[(i // len(self.ratios)) % len(self.periods)] for i in range(n)]
             width = [self.width] * n
         scenes = R.stack([world(ri * self.speed, period=p, width=w) for ri, p, w in zip(r, per, width)])
-        return Worlds(scenes, Bundle(g=jnp.asarray(r, jnp.float32) * self.speed,
-                                     period=jnp.asarray(per, jnp.float32),
-                                     width=jnp.asarray(width, jnp.float32)))
+        return Worlds(scenes, Bundle(g=host_array(np.asarray(r, np.float32) * np.float32(self.speed)),
+                                     period=host_array(per), width=host_array(width)))
 
     def robot(self):
         robot = rb.corridor_robot()

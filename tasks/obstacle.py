@@ -81,13 +81,14 @@ default does (offset 1.9 % of the gap, no collision). Tune the centring gains on
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle, clutter
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_spreads, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_spreads, host_array, rng_from
 
 
 def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, *, seeds=(2, 3, 9)) -> R.Scene:
@@ -150,10 +151,11 @@ class Obstacle(_corridor.MidlineStarts, Task):
             xs, seeds = [self.x] * n, [(2, 3, 9)] * n
         scenes = R.stack([world(self.width, d, self.length_obstacle, s, x, seeds=tuple(int(k) for k in sd))
                           for s, d, x, sd in zip(sides, depth, xs, seeds)])
-        sign = jnp.asarray([1.0 if s == "left" else -1.0 for s in sides], jnp.float32)
-        d = jnp.asarray(depth, jnp.float32)
-        return Worlds(scenes, Bundle(side=sign, gap_middle=-sign * d / 2, gap=self.width - d, depth=d,
-                                     obstacle_x=jnp.asarray(xs, jnp.float32)))
+        sign = np.asarray([1.0 if s == "left" else -1.0 for s in sides], np.float32)
+        d = np.asarray(depth, np.float32)
+        return Worlds(scenes, Bundle(side=host_array(sign), gap_middle=host_array(-sign * d / np.float32(2)),
+                                     gap=host_array(np.float32(self.width) - d), depth=host_array(d),
+                                     obstacle_x=host_array(xs)))
 
     def robot(self):
         # soft edges: the map keeps its pathwise derivative (see the module docstring)

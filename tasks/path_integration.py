@@ -21,7 +21,7 @@ import rendering as R
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-from .base import Ref, Task, Worlds, per_robot, rng_from
+from .base import Ref, Task, Worlds, host_array, per_robot, rng_from
 
 SHAPES = ("straight", "arc", "tight turn", "s-curve")
 
@@ -63,9 +63,8 @@ class PathIntegration(Task):
         period = rng.uniform(3.0, 6.0, n)
         rooms = [R.worlds.textured_room((self.room_size, self.room_size), n_objects=self.n_objects, seed=int(s))
                  for s in seeds]
-        f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-        return Worlds(R.stack(rooms), Bundle(shape=jnp.asarray(shape, jnp.int32), bias=f(bias), amplitude=f(amp),
-                                             period=f(period)))
+        return Worlds(R.stack(rooms), Bundle(shape=host_array(shape, np.int32), bias=host_array(bias),
+                                             amplitude=host_array(amp), period=host_array(period)))
 
     def robot(self):
         robot = rb.Robot((rb.RingPairSensor(separation=self.separation, acceptance=2.0, samples=4, soft_edges=True),
@@ -94,11 +93,12 @@ class PathIntegration(Task):
         (0.15) from every object: a path experiment should not end in a collision, but it
         may pass close to objects."""
         rng = rng_from(key)
-        info = worlds.info
+        info = jax.device_get(worlds.info)
         T = self.horizon + 1
         out = np.zeros((n, 3))
+        host = jax.device_get(worlds.scenes)  # sliced on the host: jnp slices compile per leaf (1.4 s)
         for i in range(n):
-            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], worlds.scenes)
+            scene = jax.tree_util.tree_map(lambda a, i=i: a[i], host)
             r, a = 0.2 * np.sqrt(rng.uniform(0, 1, 32)), rng.uniform(-math.pi, math.pi, 32)
             cand = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(-math.pi, math.pi, 32)], 1)
             paths = np.stack([self._planned(c, float(info.bias[i]), float(info.amplitude[i]),

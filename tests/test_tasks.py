@@ -344,3 +344,24 @@ def test_batch_is_draw_then_check():
     bad[1, 1] = 5.0  # beyond the corridor's wall
     with pytest.raises(ValueError, match="start pose"):
         task.check_batch(w2, bad, setup)
+
+
+_COMPILES = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, _, **kw: _COMPILES.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+
+
+@pytest.mark.parametrize("name", [n for n in tasks.list_tasks() if not tasks.get(n).fixed_robots])
+def test_a_batch_of_new_size_compiles_nothing(name):
+    """Worlds and their info are built and stacked on the host and the starts checked by
+    compiled programs (once a capacity): a batch of another size compiles nothing. Op by
+    op, every new array shape compiled a conversion the first time (40 ms each; a corridor
+    task's first batch took 2.6 s, path integration's 3.1 s; 1.0 and 0.5 s since
+    2026-12-25, the same worlds and starts to the bit)."""
+    task = tasks.get(name)
+    setup, _ = task.setup(quick=True)
+    task.batch(jax.random.PRNGKey(0), 2, setup)
+    n0 = len(_COMPILES)
+    w, s = task.batch(jax.random.PRNGKey(1), 3, setup)
+    assert len(_COMPILES) == n0, _COMPILES[n0:]
+    assert s.shape == (3, 3) and jax.tree_util.tree_leaves(w.scenes)[0].shape[0] == 3
