@@ -289,6 +289,12 @@ def _shade(scene: Scene, hit: _Hit, t):
     # (A branch around the whole hit computation, as ``cast_depth`` has, measured slower
     # here: pinhole, 8 obstacles, 19.3 -> 22.0 ns a ray with the shading in the branch,
     # 30.9 with it after the branch.)
+    # Measured 2026-12-25 (jax 0.10.2): the barrier does not hold in XLA's CPU pipeline. In
+    # a ring robot's forward rollout the hit computation is fused once into the single
+    # shading kernel. In a forward-mode tuning step each of the 16 terms' exps becomes its
+    # own kernel that recomputes the hit (416 operations), since the value and the tangents
+    # share it. A ``cond`` on ``t == t`` does materialise the inputs (116 operations a
+    # kernel), but the step ran no faster (cruise, 8 and 64 robots).
     tex_id, u, v, cov = jax.lax.optimization_barrier((hit.tex, u, v, hit.cov))
     inten = tx.shade(scene.textures, tex_id, u, v, cov, t,
                      components=cap.components, has_images=cap.images > 0)
