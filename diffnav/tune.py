@@ -400,7 +400,10 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     batch = lambda it: (lambda key: (key, *task.batch(key, robots, setup)))(key_of(it))  # noqa: E731
     vkey = _validation_key(seed)
     step, first = None, None
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+    # not a ``with``: leaving one waits for the compile, so that a start that fails its
+    # check would raise only once the step had compiled
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    try:
         if start < iterations:
             # the step is traced here and compiled in the background while the first batch's
             # starts are checked and the validation worlds built and their forward rollout
@@ -412,7 +415,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             lowered = _step.trace(z, opt_state, base, w0.scenes, w0.info, s0, key0, jnp.float32(0), opt=opt,
                                   gradient=gradient, **statics).lower()
             step = pool.submit(lowered.compile)
-            task.check_batch(w0, s0, setup)  # a start that fails raises once the compile is done
+            task.check_batch(w0, s0, setup)  # a start that fails raises now, the compile left running
             first = (key0, w0, s0)
         vw, vs = task.batch(vkey, val_robots, setup)
         if first is not None and _same_worlds(first[1], first[2], vw, vs):
@@ -427,6 +430,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             start_val = val(z)
             best = (start_val, z)
         step = step.result() if step is not None else None
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
     def snapshot(z, opt_state, n, best):
         return {"format": 1, "fingerprint": fp, "z": jax.device_get(z), "opt_state": jax.device_get(opt_state),
                 "history": {k: list(v[:n]) for k, v in history.items()}, "iteration": n, "best_val": best[0],

@@ -163,6 +163,33 @@ def test_bad_arguments():
         T.tune(task, resume=True, iterations=1, progress=False)
 
 
+def test_a_failing_first_start_raises_while_the_step_compiles(monkeypatch):
+    """``tune`` compiles its step in the background while it checks the first batch's
+    starts: a start that fails raises at once, not after the compile."""
+    import threading
+
+    class BadStarts(type(tasks.get("centring"))):
+        def starts(self, key, n, worlds):  # beyond the corridor's left wall
+            return np.tile(np.array([[0.3, 5.0, 0.0]], np.float32), (n, 1))
+
+    gate, compiled = threading.Event(), threading.Event()
+    compile_ = jax.stages.Lowered.compile
+
+    def held(self, *a, **k):  # the step's compile waits for the gate
+        gate.wait(120)
+        out = compile_(self, *a, **k)
+        compiled.set()
+        return out
+
+    monkeypatch.setattr(jax.stages.Lowered, "compile", held)
+    try:
+        with pytest.raises(ValueError, match="start pose"):
+            T.tune(BadStarts(), names=("centring.gain",), iterations=1, robots=2, horizon=4, progress=False)
+        assert not compiled.is_set()
+    finally:
+        gate.set()
+
+
 def test_jax_key_folding_is_deterministic():
     a = jax.random.fold_in(jax.random.PRNGKey(3), 5)
     assert np.array_equal(np.asarray(a), np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 5)))
