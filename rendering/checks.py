@@ -17,13 +17,16 @@ import numpy as np
 TINY = 1e-12
 
 
-def to_device(a) -> jax.Array:
-    """A host (NumPy) array on the default device, as it is (its dtype canonicalised).
+def to_device(a, dtype=None) -> jax.Array:
+    """``a`` (a NumPy array, numbers, a list) converted on the host to ``dtype`` (default:
+    its own, canonicalised) and put on the default device.
 
-    For building scenes and tables on the host: ``jnp.asarray`` of a NumPy array compiles a
-    conversion for every new shape the first time (27 ms each, measured 2026-12-25; a
-    corridor task's first batch took 2.6 s), ``jax.device_put`` copies (0.3 ms)."""
-    return jax.device_put(np.asarray(a))
+    For building scenes, tables and a batch's info on the host: ``jnp.asarray`` of a NumPy
+    array or a list, like jnp arithmetic, compiles a program for every new shape the first
+    time (27-40 ms each, measured 2026-12-25; a corridor task's first batch took 2.6 s),
+    ``jax.device_put`` copies (0.3 ms)."""
+    return jax.device_put(np.asarray(a, dtype))
+
 
 def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
     """Make ``cls`` a frozen dataclass registered as a pytree.

@@ -32,7 +32,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
-from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 from diffnav.robot import params as P
@@ -180,13 +179,6 @@ def per_robot(params, n: int):
     """``params`` with every leaf repeated along a new leading axis of ``n`` robots (for a
     task's ``per_robot_params`` to replace some of them)."""
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), params)
-
-
-def host_array(x, dtype=np.float32) -> jax.Array:
-    """``x`` (numbers, a list, a NumPy array) as a device array of ``dtype``, converted on
-    the host: ``jnp.asarray`` of a list, or jnp arithmetic on a batch's info, compiles a
-    program for every new batch size the first time (about 40 ms each)."""
-    return to_device(np.asarray(x, dtype))
 
 
 def rng_from(key) -> np.random.Generator:

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav.robot import Bundle
 from diffnav.robot.estimators import EgomotionParams
 from diffnav.robot import params as P
@@ -25,7 +26,7 @@ from diffnav.robot.params import param, params_dataclass
 from diffnav.vision import blur_ring
 from diffnav.vision import egomotion as ego
 
-from .base import OpenLoopTask, Ref, Worlds, host_array
+from .base import OpenLoopTask, Ref, Worlds
 
 STEPS = ((0.04, 1.0), (0.03, -5.0), (0.04, 10.0))  # (distance m, turn deg)
 
@@ -156,9 +157,8 @@ class EgomotionSteps(OpenLoopTask):
             st = [self.steps[i % len(self.steps)] for i in range(n)]
             seeds = [self.room_seeds[i % len(self.room_seeds)] for i in range(n)]
         rooms = [R.worlds.textured_room(n_objects=4, seed=int(sd)) for sd in seeds]
-        rad = np.float32(math.pi / 180)  # as jnp.radians: a float32 product
-        return Worlds(R.stack(rooms), Bundle(distance=host_array([d for d, _ in st]),
-                                             rotation=host_array(np.asarray([t for _, t in st], np.float32) * rad)))
+        return Worlds(R.stack(rooms), Bundle(distance=to_device([d for d, _ in st], np.float32),
+                                             rotation=to_device(np.radians(np.asarray([t for _, t in st], np.float32)))))
 
     def robot(self):
         return RingPairRig(), Bundle(ring=RigParams(), egomotion=EgomotionParams())

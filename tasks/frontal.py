@@ -27,11 +27,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, host_array, per_robot, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, per_robot, rng_from
 
 
 def world(length=3.0, width=0.6, *, seeds=(2, 3)) -> R.Scene:
@@ -74,7 +75,8 @@ class Frontal(_corridor.MidlineStarts, Task):
             sd = [self.stop_distances[i % len(self.stop_distances)] for i in range(n)]
             seeds = [(2, 3)] * n
         return Worlds(R.stack([world(self.length, seeds=k) for k in seeds]),
-                      Bundle(stop_distance=host_array(sd), wall_x=host_array(np.full(n, self.length))))
+                      Bundle(stop_distance=to_device(sd, np.float32),
+                             wall_x=to_device(np.full(n, self.length, np.float32))))
 
     def robot(self):
         robot = rb.corridor_robot(frontal_stop=True)

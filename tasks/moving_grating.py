@@ -11,11 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, host_array, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, check_spreads, rng_from
 
 RATIOS = (-0.5, -0.25, 0.25, 0.5)  # g / v
 MIN_SPEED = 1e-3  # m/s: the settled speed a stopped robot's prediction is taken at
@@ -72,8 +73,8 @@ class MovingGrating(_corridor.MidlineStarts, Task):
             per = [self.periods[(i // len(self.ratios)) % len(self.periods)] for i in range(n)]
             width = [self.width] * n
         scenes = R.stack([world(ri * self.speed, period=p, width=w) for ri, p, w in zip(r, per, width)])
-        return Worlds(scenes, Bundle(g=host_array(np.asarray(r, np.float32) * np.float32(self.speed)),
-                                     period=host_array(per), width=host_array(width)))
+        return Worlds(scenes, Bundle(g=to_device(np.asarray(r, np.float32) * np.float32(self.speed)),
+                                     period=to_device(per, np.float32), width=to_device(width, np.float32)))
 
     def robot(self):
         robot = rb.corridor_robot()

@@ -84,11 +84,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle, clutter
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_spreads, host_array, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_spreads, rng_from
 
 
 def world(width=0.6, depth=0.2, length_obstacle=1.0, side="left", x=2.5, *, seeds=(2, 3, 9)) -> R.Scene:
@@ -153,9 +154,9 @@ class Obstacle(_corridor.MidlineStarts, Task):
                           for s, d, x, sd in zip(sides, depth, xs, seeds)])
         sign = np.asarray([1.0 if s == "left" else -1.0 for s in sides], np.float32)
         d = np.asarray(depth, np.float32)
-        return Worlds(scenes, Bundle(side=host_array(sign), gap_middle=host_array(-sign * d / np.float32(2)),
-                                     gap=host_array(np.float32(self.width) - d), depth=host_array(d),
-                                     obstacle_x=host_array(xs)))
+        return Worlds(scenes, Bundle(side=to_device(sign), gap_middle=to_device(-sign * d / np.float32(2)),
+                                     gap=to_device(np.float32(self.width) - d), depth=to_device(d),
+                                     obstacle_x=to_device(xs, np.float32)))
 
     def robot(self):
         # soft edges: the map keeps its pathwise derivative (see the module docstring)

@@ -15,11 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
 from . import _corridor
-from .base import Ref, Task, Worlds, check_flag, check_range_pair, first_crossing, host_array, per_robot, rng_from
+from .base import Ref, Task, Worlds, check_flag, check_range_pair, first_crossing, per_robot, rng_from
 
 PAPER_TABLE1 = {  # SD as % of mean
     "started centred": {"distance1": 2.375, "distance2": 0.717},
@@ -128,8 +129,8 @@ class Odometry(Task):
             seed = int(rng.integers(0, 2**31 - 1))
             tex = tex or R.textures.noise(period, seed=seed)
         return Worlds(R.stack([world(width, texture=tex)] * n),
-                      Bundle(condition=host_array(cond, np.int32), speed=host_array(speed),
-                             width=host_array(np.full(n, width))))
+                      Bundle(condition=to_device(cond, np.int32), speed=to_device(speed, np.float32),
+                             width=to_device(np.full(n, width, np.float32))))
 
     def robot(self):
         robot = rb.corridor_robot(noise=True)

@@ -18,10 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav import robot as rb
 from diffnav.robot import Bundle
 
-from .base import Ref, Task, Worlds, host_array, per_robot, rng_from
+from .base import Ref, Task, Worlds, per_robot, rng_from
 
 SHAPES = ("straight", "arc", "tight turn", "s-curve")
 
@@ -63,8 +64,9 @@ class PathIntegration(Task):
         period = rng.uniform(3.0, 6.0, n)
         rooms = [R.worlds.textured_room((self.room_size, self.room_size), n_objects=self.n_objects, seed=int(s))
                  for s in seeds]
-        return Worlds(R.stack(rooms), Bundle(shape=host_array(shape, np.int32), bias=host_array(bias),
-                                             amplitude=host_array(amp), period=host_array(period)))
+        return Worlds(R.stack(rooms), Bundle(shape=to_device(shape, np.int32), bias=to_device(bias, np.float32),
+                                             amplitude=to_device(amp, np.float32),
+                                             period=to_device(period, np.float32)))
 
     def robot(self):
         robot = rb.Robot((rb.RingPairSensor(separation=self.separation, acceptance=2.0, samples=4, soft_edges=True),

@@ -30,10 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav.robot import Bundle
 from diffnav.vision import patch_centers, peering_range, virtual_peering
 
-from .base import OpenLoopTask, Ref, Worlds, host_array, rng_from
+from .base import OpenLoopTask, Ref, Worlds, rng_from
 from .surface import PeeringParams
 
 DISTANCES = (0.3, 0.5, 0.8, 1.2, 2.0, 3.0)  # m: the panels'
@@ -226,7 +227,7 @@ class Peering(OpenLoopTask):
             order.append(d)
             scenes.append(panels(tuple(d), focal=setup.focal, vfov=vfov, periods=rng.uniform(*self.periods, 6),
                                  seed=int(rng.integers(0, 10**6))))
-        return Worlds(R.stack(scenes), Bundle(distances=host_array(np.stack(order))))
+        return Worlds(R.stack(scenes), Bundle(distances=to_device(np.stack(order), np.float32)))
 
     def robot(self):
         return PeeringRangefinder(), Bundle(peering=PeeringParams(baseline=0.03))

@@ -16,10 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import rendering as R
+from rendering.checks import to_device
 from diffnav.robot import Bundle, param, params_dataclass
 from diffnav.vision import surface_orientation
 
-from .base import OpenLoopTask, Ref, Worlds, check_flag, check_spreads, host_array, rng_from
+from .base import OpenLoopTask, Ref, Worlds, check_flag, check_spreads, rng_from
 
 CASES = ((-60.0, 0.0), (0.0, -60.0), (0.0, 0.0), (25.0, 15.0))  # (slope, tilt) deg
 
@@ -109,10 +110,9 @@ class Surface(OpenLoopTask):
         scenes = [R.worlds.textured_plane(d, slope=math.radians(s), tilt=math.radians(t), half_size=(2, 2),
                                           texture=R.textures.noise(self.period, seed=k))
                   for (s, t), d, k in zip(c, dist, seeds)]
-        rad = np.float32(math.pi / 180)  # as jnp.radians: a float32 product
-        return Worlds(R.stack(scenes), Bundle(slope=host_array(np.asarray([s for s, _ in c], np.float32) * rad),
-                                              tilt=host_array(np.asarray([t for _, t in c], np.float32) * rad),
-                                              depth=host_array(dist)))
+        deg = np.asarray(c, np.float32)  # (slope, tilt) rows; np.radians of float32 is jnp.radians to the bit
+        return Worlds(R.stack(scenes), Bundle(slope=to_device(np.radians(deg[:, 0])), tilt=to_device(np.radians(deg[:, 1])),
+                                              depth=to_device(dist, np.float32)))
 
     def robot(self):
         # a 5 mm peering step: the 1 cm texture moves 0.8 px, under half its period (see ``PeeringCamera``)

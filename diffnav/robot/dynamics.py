@@ -76,7 +76,7 @@ def clearance(scene: R.Scene, xy, height: float = 0.3):
 
 # compiled (once a capacity and height): op by op, a task's first batch compiled each of
 # its operations (0.8 s of its checks)
-_distances_jit = jax.jit(lambda scene, xy, height: [d for _, d in _distances(scene, xy, height)], static_argnums=2)
+_distances_jit = jax.jit(lambda scene, xy, height: dict(_distances(scene, xy, height)), static_argnums=2)
 
 
 def check_clearance(scene: R.Scene, pose, radius: float, *, height: float = 0.3) -> None:
@@ -84,10 +84,11 @@ def check_clearance(scene: R.Scene, pose, radius: float, *, height: float = 0.3)
     m) touches an object, naming the object's kind and the clearance."""
     R.check_pose(pose)
     p = np.asarray(pose, np.float64)
-    kinds = [k for k, objs in (("wall", scene.walls), ("box", scene.boxes), ("cylinder", scene.cylinders))
-             if objs.mask.shape[0]]  # as ``_distances`` lists them
-    for kind, d in zip(kinds, _distances_jit(scene, jnp.asarray(p[:2], jnp.float32), height), strict=True):
-        d = np.asarray(d)
+    ds = _distances_jit(scene, jnp.asarray(p[:2], jnp.float32), height)
+    for kind in ("wall", "box", "cylinder"):  # ``_distances``'s order (a dict's keys come back sorted)
+        if kind not in ds:
+            continue
+        d = np.asarray(ds[kind])
         k = int(np.argmin(d)) if d.size else 0
         if d.size and d[k] < radius:
             raise ValueError(f"start pose {p.tolist()} is within {radius} m of a {kind} (its footprint "
