@@ -188,3 +188,27 @@ def test_tune_states_where_a_tasks_gradient_is_not_reliable(tmp_path, capsys, mo
         assert main(["--no-cache", "tune", name, "--quick", "--no-progress", "--out", str(tmp_path / name)]) == 130
         err = capsys.readouterr().err
         assert (f"note: {name}: " in err) is expect, err
+
+
+def test_a_failing_first_start_exits_without_waiting_for_the_compile(tmp_path):
+    """``diffnav tune`` whose first batch fails its start check prints the error and exits
+    with status 2 at once: not once the step's background compile is done (held here for
+    10 minutes, beyond the subprocess's timeout)."""
+    script = tmp_path / "held.py"
+    script.write_text(
+        "import time, numpy as np, jax, tasks\n"
+        "from diffnav import cli\n"
+        "compile_ = jax.stages.Lowered.compile\n"
+        "def held(self, *a, **k):\n"
+        "    time.sleep(600)\n"
+        "    return compile_(self, *a, **k)\n"
+        "jax.stages.Lowered.compile = held\n"
+        "cls = type(tasks.get('centring'))\n"
+        "cls.starts = lambda self, key, n, worlds: np.tile(np.array([[0.3, 5.0, 0.0]], np.float32), (n, 1))\n"
+        f"cli.entry(['--no-cache', 'tune', 'centring', '--iters', '1', '--robots', '2', '--steps', '4',\n"
+        f"           '--no-progress', '--out', {str(tmp_path / 'out')!r}])\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert "start pose" in lines[-1] and lines[-1].startswith("diffnav tune: error:"), r.stderr
+    assert "Traceback" not in r.stderr

@@ -7,7 +7,7 @@ import sys
 
 from ._common import Parser, UsageError, compilation_cache, positive_int
 
-__all__ = ["main"]
+__all__ = ["entry", "main"]
 
 
 def _parser() -> Parser:
@@ -116,5 +116,25 @@ def main(argv=None) -> int:
     return 1
 
 
+def entry(argv=None) -> None:
+    """The ``diffnav`` program: ``main``'s status as the process's exit status.
+
+    A command that fails while a background thread is still busy (``tune`` compiles its
+    step while it checks the first batch's starts: a start that fails its check raises at
+    once) exits now rather than once that thread is done: the interpreter would wait for
+    it at exit (a tuning step's compile, 10-40 s). Nothing of the command is left unwritten
+    by that: its outputs are written, atomically, by the command's own thread.
+    """
+    import os
+    import threading
+
+    code = main(argv)
+    if code and any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
