@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 
@@ -84,15 +85,18 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["run", "obstacle", "--option", "x_spread=inf"], "--option x_spread: the value must be a finite number"),
     (["tune", "obstacle", "--option", "offset_spread=0.5", "--random", "2"], "offset_spread must be a number in"),
 ])
-def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys):
+def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys, tmp_path, monkeypatch):
+    """... and leave no folder behind (``runs/...`` in the working directory)."""
     import re
 
+    monkeypatch.chdir(tmp_path)
     try:
         code = main(["--no-cache", *argv])
     except SystemExit as exc:  # argparse's own checks
         code = exc.code
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and re.search(message, err), err
+    assert not os.listdir(tmp_path), os.listdir(tmp_path)
 
 
 @pytest.mark.slow  # 10-12 s: the default run's 10-minute budget (a fresh clone: 9 m 21 s)
@@ -107,6 +111,11 @@ def test_tune_writes_params_a_loss_curve_and_resumes(tmp_path, capsys):
     assert params["tuned"] == ["peering.baseline"] and cv2.imread(str(out / "loss.png")) is not None
     err = capsys.readouterr().err  # the surface task's planes are fixed: said in one line
     assert "note: surface: the validation worlds are the training worlds" in err and "Warning" not in err, err
+    before = {f: (out / f).read_bytes() for f in ("config.json", "checkpoint.pkl")}
+    assert main(argv) == 2  # a folder holding a run is not written over
+    err = capsys.readouterr().err
+    assert f"--out {str(out)!r} already holds a run (config.json): continue it with --resume" in err, err
+    assert {f: (out / f).read_bytes() for f in before} == before
     assert main(["--no-cache", "tune", "--resume", str(out), "--iters", "3", "--no-progress", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["iterations"] == 3 and len(json.loads((out / "history.json").read_text())["loss"]) == 3
@@ -155,6 +164,9 @@ def test_tune_searches_a_grid_writes_params_and_resumes(tmp_path, capsys):
     assert res["search"] == "grid" and res["points"] == 2 and len(hist["val_loss"]) == 2
     assert res["best_val_loss"] == min(hist["val_loss"] + [res["start_val_loss"]])
     assert cv2.imread(str(out / "loss.png")) is not None
+    saved = (out / "search.pkl").read_bytes()
+    assert main(argv) == 2 and (out / "search.pkl").read_bytes() == saved  # not written over
+    assert "already holds a run (config.json)" in capsys.readouterr().err
     assert main(["--no-cache", "tune", "--resume", str(out), "--no-progress", "--json"]) == 0  # nothing left to do
     again = json.loads(capsys.readouterr().out)
     assert again["best_val_loss"] == res["best_val_loss"] and again["points"] == 2
@@ -212,3 +224,4 @@ def test_a_failing_first_start_exits_without_waiting_for_the_compile(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert "start pose" in lines[-1] and lines[-1].startswith("diffnav tune: error:"), r.stderr
     assert "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists()  # the folder it made, holding nothing but its config, removed

@@ -11,7 +11,7 @@ import os
 import sys
 import tempfile
 
-__all__ = ["Parser", "UsageError", "apply_overrides", "compilation_cache", "get_task", "log", "new_out_dir",
+__all__ = ["Parser", "UsageError", "apply_overrides", "compilation_cache", "discard_out_dir", "get_task", "log", "new_out_dir",
            "parse_options", "parse_sets", "read_params_file", "versions", "write_json"]
 
 
@@ -151,14 +151,44 @@ def apply_overrides(params, updates: dict, source: str):
     return P.replace(params, updates)
 
 
-def new_out_dir(arg: str | None, stem: str) -> str:
-    """``arg``, or ``runs/<stem>-<local time>`` (made if missing)."""
+def new_out_dir(arg: str | None, stem: str, *, run: str | None = None) -> str:
+    """``arg``, or ``runs/<stem>-<local time>`` (made if missing).
+
+    ``run``: the file that marks a folder as holding a run of this command (``config.json``
+    for ``tune``): an ``--out`` folder that holds one is refused (continue it with
+    ``--resume``), never written over.
+    """
+    if arg and run and os.path.exists(os.path.join(arg, run)):
+        raise UsageError(f"--out {arg!r} already holds a run ({run}): continue it with --resume {arg}, "
+                         f"or give another folder")
     path = arg or os.path.join("runs", f"{stem}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    made = not os.path.isdir(path)
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"--out {path!r} cannot be made ({exc.strerror})") from None
+    if made:
+        _MADE.add(os.path.abspath(path))
     return path
+
+
+_MADE: set[str] = set()  # the folders new_out_dir made in this process
+
+
+def discard_out_dir(path: str | None, *, keep: tuple[str, ...] = ()) -> None:
+    """Remove ``path`` if ``new_out_dir`` made it and it holds nothing but files named in
+    ``keep``: a command that fails before any result leaves no folder behind."""
+    if not path or os.path.abspath(path) not in _MADE:
+        return
+    try:
+        names = os.listdir(path)
+        if all(n in keep or n.startswith(".tmp-") for n in names):
+            for n in names:
+                os.remove(os.path.join(path, n))
+            os.rmdir(path)
+            _MADE.discard(os.path.abspath(path))
+    except OSError:  # a folder someone else writes into: left as it is
+        pass
 
 
 def write_json(path: str, obj) -> None:

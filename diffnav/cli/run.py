@@ -11,6 +11,7 @@ import time
 from ._common import (
     UsageError,
     apply_overrides,
+    discard_out_dir,
     finite_float,
     get_task,
     log,
@@ -95,7 +96,11 @@ def command(a) -> int:
     try:
         res = task.run(n=n, seed=a.seed, params=params, quick=a.quick, horizon=a.steps)
     except ValueError as exc:  # a start or parameter the task refuses
+        discard_out_dir(out)  # no empty folder left behind
         raise UsageError(str(exc)) from None
+    except BaseException:
+        discard_out_dir(out)
+        raise
     seconds = time.perf_counter() - t0
     log(f"  done in {seconds:.1f} s")
     summary = {"task": res.task, "description": task.description, "metrics": res.metrics,

@@ -16,6 +16,7 @@ from diffnav.tune import OPTIMIZERS
 
 from ._common import (
     UsageError,
+    discard_out_dir,
     finite_float,
     get_task,
     log,
@@ -144,7 +145,6 @@ def _guarded(run, saved: str):
 
 
 def command(a) -> int:
-    from diffnav import tune as T
     from diffnav.robot import params as P
 
     from .run import load_params
@@ -163,16 +163,28 @@ def command(a) -> int:
         raise UsageError(f"--params: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
     iters = cfg["iters"] or (10 if quick else 100)
     robots = cfg["robots"] or (task.n_quick if quick else task.n_default)
-    out = a.resume or new_out_dir(a.out, f"tune-{task.name}")
-    if not a.resume:
-        write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
     if cfg["optimizer"] not in OPTIMIZERS:
         raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
+    out = a.resume or new_out_dir(a.out, f"tune-{task.name}", run="config.json")
+    if not a.resume:
+        write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
+    try:
+        return _descend(a, cfg, task, names, flat, start, iters, robots, quick, out)
+    except BaseException:
+        if not a.resume:  # failed before any result: no folder left behind (one with a checkpoint stays)
+            discard_out_dir(out, keep=("config.json",))
+        raise
+
+
+def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out) -> int:
+    from diffnav import tune as T
+
     log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
         f"(lr {cfg['lr']:g}); first iteration compiles (tens of seconds); Ctrl-C leaves a checkpoint in {out}")
     if task.gradient_note:
         log(f"note: {task.name}: {task.gradient_note}")
     t0 = time.perf_counter()
+
     def descend():
         return T.tune(task, names=names, params=start, optimizer=cfg["optimizer"], learning_rate=cfg["lr"],
                       iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
@@ -228,10 +240,8 @@ def _flat(params):
 
 def _search(a, cfg) -> int:
     """``--grid`` / ``--random``: ``diffnav.search.search`` on the validation worlds."""
-    from diffnav import search as S
     from diffnav.robot import params as P
 
-    from . import plots
     from .run import load_params
 
     if cfg.get("grid") and cfg.get("random"):
@@ -259,9 +269,22 @@ def _search(a, cfg) -> int:
         for n, vs in spec.items():
             if not all(ranges[n].contains(np.asarray(v)) for v in vs):
                 raise UsageError(f"{opt}: {n} must be values in {ranges[n].describe()}, got {vs}")
-    out = a.resume or new_out_dir(a.out, f"search-{task.name}")
+    out = a.resume or new_out_dir(a.out, f"search-{task.name}", run="config.json")
     if not a.resume:
         write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
+    try:
+        return _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out)
+    except BaseException:
+        if not a.resume:
+            discard_out_dir(out, keep=("config.json",))
+        raise
+
+
+def _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out) -> int:
+    from diffnav import search as S
+
+    from . import plots
+
     what = f"a grid of {len(grid)} parameter(s)" if grid else f"{cfg['random']} random points of {', '.join(names)}"
     log(f"search {task.name}: {what} on the validation worlds; the first point compiles; Ctrl-C leaves a "
         f"checkpoint in {out}")
