@@ -13,7 +13,7 @@ Like ``tune``: a progress bar, the history returned, the state saved atomically 
 ``every`` points to ``checkpoint=DIR`` and continued exactly by ``resume=True`` (the
 random draws depend only on ``seed`` and the point's index, so a run resumed with more
 ``points`` continues the same sequence); a corrupt or foreign checkpoint is refused and
-left as it is.
+left as it is, and a new run (``resume=False``) into a folder that holds one is refused.
 """
 
 from __future__ import annotations
@@ -165,6 +165,9 @@ def search(task, *, values: Mapping[str, Sequence[float]] | None = None, points:
         if os.path.exists(path):
             st = _load(path, fp)
             history, start_val, best = st["history"], st["start_val"], tuple(st["best"])
+    elif path and os.path.exists(path):
+        raise ValueError(f"checkpoint: {path!r} already holds a search run; resume=True continues it (never written "
+                         f"over: to start afresh, remove it or give another folder)")
     done = len(history["val_loss"])
     val = validation(task, robots=val_robots, seed=seed, quick=quick, horizon=horizon)
     if start_val is None:

@@ -10,7 +10,8 @@ declared beside each field. One step is compiled once; later iterations reuse it
 A run with ``checkpoint=DIR`` saves its state (parameters, optimiser state, iteration,
 history) atomically every ``every`` iterations and on Ctrl-C (the last whole iteration);
 ``resume=True`` continues from it and
-reaches the same result, bit for bit, as an uninterrupted run.
+reaches the same result, bit for bit, as an uninterrupted run. A new run (``resume=False``)
+into a folder that holds a checkpoint is refused: a run is never written over.
 """
 
 from __future__ import annotations
@@ -396,6 +397,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
             z, opt_state, history, start = st["z"], st["opt_state"], st["history"], st["iteration"]
             best = (st["best_val"], st["best_z"])
             start_val = st["start_val"]
+    elif path and os.path.exists(path):
+        raise ValueError(f"checkpoint: {path!r} already holds a tuning run; resume=True continues it (never written "
+                         f"over: to start afresh, remove it or give another folder)")
     key_of = lambda it: jax.random.fold_in(jax.random.PRNGKey(seed), it)  # noqa: E731 (iteration it's batch)
     batch = lambda it: (lambda key: (key, *task.batch(key, robots, setup)))(key_of(it))  # noqa: E731
     vkey = _validation_key(seed)

@@ -56,6 +56,10 @@ def test_random_search_draws_inside_the_ranges_and_resumes_exactly(tmp_path):
     # another run's settings, or a corrupt file: refused, and the file left as it is
     with pytest.raises(ValueError, match="another run"):
         S.search(task, points=4, checkpoint=d, resume=True, **{**kw, "seed": 3})
+    saved = (tmp_path / "run" / "search.pkl").read_bytes()
+    with pytest.raises(ValueError, match="already holds a search run"):  # a new run there: not written over
+        S.search(task, points=4, checkpoint=d, **kw)
+    assert (tmp_path / "run" / "search.pkl").read_bytes() == saved
     path = tmp_path / "run" / "search.pkl"
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="cannot be read"):

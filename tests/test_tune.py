@@ -148,6 +148,9 @@ def test_corrupt_or_mismatched_checkpoints_are_refused_and_kept(tmp_path):
     other = tasks.get("surface", **{**SURFACE, "levels": 2})
     with pytest.raises(ValueError, match="task or its options"):
         T.tune(other, checkpoint=str(tmp_path / "e"), seed=1, resume=True, **kw)
+    # a new run into a folder that holds one: refused, not written over
+    with pytest.raises(ValueError, match="already holds a tuning run; resume=True continues it"):
+        T.tune(task, checkpoint=str(tmp_path / "e"), seed=1, **kw)
     assert os.path.getmtime(tmp_path / "e" / "checkpoint.pkl") == before
 
 
