@@ -34,6 +34,24 @@ def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
 _side_depths = jax.jit(lambda scene, pose: R.render_depth(scene, R.Ring(n_units=4), pose).depth)
 
 
+def linearised(robot: rb.Robot) -> rb.Robot:
+    """``robot`` with its lateral image speeds' local I2A differentiated through the last
+    iteration alone (``LateralSpeeds(derivative="linearised")``): a tuning step of the
+    centring, speed and cruise tasks 1.3-1.5x cheaper, their gradient sweeps within 5 % of
+    central differences as with the exact derivative (2026-12-25:
+    ``tests/test_gradients.py``: cruise's three parameters, speed's two, centring's gain
+    and damping, on fixed and randomised worlds). Not taken where it failed them, the
+    same day: the moving grating on randomised worlds (the grating's speed adds to the
+    robot's image motion, up to 3-4 units a step, beyond the derivative's reach: the
+    gain at 0.5 41 % off, the damping at 0.5 19 %), the bee tunnel by its reference step
+    (13 % off at 1: the exact derivative by the step comes from the early iterations'
+    bias), the obstacle (its pathwise gradient at gain 3 -0.54, past the bound test's 0.5)."""
+    import dataclasses
+
+    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised") if p.name == "lateral" else p
+                                     for p in robot.parts))
+
+
 def check_in_corridor(scene: R.Scene, pose, setup) -> None:
     """A corridor start: the footprint clear of every object (``check_clearance``) and a
     wall to the robot's left and right (a start outside the corridor sees none on one side)."""

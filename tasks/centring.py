@@ -82,7 +82,7 @@ class Centring(Task):
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 
     def robot(self):
-        robot = rb.corridor_robot()
+        robot = _corridor.linearised(rb.corridor_robot())
         return robot, robot.default_params()
 
     def starts(self, key, n, worlds):

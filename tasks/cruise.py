@@ -88,7 +88,7 @@ class Cruise(Task):
                       Bundle(width=jnp.asarray(width, jnp.float32)))
 
     def robot(self):
-        robot = rb.corridor_robot(speed_control=True)
+        robot = _corridor.linearised(rb.corridor_robot(speed_control=True))
         p = robot.default_params()
         # S = 4 * speed_per_width: about one ring unit of image motion a step on the
         # midline, I2A's reference step (a faster robot outruns its own motion estimate)

@@ -73,7 +73,7 @@ class Speed(_corridor.MidlineStarts, Task):
                              width_end=jnp.asarray([b for _, b in t], jnp.float32)))
 
     def robot(self):
-        robot = rb.corridor_robot(speed_control=True)
+        robot = _corridor.linearised(rb.corridor_robot(speed_control=True))
         p = robot.default_params()
         # damping 1.5 s, as the cruise task's: the corridor robot's 3 s amplified the image
         # speeds' step-to-step noise at high centring gains (measured: the loss's gradient

@@ -151,6 +151,67 @@ def test_local_sector_i2a_gradients_batching_and_bad_input():
         dn.vision.i2a_ring_local(f0, f0, window=LATERAL, max_shift=-1.0)
 
 
+@pytest.mark.parametrize("derivative", dn.vision.ring.DERIVATIVES)
+def test_local_sector_i2a_derivative_options_match_differences(derivative):
+    """Both derivatives of the local I2A, by the motion and by the reference step, in
+    reverse and forward mode, against central differences over shifts of -2 to 2 units
+    (a closed loop's per-step shifts: 1.1-2.0 units, the median over the ring tasks);
+    batched under vmap as one by one."""
+    f0 = smooth_ring(11, sigma=1.5)
+    est = lambda a, b, **k: dn.vision.i2a_ring_local(a, b, window=LATERAL, derivative=derivative, **k).value  # noqa: E731
+    motion = lambda x: jnp.sum(est(f0, dn.shift_ring(f0, x)))  # noqa: E731 (one function: compiled once)
+    fwd = jax.jit(lambda x: jax.jvp(motion, (x,), (jnp.ones_like(x),))[1])
+    for s in (-2.0, -0.4, 0.9, 1.7):
+        g, fd = _rel_fd(motion, jnp.float32(s), 1e-2)
+        assert abs(g - fd) < 0.01 * abs(fd), (s, g, fd)
+        assert float(fwd(jnp.float32(s))) == pytest.approx(g, rel=1e-5)
+    g, fd = _rel_fd(lambda st_: jnp.sum(est(f0, dn.shift_ring(f0, 0.7), step=st_)), 0.8, 1e-2)
+    assert abs(g - fd) < 0.05 * max(abs(fd), 0.05), (g, fd)
+    sh = jnp.array([0.3, -0.9, 1.4])
+    d = jax.jit(jax.vmap(jax.grad(lambda x: jnp.sum(est(f0, dn.shift_ring(f0, x))))))(sh)
+    one = jax.jit(jax.grad(lambda x: jnp.sum(est(f0, dn.shift_ring(f0, x)))))
+    np.testing.assert_allclose(d, [float(one(x)) for x in sh], rtol=1e-5)
+    with pytest.raises(ValueError, match="derivative must be one of exact, linearised"):
+        dn.vision.i2a_ring_local(f0, f0, window=LATERAL, derivative="implicit")
+
+
+def test_linearised_local_i2a_derivative_is_the_exact_one_where_the_iterates_converge():
+    """``derivative="linearised"`` (the last iteration's Jacobian for every iteration's):
+    the same value, and within 1 % of the exact derivative by the motion and 3 % by the
+    reference ring (measured: 1.9 %; by the step both under 1 % of the motion's), on 12 random
+    blurred rings and shifts of up to 2 units; under an energy floor on faint texture,
+    where the iterates hardly move, bounded as the exact one is. Measured (10 rings a
+    shift, the largest error by the motion): 7e-4 at 0.5 units, 5e-3 at 1, 0.029 at 2
+    (median 6e-4), 0.21 at 3 (median 0.012): beyond 2-3 units, where I2A with a reference
+    step of 1 is far from converged after four iterations, it is not the exact one."""
+    def jac(der):
+        def f(x, r, q, f0):
+            return dn.vision.i2a_ring_local(r, dn.shift_ring(f0, x), window=LATERAL, step=q, derivative=der).value
+
+        return jax.jit(lambda x, r, q, f0: (f(x, r, q, f0), jax.jacfwd(f, argnums=(0, 1, 2))(x, r, q, f0)))
+
+    exact, linearised = jac("exact"), jac("linearised")  # each compiled once
+    rng = np.random.default_rng(5)
+    ratios = []
+    for i in range(12):
+        f0 = smooth_ring(100 + i, sigma=float(rng.uniform(1.0, 2.5)))
+        args = (jnp.float32(rng.uniform(-2, 2)), f0, jnp.float32(rng.uniform(0.5, 1.5)), f0)
+        (ve, (dxe, dre, dqe)), (vl, (dxl, drl, dql)) = exact(*args), linearised(*args)
+        np.testing.assert_allclose(vl, ve, atol=1e-5)
+        np.testing.assert_allclose(dxl, dxe, rtol=1e-2)
+        ratios.append(float(np.abs(drl - dre).max() / np.abs(dre).max()))
+        assert ratios[-1] < 3e-2, (i, ratios)
+        # by the step both are a few 1e-3 of the motion's, the exact one from the early
+        # iterations' bias, which the last iteration's Jacobian does not see (one ring:
+        # -7e-4 against -2.5e-3): small, not the same
+        assert max(np.abs(dql).max(), np.abs(dqe).max()) < 1e-2 * np.abs(dxe).max(), i
+    faint = 0.5 + 1e-3 * (smooth_ring(3, sigma=1.5) - 0.5)
+    d = {der: float(jax.jit(jax.grad(lambda x: jnp.sum(dn.vision.i2a_ring_local(
+        faint, dn.shift_ring(faint, x), window=LATERAL, energy_floor=1e-2, derivative=der).value)))(0.5))
+        for der in dn.vision.ring.DERIVATIVES}
+    assert all(np.isfinite(v) and abs(v) < 0.1 for v in d.values()), d
+
+
 def test_lanczos_taps_match_the_kernel_and_have_finite_gradients():
     taps = np.arange(-9, 10)
     s = np.array([[0.0], [0.37], [-2.5], [1e-4]], np.float32)

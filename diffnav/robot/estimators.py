@@ -22,7 +22,7 @@ from rendering.checks import safe_div
 from ..vision import egomotion as ego
 from ..vision.dense import patch_origins
 from ..vision.range import virtual_peering
-from ..vision.ring import i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
+from ..vision.ring import DERIVATIVES, i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -53,13 +53,20 @@ class LateralSpeeds(Part):
     or ``"hann"``, tapering to zero at its edges) of the ``ring``, by I2A against the previous
     ring, after the robot's known rotation is taken out of the current ring in software. ``levels == 1``: local Lanczos I2A (fast); ``> 1``: FFT references, coarse to
     fine. Writes ``omega_left``, ``omega_right`` (rad/s, scaled to the perpendicular
-    direction: ``v / d`` for a wall parallel to the path at ``d`` m) and ``texture`` (2,)."""
+    direction: ``v / d`` for a wall parallel to the path at ``d`` m) and ``texture`` (2,).
+    ``derivative`` (local I2A): ``i2a_ring_local``'s, ``"exact"`` (default) or
+    ``"linearised"`` (the last iteration's Jacobian standing for every iteration's: a
+    forward-mode tuning step of the cruise task about 3.4x its forward rollouts against
+    4.9x; within 0.1 % of the exact derivative by the motion at the 1-2 units a step that
+    closed loops see, off beyond 3 units and by the reference step:
+    ``vision.ring.LINEARISED_NOTE``)."""
 
     window_deg: float = 30.0
     window: str = "box"
     iterations: int = 4
     levels: int = 1
     max_shift: float = 6.0
+    derivative: str = "exact"
 
     name = "lateral"
     Params = LateralParams
@@ -73,6 +80,9 @@ class LateralSpeeds(Part):
         check_int("LateralSpeeds.iterations", self.iterations, minimum=1)
         check_int("LateralSpeeds.levels", self.levels, minimum=1)
         check_positive("LateralSpeeds.max_shift", self.max_shift)
+        if self.derivative not in DERIVATIVES:
+            raise ValueError(f"LateralSpeeds.derivative must be one of {', '.join(DERIVATIVES)}, "
+                             f"got {self.derivative!r}")
 
     def init(self, params, bus):
         return bus["ring"], {}
@@ -95,7 +105,7 @@ class LateralSpeeds(Part):
         derotated = shift_ring(ring, -rot)
         if self.levels == 1:
             est = i2a_ring_local(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
-                                 max_shift=self.max_shift)
+                                 max_shift=self.max_shift, derivative=self.derivative)
         else:
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
                            levels=self.levels)

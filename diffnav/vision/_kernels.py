@@ -11,6 +11,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from typing import NamedTuple
 
@@ -156,19 +157,27 @@ def _tap_corr(k, seg):
     rows = _tap_rows(seg, k.shape[-1])
     return sum(k[:, j:j + 1] * rows[j] for j in range(rows.shape[0]))
 
-@_tap_corr.defjvp
 def _tap_corr_jvp(primals, tangents):
+    # symbolic zeros: a tangent of the taps alone (the local I2A's derivative by the shift)
+    # or of the segments alone costs one term, not a convolution or contraction of zeros
     k, seg = primals
     dk, dseg = tangents
     hi = jax.lax.Precision.HIGHEST
-    d_k = jnp.einsum("wj,jwl->wl", dk, _tap_rows(seg, k.shape[-1]), precision=hi)
-    # sum_j k[w, j] dseg[w, i + T - 1 - j]: a convolution with the taps reversed, one group
-    # a window
-    W = k.shape[0]
-    d_seg = jax.lax.conv_general_dilated(dseg[None], k[:, None, ::-1], (1,), "VALID",
-                                         dimension_numbers=("NCH", "OIH", "NCH"),
-                                         feature_group_count=W, precision=hi)[0]
-    return _tap_corr(k, seg), d_k + d_seg
+    out = _tap_corr(k, seg)
+    terms = []
+    if not isinstance(dk, SymbolicZero):
+        terms.append(jnp.einsum("wj,jwl->wl", dk, _tap_rows(seg, k.shape[-1]), precision=hi))
+    if not isinstance(dseg, SymbolicZero):
+        # sum_j k[w, j] dseg[w, i + T - 1 - j]: a convolution with the taps reversed, one
+        # group a window
+        W = k.shape[0]
+        terms.append(jax.lax.conv_general_dilated(dseg[None], k[:, None, ::-1], (1,), "VALID",
+                                                  dimension_numbers=("NCH", "OIH", "NCH"),
+                                                  feature_group_count=W, precision=hi)[0])
+    return out, sum(terms[1:], terms[0]) if terms else jnp.zeros_like(out)
+
+
+_tap_corr.defjvp(_tap_corr_jvp, symbolic_zeros=True)
 
 @jax.custom_jvp
 def _sum_unrolled(x):

@@ -9,11 +9,13 @@ view, where the estimate is a finite 0, also in gradients).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from rendering.checks import check_image, check_int, check_positive, check_same_shape, safe_div
 
@@ -181,9 +183,87 @@ def _unit_taps(taps, r):
     return k / jnp.sum(k, axis=-1, keepdims=True)
 
 
+#: ``i2a_ring_local``'s ``derivative`` options
+DERIVATIVES = ("exact", "linearised")
+
+LINEARISED_NOTE = """Measured 2026-12-25. Cost (``diffnav bench step``, 8 robots, an empty
+cache, a quiet host): a tuning step of centring 3.10x its forward rollouts, speed 3.34x,
+cruise 3.69x, against 4.40x, 4.34x and 4.74x with the exact derivative that morning (in
+one process, alternated: cruise 3.4-3.9x against 4.9-5.1x). Accuracy (10 blurred random
+rings a shift, the largest error of the derivative by the motion, whose value is about
+1): 7e-4 at 0.5 units, 5e-3 at 1, 0.029 at 2 (median 6e-4), 0.21 at 3 (median 0.012),
+over 1 at 4-5, where four iterations with a reference step of 1 have not converged.
+Closed loops see 1.1-2.0 units a step (the median over the ring tasks; the obstacle's
+90th percentile 3.0, the moving grating's largest 2.4 at the default speeds)."""
+
+
+def _local_update(s, k0, theta, *, ww, taps, max_shift):
+    """One I2A iteration of ``i2a_ring_local``: the new shifts (W,) and the texture energy
+    at ``s``. ``theta``: the segments, the windows' ring values, the prior, the step and
+    the windows' masses."""
+    seg, fw, prior, step, mass = theta
+    r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
+    k_ref = _unit_taps(taps, r)  # (W, T)
+    k_d = _unit_taps(taps, r + step) - _unit_taps(taps, r - step)
+    ref = _tap_corr(k_ref, seg)
+    d = _tap_corr(k_d, seg)
+    num = _sum_unrolled(ww * (fw - ref) * d)
+    den = _sum_unrolled(ww * d * d)
+    return s + 2 * step * safe_div(num, den + prior), safe_div(den, mass * (2 * step) ** 2)
+
+
+def _iterated(update, iterations, init, k0, theta):
+    def body(_, carry):
+        return update(carry[0], k0, theta)
+
+    return jax.lax.fori_loop(0, iterations, body, (init, jnp.zeros_like(init)))
+
+
+def _iterated_linearised(update, iterations, init, k0, theta):
+    """``_iterated``'s value; its derivative from the last iteration's Jacobian standing for
+    every iteration's (see ``i2a_ring_local``'s ``derivative``). Exact through the last
+    two or three iterations instead, it measured no closer to the exact derivative (0.5-2
+    units of shift: the same errors to 1e-5): what is left comes from the first iteration,
+    far from the solution."""
+
+    @jax.custom_jvp
+    def run(init, k0, theta):
+        return _iterated(update, iterations, init, k0, theta)
+
+    def run_jvp(primals, tangents):
+        init, k0, theta = primals
+        d_init, _, d_theta = tangents
+        prev = _iterated(update, iterations - 1, init, k0, theta)[0] if iterations > 1 else init
+        # only the inputs a tuned number reaches (a symbolic zero, e.g. an untuned step,
+        # costs nothing)
+        live = [i for i, t in enumerate(d_theta) if not isinstance(t, SymbolicZero)]
+
+        def by_live(xs):
+            th = list(theta)
+            for i, x in zip(live, xs):
+                th[i] = x
+            return update(prev, k0, tuple(th))
+
+        out, (b, db_energy) = jax.jvp(by_live, ([theta[i] for i in live],), ([d_theta[i] for i in live],))
+        _, (a, da_energy) = jax.jvp(lambda x: update(x, k0, theta), (prev,), (jnp.ones_like(prev),))
+        if isinstance(d_init, SymbolicZero):
+            d_init = jnp.zeros_like(init)
+        # d prev and d out by the recurrence d s_j = a d s_(j-1) + b from d s_0 = d initial
+        power, geo = jnp.ones_like(a), jnp.zeros_like(a)
+        for _ in range(iterations - 1):
+            geo = geo + power
+            power = power * a
+        d_prev = power * d_init + geo * b
+        return out, (a * d_prev + b, db_energy + da_energy * d_prev)
+
+    run.defjvp(run_jvp, symbolic_zeros=True)
+
+    return run(init, k0, theta)
+
+
 @flag_non_finite(2)
 def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0,
-                   energy_floor=0.0) -> Estimate:
+                   energy_floor=0.0, derivative: str = "exact") -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
 
     The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
@@ -205,6 +285,18 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     well under the floor) the shift stays near ``initial`` and its derivative bounded,
     where ``num / den`` reads noise as motion with a derivative going as 1 / energy. 0
     (default): none.
+
+    ``derivative``: ``"exact"`` (default) differentiates through every iteration;
+    ``"linearised"`` through the last one only, its Jacobian standing for every
+    iteration's: with ``a`` the last update's derivative by the shift and ``b`` its
+    derivative by everything else, ``d s = a^n d initial + (1 + a + ... + a^(n-1)) b``
+    (``n`` iterations). That is exact where the iterates have converged (``a`` near 0: the
+    fixed point's derivative) and where they hardly move (faint texture under the
+    ``energy_floor``: ``a`` near 1, the floor's bounded derivative), and costs one
+    iteration's derivative instead of ``n``; between, it is off where the first
+    iterations move far (shifts beyond 2-3 units with a reference step of 1), and by the
+    ``step`` (whose exact derivative comes from the early iterations' bias):
+    ``LINEARISED_NOTE``.
     """
     f0 = check_image("f0", f0, ndim=(1,))
     f = check_image("f", f, ndim=(1,))
@@ -213,6 +305,8 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     iterations = check_int("iterations", iterations, minimum=1)
     check_positive("max_shift", max_shift)
     check_positive("energy_floor", energy_floor, allow_zero=True)
+    if derivative not in DERIVATIVES:
+        raise ValueError(f"derivative must be one of {', '.join(DERIVATIVES)}, got {derivative!r}")
     n = f0.shape[0]
     try:
         wins = np.asarray(window, np.float32)
@@ -240,24 +334,20 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     seg = jnp.stack([jax.lax.dynamic_slice_in_dim(f0x, start[w], L + 2 * M) for w in range(W)])
     # _tap_corr(k, seg)[w, i] = sum_j k[w, j] f0(a_w + i - taps[j] - k0_w)
     fw = jnp.stack([fx[a:a + L] for a, _ in supports])
-    ww = jnp.asarray(np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)]))
-    mass = jnp.sum(ww, axis=-1)
+    # a constant (NumPy): the linearised derivative's rule closes over it
+    ww = np.stack([np.roll(w, -a)[:L] * (np.arange(L) < length) for w, (a, length) in zip(wins, supports)])
+    ww = ww.astype(np.float32)
+    mass = jnp.sum(jnp.asarray(ww), axis=-1)
     prior = jnp.broadcast_to(jnp.asarray(energy_floor, jnp.float32), (W,)) * mass * (2 * step) ** 2
-    def iterate(_, carry):
-        s, _energy = carry
-        r = jnp.clip(s - k0, -max_shift - 0.5, max_shift + 0.5)[:, None]  # (W, 1) about k0
-        k_ref = _unit_taps(taps, r)  # (W, T)
-        k_d = _unit_taps(taps, r + step) - _unit_taps(taps, r - step)
-        ref = _tap_corr(k_ref, seg)
-        d = _tap_corr(k_d, seg)
-        num = _sum_unrolled(ww * (fw - ref) * d)
-        den = _sum_unrolled(ww * d * d)
-        return s + 2 * step * safe_div(num, den + prior), safe_div(den, mass * (2 * step) ** 2)
-
+    update = functools.partial(_local_update, ww=ww, taps=taps, max_shift=max_shift)
     # a loop, not unrolled: measured 2026-12-25 (one forward-mode tuning step of 8 robots)
     # cruise traced in 3.3 s and compiled in 10.7 s against 7.0 and 15.3 s unrolled, the
     # step 11 % slower (0.074 against 0.066 s) and 8 robots' forward rollout 23 %; obstacle
     # 8.1 and 21.3 s against 13.0 and 27.0 s, run time the same; centring's forward
     # rollouts of 256 and 1024 robots 0.576 / 2.52 s against 0.570 / 2.73 s unrolled
-    s, energy = jax.lax.fori_loop(0, iterations, iterate, (init, jnp.zeros_like(init)))
+    theta = (seg, fw, prior, jnp.asarray(step, jnp.float32), mass)
+    if derivative == "linearised":
+        s, energy = _iterated_linearised(update, iterations, init, k0, theta)
+    else:
+        s, energy = _iterated(update, iterations, init, k0, theta)
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
