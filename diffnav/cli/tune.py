@@ -165,13 +165,21 @@ def command(a) -> int:
     robots = cfg["robots"] or (task.n_quick if quick else task.n_default)
     if cfg["optimizer"] not in OPTIMIZERS:
         raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
-    out = a.resume or new_out_dir(a.out, f"tune-{task.name}", run="config.json")
+    return _in_run_folder(a, cfg, names, f"tune-{task.name}",
+                          lambda out: _descend(a, cfg, task, names, flat, start, iters, robots, quick, out))
+
+
+def _in_run_folder(a, cfg, names, stem, run):
+    """``run(out)`` in the run's folder: ``--resume``'s, or a new one with the run's
+    ``config.json`` (refused if ``--out`` holds a run); a new run that fails before any
+    result leaves no folder behind (one with a checkpoint stays)."""
+    out = a.resume or new_out_dir(a.out, stem, run="config.json")
     if not a.resume:
         write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
     try:
-        return _descend(a, cfg, task, names, flat, start, iters, robots, quick, out)
+        return run(out)
     except BaseException:
-        if not a.resume:  # failed before any result: no folder left behind (one with a checkpoint stays)
+        if not a.resume:
             discard_out_dir(out, keep=("config.json",))
         raise
 
@@ -269,15 +277,8 @@ def _search(a, cfg) -> int:
         for n, vs in spec.items():
             if not all(ranges[n].contains(np.asarray(v)) for v in vs):
                 raise UsageError(f"{opt}: {n} must be values in {ranges[n].describe()}, got {vs}")
-    out = a.resume or new_out_dir(a.out, f"search-{task.name}", run="config.json")
-    if not a.resume:
-        write_json(os.path.join(out, "config.json"), {**cfg, "names": list(names), "versions": versions()})
-    try:
-        return _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out)
-    except BaseException:
-        if not a.resume:
-            discard_out_dir(out, keep=("config.json",))
-        raise
+    return _in_run_folder(a, cfg, names, f"search-{task.name}",
+                          lambda out: _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out))
 
 
 def _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out) -> int:
