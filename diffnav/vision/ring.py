@@ -187,9 +187,10 @@ def _unit_taps(taps, r):
 DERIVATIVES = ("exact", "linearised")
 
 LINEARISED_NOTE = """Measured 2026-12-25. Cost (``diffnav bench step``, 8 robots, an empty
-cache, a quiet host): a tuning step of centring 3.10x its forward rollouts, speed 3.34x,
-cruise 3.69x, against 4.40x, 4.34x and 4.74x with the exact derivative that morning (in
-one process, alternated: cruise 3.4-3.9x against 4.9-5.1x). Accuracy (10 blurred random
+cache, a quiet host, two runs): a tuning step of centring 3.10-3.12x its forward
+rollouts, speed 3.14-3.34x, cruise 3.53-3.69x, against 4.40x, 4.34x and 4.74x with the
+exact derivative that morning (in one process, alternated: cruise 3.4-3.9x against
+4.9-5.1x). Accuracy (10 blurred random
 rings a shift, the largest error of the derivative by the motion, whose value is about
 1): 7e-4 at 0.5 units, 5e-3 at 1, 0.029 at 2 (median 6e-4), 0.21 at 3 (median 0.012),
 over 1 at 4-5, where four iterations with a reference step of 1 have not converged.
