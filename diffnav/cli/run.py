@@ -95,11 +95,10 @@ def command(a) -> int:
     t0 = time.perf_counter()
     try:
         res = task.run(n=n, seed=a.seed, params=params, quick=a.quick, horizon=a.steps)
-    except ValueError as exc:  # a start or parameter the task refuses
+    except BaseException as exc:
         discard_out_dir(out)  # no empty folder left behind
-        raise UsageError(str(exc)) from None
-    except BaseException:
-        discard_out_dir(out)
+        if isinstance(exc, ValueError):  # a start or parameter the task refuses
+            raise UsageError(str(exc)) from None
         raise
     seconds = time.perf_counter() - t0
     log(f"  done in {seconds:.1f} s")

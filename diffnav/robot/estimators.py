@@ -57,8 +57,9 @@ class LateralSpeeds(Part):
     ``derivative`` (local I2A): ``i2a_ring_local``'s, ``"exact"`` (default) or
     ``"linearised"`` (the last iteration's Jacobian standing for every iteration's: a
     forward-mode tuning step of the cruise task about 3.4x its forward rollouts against
-    4.9x; within 0.1 % of the exact derivative by the motion at the 1-2 units a step that
-    closed loops see, off beyond 3 units and by the reference step:
+    4.9x; at the 1-2 units a step that closed loops see, the derivative by the motion
+    within 0.1 % of the exact one in the median and 3 % at most, off beyond 3 units and
+    by the reference step:
     ``vision.ring.LINEARISED_NOTE``)."""
 
     window_deg: float = 30.0
