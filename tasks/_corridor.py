@@ -34,7 +34,7 @@ def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
 _side_depths = jax.jit(lambda scene, pose: R.render_depth(scene, R.Ring(n_units=4), pose).depth)
 
 
-def linearised(robot: rb.Robot) -> rb.Robot:
+def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     """``robot`` with its lateral image speeds' local I2A differentiated through the last
     iteration alone (``LateralSpeeds(derivative="linearised")``): a tuning step of the
     centring, speed and cruise tasks 1.3-1.5x cheaper, their gradient sweeps within 5 % of
@@ -45,11 +45,21 @@ def linearised(robot: rb.Robot) -> rb.Robot:
     robot's image motion, up to 3-4 units a step, beyond the derivative's reach: the
     gain at 0.5 41 % off, the damping at 0.5 19 %), the bee tunnel by its reference step
     (13 % off at 1: the exact derivative by the step comes from the early iterations'
-    bias), the obstacle (its pathwise gradient at gain 3 -0.54, past the bound test's 0.5)."""
+    bias), the obstacle (its pathwise gradient at gain 3 -0.54, past the bound test's 0.5).
+
+    ``warm_start``: each step's I2A also starts from the previous step's shifts
+    (``LateralSpeeds(warm_start=True)``). The bee tunnel takes it (2026-12-25): its sweeps
+    by the blur and the reference step within 5 % again (``tests/test_gradients.py``),
+    a tuning step 3.57x its forward rollouts against 5.02x exact, its references as
+    before (ratio errors 0.0099 / 0.0074 both ways). The moving grating does not: there it
+    passed the fixed worlds' sweeps and the randomised gain's (0.5-3, where linearised
+    alone was 41 % off at 0.5; its step 3.27x), but a warm start followed a fine grating's
+    wrong alias at a damping of 0.48 and hit the wall (``LateralSpeeds``' docstring): the
+    loss jumped from 1.7e-4 to 0.25 between dampings 0.485 and 0.49."""
     import dataclasses
 
-    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised") if p.name == "lateral" else p
-                                     for p in robot.parts))
+    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start)
+                                     if p.name == "lateral" else p for p in robot.parts))
 
 
 def check_in_corridor(scene: R.Scene, pose, setup) -> None:

@@ -92,7 +92,7 @@ class BeeTunnel(_corridor.MidlineStarts, Task):
                                               stripes=jnp.asarray([False] * (n - 1) + [True])))
 
     def robot(self):
-        robot = rb.corridor_robot(radius=0.01)
+        robot = _corridor.linearised(rb.corridor_robot(radius=0.01), warm_start=True)
         p = robot.default_params()
         return robot, p.replace(cruise=p.cruise.replace(speed=self.speed), body=p.body.replace(max_speed=0.05))
 

@@ -212,6 +212,35 @@ def test_linearised_local_i2a_derivative_is_the_exact_one_where_the_iterates_con
     assert all(np.isfinite(v) and abs(v) < 0.1 for v in d.values()), d
 
 
+def test_a_warm_guess_converges_and_makes_the_linearised_derivative_hold_at_large_shifts():
+    """``guess`` (a warm start): started 0.3 units from shifts of 3-4 units, where four
+    iterations from 0 have not converged (the linearised derivative 0.46-3.4 off there),
+    the estimate is the motion within 2e-3 units and the linearised derivative by the
+    motion within 1 % of the exact one (measured: 9e-4); the guess moves no integer
+    choice (the estimate is continuous across a guess of 0.5 units); a guess of the wrong
+    shape is refused."""
+    def jac(der):
+        def f(x, g, f0):
+            return dn.vision.i2a_ring_local(f0, dn.shift_ring(f0, x), window=LATERAL, max_shift=6.0, guess=g,
+                                            derivative=der).value
+
+        return jax.jit(lambda x, g, f0: (f(x, g, f0), jax.jacfwd(f)(x, g, f0)))
+
+    exact, linearised = jac("exact"), jac("linearised")
+    for i, s in enumerate((3.0, -3.5, 4.0)):
+        f0 = smooth_ring(40 + i, sigma=1.5)
+        args = (jnp.float32(s), jnp.float32(s + 0.3), f0)
+        (ve, de), (vl, dl) = exact(*args), linearised(*args)
+        np.testing.assert_allclose(ve, s, atol=2e-3)
+        np.testing.assert_allclose(vl, ve, atol=1e-5)
+        np.testing.assert_allclose(dl, de, rtol=1e-2)
+    f0 = smooth_ring(44, sigma=1.5)
+    v = [float(exact(jnp.float32(0.8), jnp.float32(g), f0)[0][0]) for g in (0.499, 0.501)]
+    assert abs(v[0] - v[1]) < 1e-4, v
+    with pytest.raises(ValueError, match="guess"):
+        dn.vision.i2a_ring_local(f0, f0, window=LATERAL, guess=jnp.zeros(3))
+
+
 def test_lanczos_taps_match_the_kernel_and_have_finite_gradients():
     taps = np.arange(-9, 10)
     s = np.array([[0.0], [0.37], [-2.5], [1e-4]], np.float32)

@@ -132,6 +132,40 @@ def test_params_paths_ranges_and_wrong_structure(corridor):
         rb.rollout(robot, {"centring": 1.0}, corridor, jax.random.PRNGKey(0), jnp.zeros(3))
 
 
+def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corridor(lean):
+    """``LateralSpeeds(warm_start=True)``: the state holds the last step's shifts beside
+    the ring; in a textured corridor (about 1.5 units a step) the image speeds are those
+    of the cold start within 0.5 %, and the linearised derivative's rollout gradient by the
+    centring gain within 2 % of the exact one's; ``levels > 1`` is refused."""
+    pose = jnp.array([0.3, 0.08, 0.1])
+    key = jax.random.PRNGKey(0)
+
+    def build(**k):
+        return rb.corridor_robot(horizon=20, lateral=rb.LateralSpeeds(window_deg=40.0, window="hann", **k))
+
+    cold, warm = build(), build(warm_start=True)
+    p = cold.default_params()
+    fc, sc = jax.jit(lambda s, k, x: rb.rollout(cold, p, s, k, x))(lean, key, pose)
+    fw, sw = jax.jit(lambda s, k, x: rb.rollout(warm, p, s, k, x))(lean, key, pose)
+    np.testing.assert_allclose(sw.omega_left[1:], sc.omega_left[1:], rtol=5e-3, atol=1e-3)
+    np.testing.assert_allclose(sw.omega_right[1:], sc.omega_right[1:], rtol=5e-3, atol=1e-3)
+    ring, shifts = fw.parts["lateral"]
+    assert ring.shape == (250,) and shifts.shape == (2,)
+    unit, sin2 = 2 * math.pi / 250, E._lateral_windows(250, 40.0, "hann")[1]
+    np.testing.assert_allclose(float(shifts[0]) * unit / warm.dt / sin2, float(sw.omega_left[-1]), rtol=1e-5)
+
+    def grad(robot):
+        return float(jax.jit(jax.grad(lambda g, s, x: jnp.mean(rb.rollout(
+            robot, P.replace(p, {"centring.gain": g}), s, key, x)[1].pose[:, 1] ** 2)))(jnp.float32(2.0), lean, pose))
+
+    exact = grad(warm)
+    lin = grad(rb.corridor_robot(horizon=20, lateral=rb.LateralSpeeds(window_deg=40.0, window="hann",
+                                                                      warm_start=True, derivative="linearised")))
+    assert abs(lin - exact) < 0.02 * abs(exact), (lin, exact)
+    with pytest.raises(ValueError, match="warm_start needs levels=1"):
+        rb.LateralSpeeds(warm_start=True, levels=2)
+
+
 def test_bad_composition_and_start(corridor):
     with pytest.raises(ValueError, match="robot horizon must be an integer >= 1"):
         rb.corridor_robot(horizon=0)

@@ -60,7 +60,17 @@ class LateralSpeeds(Part):
     4.9x; at the 1-2 units a step that closed loops see, the derivative by the motion
     within 0.1 % of the exact one in the median and 3 % at most, off beyond 3 units and
     by the reference step:
-    ``vision.ring.LINEARISED_NOTE``)."""
+    ``vision.ring.LINEARISED_NOTE``). ``warm_start``: each step's I2A iterations start from
+    the previous step's (gated) shifts instead of 0 (``i2a_ring_local``'s ``guess``; the
+    state then holds them beside the ring): image speeds change little from step to step,
+    so the iterations start near the answer, and the linearised derivative, exact at
+    convergence, holds where image motion is large (10 blurred random rings, 3-4 units:
+    the derivative by the motion within 9e-4 from a guess 0.3 units off, against 0.46 and
+    3.4 from 0). Not for periodic textures whose image moves near half a period a step:
+    a warm start can follow the wrong alias (measured: a 4.5 cm grating, 1.3-1.8 units a
+    step of a 3.7 unit period, the left speed fell from 0.40 to 0.02 rad/s within two
+    steps and stayed wrong; the robot turned side-on and hit the wall, where started
+    from 0 it read 0.38 rad/s)."""
 
     window_deg: float = 30.0
     window: str = "box"
@@ -68,6 +78,7 @@ class LateralSpeeds(Part):
     levels: int = 1
     max_shift: float = 6.0
     derivative: str = "exact"
+    warm_start: bool = False
 
     name = "lateral"
     Params = LateralParams
@@ -81,14 +92,18 @@ class LateralSpeeds(Part):
         check_int("LateralSpeeds.iterations", self.iterations, minimum=1)
         check_int("LateralSpeeds.levels", self.levels, minimum=1)
         check_positive("LateralSpeeds.max_shift", self.max_shift)
+        if self.warm_start and self.levels != 1:
+            raise ValueError(f"LateralSpeeds.warm_start needs levels=1 (the local I2A), got levels={self.levels}")
         if self.derivative not in DERIVATIVES:
             raise ValueError(f"LateralSpeeds.derivative must be one of {', '.join(DERIVATIVES)}, "
                              f"got {self.derivative!r}")
 
     def init(self, params, bus):
-        return bus["ring"], {}
+        ring = bus["ring"]
+        return ((ring, jnp.zeros(ring.shape[:-1] + (2,), ring.dtype)) if self.warm_start else ring), {}
 
-    def step(self, params, prev, bus):
+    def step(self, params, state, bus):
+        prev, last = state if self.warm_start else (state, None)
         ring, dt = bus["ring"], bus["dt"]
         n = ring.shape[-1]
         if n % (2 ** (self.levels - 1)):
@@ -106,7 +121,7 @@ class LateralSpeeds(Part):
         derotated = shift_ring(ring, -rot)
         if self.levels == 1:
             est = i2a_ring_local(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
-                                 max_shift=self.max_shift, derivative=self.derivative)
+                                 max_shift=self.max_shift, derivative=self.derivative, guess=last)
         else:
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
                            levels=self.levels)
@@ -119,7 +134,7 @@ class LateralSpeeds(Part):
         s = value * gate  # (2,) units this step
         out = {"omega_left": s[0] * unit / dt / sin2, "omega_right": -s[1] * unit / dt / sin2,
                "texture": est.confidence}
-        return ring, out
+        return ((ring, s) if self.warm_start else ring), out
 
 
 def distance1_rate(omega_left, omega_right):

@@ -264,7 +264,7 @@ def _iterated_linearised(update, iterations, init, k0, theta):
 
 @flag_non_finite(2)
 def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0, max_shift: float = 4.0,
-                   energy_floor=0.0, derivative: str = "exact") -> Estimate:
+                   energy_floor=0.0, derivative: str = "exact", guess=None) -> Estimate:
     """Sector shifts of ring ``f`` relative to ``f0`` by iterated I2A, computed locally.
 
     The same estimate as ``i2a_ring(f0, f, window=..., iterations=...)`` (shifts in ring
@@ -276,9 +276,17 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     ``window``: concrete (N,) or (n_windows, N) weights whose non-zero entries are
     contiguous on the ring (``ring_windows(..., shape="box")``). ``initial``: () or
     (n_windows,) starting shift (e.g. a known rotation, any size); the returned value is
-    the total shift. The estimate may move at most ``max_shift`` units (static) away from
-    ``initial``; a traced ``step`` is assumed to be at most 2 units. Accurate on rings
+    the total shift. The reference is interpolated at most ``max_shift`` units (static)
+    from ``initial`` (beyond, the estimate is not to be trusted: with ``max_shift`` 2, a
+    shift of 3 read 3.9); a traced ``step`` is assumed to be at most 2 units. Accurate on rings
     low-pass filtered over a few units (``blur_ring`` sigma >= 1).
+
+    ``guess``: None (default: ``initial``) or () or (n_windows,) shifts the iterations
+    start from, e.g. the previous frame's estimate (a warm start), without realigning the
+    reference: ``max_shift`` still counts from ``initial``, and a guess crossing a half
+    unit switches no integer choice. Near the answer, the
+    iterations converge in fewer steps, and the ``"linearised"`` derivative, exact at
+    convergence, holds at larger shifts.
 
     ``energy_floor`` (intensity^2 per unit^2, () or (n_windows,), may be traced): a prior
     of no motion worth a window of that texture energy. Each iteration's update becomes
@@ -319,6 +327,12 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
         raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {wins.shape}")
     W = wins.shape[0]
     init = jnp.broadcast_to(jnp.asarray(initial, jnp.float32), (W,))
+    if guess is None:
+        start_at = init
+    else:
+        if jnp.shape(guess) not in ((), (W,)):
+            raise ValueError(f"guess must have shape () or ({W},) (one shift a window), got {jnp.shape(guess)}")
+        start_at = jnp.broadcast_to(jnp.asarray(guess, jnp.float32), (W,))
     # taps must reach |s - k0| + step + the kernel's radius (k0: initial rounded)
     step_bound = 2.0 if isinstance(step, jax.core.Tracer) else float(step)
     M = int(math.ceil(max_shift + 0.5 + step_bound)) + LANCZOS_RADIUS
@@ -348,7 +362,7 @@ def i2a_ring_local(f0, f, *, window, step=1.0, iterations: int = 4, initial=0.0,
     # rollouts of 256 and 1024 robots 0.576 / 2.52 s against 0.570 / 2.73 s unrolled
     theta = (seg, fw, prior, jnp.asarray(step, jnp.float32), mass)
     if derivative == "linearised":
-        s, energy = _iterated_linearised(update, iterations, init, k0, theta)
+        s, energy = _iterated_linearised(update, iterations, start_at, k0, theta)
     else:
-        s, energy = _iterated(update, iterations, init, k0, theta)
+        s, energy = _iterated(update, iterations, start_at, k0, theta)
     return Estimate(s[0], energy[0]) if single else Estimate(s, energy)
