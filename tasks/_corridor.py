@@ -53,8 +53,8 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     a tuning step 3.57x its forward rollouts against 5.02x exact, its references as
     before (ratio errors 0.0099 / 0.0074 both ways). The moving grating does not: there it
     passed the fixed worlds' sweeps and the randomised gain's (0.5-3, where linearised
-    alone was 41 % off at 0.5; its step 3.27x), but a warm start followed a fine grating's
-    wrong alias at a damping of 0.48 and hit the wall (``LateralSpeeds``' docstring): the
+    alone was 41 % off at 0.5; its step 3.27x), but a warm start lost a faint fine grating's
+    motion at a damping of 0.48 and hit the wall (``LateralSpeeds``' docstring): the
     loss jumped from 1.7e-4 to 0.25 between dampings 0.485 and 0.49."""
     import dataclasses
 
