@@ -48,14 +48,19 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     bias), the obstacle (its pathwise gradient at gain 3 -0.54, past the bound test's 0.5).
 
     ``warm_start``: each step's I2A also starts from the previous step's shifts
-    (``LateralSpeeds(warm_start=True)``). The bee tunnel takes it (2026-12-25): its sweeps
-    by the blur and the reference step within 5 % again (``tests/test_gradients.py``),
-    a tuning step 3.57x its forward rollouts against 5.02x exact, its references as
-    before (ratio errors 0.0099 / 0.0074 both ways). The moving grating does not: there it
-    passed the fixed worlds' sweeps and the randomised gain's (0.5-3, where linearised
-    alone was 41 % off at 0.5; its step 3.27x), but a warm start lost a faint fine grating's
-    motion at a damping of 0.48 and hit the wall (``LateralSpeeds``' docstring): the
-    loss jumped from 1.7e-4 to 0.25 between dampings 0.485 and 0.49."""
+    (``LateralSpeeds(warm_start=True)``), so that its iterations converge and the
+    linearised derivative holds where image motion is large. The bee tunnel takes it
+    (2026-12-25): its sweeps by the blur and the reference step within 5 % again, its
+    references as before (ratio errors 0.0099 / 0.0074 both ways), a tuning step 3.6x
+    its forward rollouts against 5.0x exact (``diffnav bench step``, 8 robots). The
+    moving grating does not, measured the same day: warm and linearised it passed the
+    fixed worlds' sweeps and the randomised gain's (0.5-3), and over 128 random worlds it
+    hit walls less often than started from 0 and settled 2-6x closer to the law (the
+    loss 1.5e-5 against 9e-5 at damping 1), its step 3.3x; but on the randomised damping
+    sweep's 4 worlds one robot hits a wall below damping 0.49 (the loss from 1.7e-4 to
+    0.25), and above, near the loss's minimum (2e-5, its slope a few 1e-5 per s), the
+    gradient was 15 / 350 / 1700 / 17 % off at 0.6 / 0.7 / 0.8 / 1 s (warm with the
+    exact derivative 5 / 32 % at 0.6 / 0.7). It keeps the exact derivative from 0."""
     import dataclasses
 
     return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start)
