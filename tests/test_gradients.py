@@ -379,7 +379,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
         assert np.all(np.isfinite(values)), (b, values, {k: float(v) for k, v in P.flatten(draw).items()})
 
 
-@pytest.mark.slow  # about 6-7 minutes with two workers (frontal's softness 3, its blur 2)
+@pytest.mark.slow  # about 6-7 minutes with two workers a case (frontal's softness 3, its blur 2; the bee tunnel's about 4 each)
 @pytest.mark.parametrize("name,param,values,options", [
     ("speed", "centring.gain", [0.5, 2.0, 5.0], dict(robots=4, floor=1e-4, samples=4)),
     ("speed", "speed.gain", [0.1, 1.0], dict(robots=4, floor=1e-4, samples=4)),
@@ -392,6 +392,8 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("locust", "peering.baseline", [0.005, 0.01, 0.015, 0.02], dict(robots=4, floor=1e-4, samples=4)),
     ("odometry", "centring.gain", [0.3, 2.25], dict(rel_step=0.03, samples=8)),
     ("odometry", "ring.blur", [0.8, 3.0], dict(rel_step=0.03, samples=8)),
+    ("bee_tunnel", "ring.blur", [0.8, 1.5, 3.0], dict(rel_step=0.1, samples=8)),
+    ("bee_tunnel", "lateral.ref_step", [0.5, 1.0, 1.5], dict(rel_step=0.1, samples=8)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
@@ -406,7 +408,9 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     compilations of the same loss disagreeing on that change by 12 % while, robot by robot,
     the gradient agreed within 1 % with a cubic through 21 losses; the odometry task's
     corridors, its 13 quick robots, 3 % steps: gain 0.1 / 0.3 / 0.7 / 1.5 / 2.25 0.6 / 0.7 /
-    0.2 / 0.0 / 1.3 %, blur 0.8 / 1.5 / 3 0.5 / 0.4 / 0.1 %). Not here, measured and in the README:
+    0.2 / 0.0 / 1.3 %, blur 0.8 / 1.5 / 3 0.5 / 0.4 / 0.1 %; the bee tunnel's random
+    tunnels, its lateral speeds warm-started and linearised, 10 % steps: blur 0.8 / 1.5 / 3
+    0.9 / 0.04 / 0.002 %, reference step 0.5 / 1 / 1.5 3.7 / 0.8 / 0.6 %). Not here, measured and in the README:
     centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
