@@ -386,6 +386,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("moving_grating", "centring.damping", [0.5, 3.0, 6.0], dict(rel_step=0.03, samples=4)),
     ("moving_grating", "centring.gain", [0.5, 1.0, 2.0, 3.0], dict(rel_step=0.1, samples=8, floor=2e-6)),
     ("centring", "centring.gain", [0.2, 1.0, 2.0, 5.0], dict(robots=4, floor=1e-3, samples=4)),
+    ("centring", "centring.damping", [0.5, 3.0, 8.0], dict(robots=4, floor=1e-3, samples=4)),
     ("surface", "peering.baseline", [0.001, 0.01], dict(samples=4)),
     ("frontal", "frontal.blur", [1.0, 3.0], dict(floor=1e-4, samples=4)),
     ("frontal", "stop.softness", [0.05, 0.15, 0.5], dict(floor=1e-4, samples=4)),
@@ -411,7 +412,9 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     0.2 / 0.0 / 1.3 %, blur 0.8 / 1.5 / 3 0.5 / 0.4 / 0.1 %; the bee tunnel's random
     tunnels, its lateral speeds warm-started and linearised, 10 % steps: blur 0.8 / 1.5 / 3
     0.9 / 0.04 / 0.002 %, reference step 0.5 / 1 / 1.5 3.7 / 0.8 / 0.6 %). Not here, measured and in the README:
-    centring's damping from 6 s (a start near a wall touches it or not), frontal's blur
+    centring's damping from 10 s (2026-12-25, 4 robots: 0.5 / 1 / 3 / 6 / 8 s within 0.1 /
+    0.04 / 0.2 / 0.02 / 2.4 %, 10 s 117 %, 12 s the gradient -7.1 against -6e-5, its
+    point gradient 0.041: one of the interval's 4 points exploding), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
     locust's 8 robots at 1.5 cm (27 %, the loss's minimum: the gradient 4e-4 against 5e-4)."""
