@@ -394,7 +394,7 @@ def test_every_task_is_finite_over_random_worlds_and_parameters(name):
     ("odometry", "centring.gain", [0.3, 2.25], dict(rel_step=0.03, samples=8)),
     ("odometry", "ring.blur", [0.8, 3.0], dict(rel_step=0.03, samples=8)),
     ("bee_tunnel", "ring.blur", [0.8, 1.5, 3.0], dict(rel_step=0.1, samples=8)),
-    ("bee_tunnel", "lateral.ref_step", [0.5, 1.0, 1.5], dict(rel_step=0.1, samples=8)),
+    ("bee_tunnel", "lateral.ref_step", [0.5, 1.0, 1.5], dict(rel_step=0.1, samples=8, floor=2e-6)),
 ])
 def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     """The worlds tuning with ``randomise=True`` descends (random widths, textures,
@@ -411,10 +411,16 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     corridors, its 13 quick robots, 3 % steps: gain 0.1 / 0.3 / 0.7 / 1.5 / 2.25 0.6 / 0.7 /
     0.2 / 0.0 / 1.3 %, blur 0.8 / 1.5 / 3 0.5 / 0.4 / 0.1 %; the bee tunnel's random
     tunnels, its lateral speeds warm-started and linearised, 10 % steps: blur 0.8 / 1.5 / 3
-    0.9 / 0.04 / 0.002 %, reference step 0.5 / 1 / 1.5 3.7 / 0.8 / 0.6 %). Not here, measured and in the README:
-    centring's damping from 10 s (2026-12-25, 4 robots: 0.5 / 1 / 3 / 6 / 8 s within 0.1 /
-    0.04 / 0.2 / 0.02 / 2.4 %, 10 s 117 %, 12 s the gradient -7.1 against -6e-5, its
-    point gradient 0.041: one of the interval's 4 points exploding), frontal's blur
+    0.9 / 0.04 / 0.002 %, reference step 0.5 / 1 / 1.5 3.7 / 0.8 / 0.6 % at XLA's default level; at the tests'
+    level 0 the difference at 0.5 read -1.10e-6 against -1.14e-6, the gradient -1.18e-6
+    both times: the loss, 3.8e-5, changes by 3e-3 of itself over +-10 % of the step,
+    where float32 sums of 13 robots' 900 steps disagree by that much; checked with a floor
+    of 2e-6, the slopes' size, 4.0 % of it). Not here, measured and in the README:
+    centring's damping from 10 s with these 4 robots (2026-12-25: 0.5 / 1 / 3 / 6 / 8 s
+    within 0.1 / 0.04 / 0.2 / 0.02 / 2.4 %, 10 s 117 %, 12 s the gradient -7.1 against
+    -6e-5, its point gradient 0.041: one of the interval's 4 points exploding) and from 6 s
+    with 16 (the gradient 3.4 against 4e-4 at 6 s: a start near a wall touches it or not;
+    a contact that slides along the wall instead of stopping, tried, read 2.8e4), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
     locust's 8 robots at 1.5 cm (27 %, the loss's minimum: the gradient 4e-4 against 5e-4)."""
