@@ -66,9 +66,10 @@ class LateralSpeeds(Part):
     so the iterations start near the answer, and the linearised derivative, exact at
     convergence, holds where image motion is large (10 blurred random rings, 3-4 units:
     the derivative by the motion within 9e-4 from a guess 0.3 units off, against 0.46 and
-    3.4 from 0). Where texture is faint the estimate then depends on where it starts:
-    on a 4.5 cm grating 0.48 m away (relative texture energy 3e-7 against the other
-    wall's 1e-4) it read 0.41 rad/s where started from 0 it read 0.37. Over 128 random
+    3.4 from 0). Where texture is faint, warm and cold runs part: on a 4.5 cm grating
+    0.48 m away (relative texture energy 3e-7 against the other wall's 1e-4) a warm and a
+    cold run of one robot read 0.41 and 0.37 rad/s by its 22nd step and then took
+    different paths (the warm one into the wall at a damping of 0.48). Over 128 random
     moving-grating worlds the warm start hit walls less often (dampings 0.3 / 0.4 / 0.5 /
     0.6: 6 / 1 / 1 / 0 robots against 15 / 6 / 3 / 2) and settled 2-6x closer to the
     law's ratio (the task's loss 1.5e-5 against 9e-5 at damping 1)."""
