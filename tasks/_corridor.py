@@ -34,13 +34,13 @@ def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
 _side_depths = jax.jit(lambda scene, pose: R.render_depth(scene, R.Ring(n_units=4), pose).depth)
 
 
-def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
+def linearised(robot: rb.Robot, *, warm_start: bool = False, energy_floor: float = 0.0) -> rb.Robot:
     """``robot`` with its lateral image speeds' local I2A differentiated through the last
     iteration alone (``LateralSpeeds(derivative="linearised")``): a tuning step of the
     centring, speed and cruise tasks 1.3-1.5x cheaper, their gradient sweeps within 5 % of
     central differences as with the exact derivative (2026-12-25:
     ``tests/test_gradients.py``: cruise's three parameters, speed's two, centring's gain
-    and damping, on fixed and randomised worlds). Not taken where it failed them, the
+    and damping, on fixed and randomised worlds). Alone, it failed where image motion is large, the
     same day: the moving grating on randomised worlds (the grating's speed adds to the
     robot's image motion, up to 3-4 units a step, beyond the derivative's reach: the
     gain at 0.5 41 % off, the damping at 0.5 19 %), the bee tunnel by its reference step
@@ -50,20 +50,24 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     ``warm_start``: each step's I2A also starts from the previous step's shifts
     (``LateralSpeeds(warm_start=True)``), so that its iterations converge and the
     linearised derivative holds where image motion is large. The bee tunnel takes it
-    (2026-12-25): its sweeps by the blur and the reference step within 5 % again, its
+    (2026-12-25, no floor): its sweeps by the blur and the reference step within 5 % again, its
     references as before (ratio errors 0.0099 / 0.0074 both ways), a tuning step 3.6x
-    its forward rollouts against 5.0x exact (``diffnav bench step``, 8 robots). The
-    moving grating does not, measured the same day: warm and linearised it passed the
-    fixed worlds' sweeps and the randomised gain's (0.5-3), and over 128 random worlds it
-    hit walls less often than started from 0 and settled 2-6x closer to the law (the
-    loss 1.5e-5 against 9e-5 at damping 1), its step 3.3x; but on the randomised damping
-    sweep's 4 worlds one robot hits a wall below damping 0.49 (the loss from 1.7e-4 to
-    0.25), and above, near the loss's minimum (2e-5, its slope a few 1e-5 per s), the
-    gradient was 15 / 350 / 1700 / 17 % off at 0.6 / 0.7 / 0.8 / 1 s (warm with the
-    exact derivative 5 / 32 % at 0.6 / 0.7). It keeps the exact derivative from 0."""
+    its forward rollouts against 5.0x exact (``diffnav bench step``, 8 robots).
+
+    ``energy_floor``: ``LateralSpeeds``' (a prior of no change in faint windows). The
+    moving grating takes warm, linearised and a floor of 1e-5 (2026-12-25): all its slow
+    sweeps within 5 % (fixed worlds; random gratings by the gain 0.5-3 and the damping
+    0.5 / 3 / 6 s), its reference error 0.0069 against 0.011, a tuning step 2.9-3.4x its
+    forward rollouts against 4.0-4.8x exact. Without the floor its random gratings'
+    damping sweep failed: one of the 4 robots hit a wall below 0.49 s (the loss from
+    1.7e-4 to 0.25), and at 0.6 / 0.7 / 0.8 s the gradient was 15 / 350 / 1700 % off, near
+    the loss's minimum, where a 4.5 cm grating's windows are faint (texture energy 3e-7
+    against a textured wall's 1e-4) and the iterates there do not converge; with the
+    floor 0.2 / 0.4 / 0.5 % (1e-6: 0.6 / 1.4 / 0.6 %)."""
     import dataclasses
 
-    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start)
+    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start,
+                                                         energy_floor=energy_floor)
                                      if p.name == "lateral" else p for p in robot.parts))
 
 

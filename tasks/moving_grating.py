@@ -77,7 +77,7 @@ class MovingGrating(_corridor.MidlineStarts, Task):
                                      period=to_device(per, np.float32), width=to_device(width, np.float32)))
 
     def robot(self):
-        robot = rb.corridor_robot()
+        robot = _corridor.linearised(rb.corridor_robot(), warm_start=True, energy_floor=1e-5)
         p = robot.default_params()
         return robot, p.replace(cruise=p.cruise.replace(speed=self.speed))
 

@@ -136,7 +136,8 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
     """``LateralSpeeds(warm_start=True)``: the state holds the last step's shifts beside
     the ring; in a textured corridor (about 1.5 units a step) the image speeds are those
     of the cold start within 0.5 %, and the linearised derivative's rollout gradient by the
-    centring gain within 2 % of the exact one's; ``levels > 1`` is refused."""
+    centring gain within 2 % of the exact one's; ``levels > 1`` and a negative
+    ``energy_floor`` are refused."""
     pose = jnp.array([0.3, 0.08, 0.1])
     key = jax.random.PRNGKey(0)
 
@@ -164,6 +165,8 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
     assert abs(lin - exact) < 0.02 * abs(exact), (lin, exact)
     with pytest.raises(ValueError, match="warm_start needs levels=1"):
         rb.LateralSpeeds(warm_start=True, levels=2)
+    with pytest.raises(ValueError, match="LateralSpeeds.energy_floor must be a finite number >= 0"):
+        rb.LateralSpeeds(energy_floor=-1e-5)
 
 
 def test_bad_composition_and_start(corridor):
