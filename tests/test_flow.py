@@ -86,36 +86,47 @@ def test_local_sector_i2a_agrees_with_the_fft_version(seed, s, rot):
         np.testing.assert_allclose(np.asarray(est.confidence), np.asarray(fft.confidence), rtol=0.05)
 
 
-def test_local_sector_i2a_energy_floor_shrinks_faint_texture_only():
+ESTIMATORS = {  # one window's shift with a prior of no motion: the local I2A and the FFT one, coarse to fine
+    "local": lambda a, b, floor: dn.vision.i2a_ring_local(a, b, window=LATERAL[0], energy_floor=floor),
+    "fft": lambda a, b, floor: dn.i2a_ring(a, b, window=LATERAL[0], iterations=4, energy_floor=floor),
+    "fft levels=2": lambda a, b, floor: dn.i2a_ring(a, b, window=LATERAL[0], iterations=4, levels=2,
+                                                     energy_floor=floor),
+}
+
+
+@pytest.mark.parametrize("method", sorted(ESTIMATORS))
+def test_sector_i2a_energy_floor_shrinks_faint_texture_only(method):
     """A prior of no motion worth ``energy_floor``: on a textured ring one of 1 % of the
     window's energy changes nothing measurable; on a faint one (amplitude 1e-3, energy
-    under a tenth of the floor) the shift shrinks toward ``initial`` and its sensitivity
+    under a tenth of the floor) the shift shrinks toward 0 and its sensitivity
     to the image (a noise ring added at ``c``) falls with it, where ``num / den`` read the
     noise as motion. Traced and batched floors work."""
+    est = ESTIMATORS[method]
     f0 = smooth_ring(11, sigma=1.5)
     f = dn.shift_ring(f0, 1.2)
-    e = float(dn.vision.i2a_ring_local(f0, f, window=LATERAL[0]).confidence)
-    run = jax.jit(lambda a, b, floor: dn.vision.i2a_ring_local(a, b, window=LATERAL[0], energy_floor=floor).value)
+    e = float(est(f0, f, 0.0).confidence)
+    run = jax.jit(lambda a, b, floor: est(a, b, floor).value)
     np.testing.assert_allclose(float(run(f0, f, 0.01 * e)), float(run(f0, f, 0.0)), atol=0.01)
     faint0 = 0.5 + 1e-3 * (f0 - 0.5)
     noise = smooth_ring(12, sigma=1.5) - 0.5
     faint = dn.shift_ring(faint0, 1.2)
-    ef = float(dn.vision.i2a_ring_local(faint0, faint, window=LATERAL[0]).confidence)
+    ef = float(est(faint0, faint, 0.0).confidence)
     floor = 10 * ef
     sens = jax.jit(jax.grad(lambda c, fl: run(faint0, faint + c * noise, fl)))
     g0, gf = float(sens(0.0, 0.0)), float(sens(0.0, floor))
     assert abs(float(run(faint0, faint, 0.0)) - 1.2) < 0.05  # noise-free, num / den is right
     assert 0.0 < float(run(faint0, faint, floor)) < 0.7  # shrunk toward 0
-    # measured: the shift 1.2 -> 0.38 and the sensitivity 712 -> 234, both by the four
-    # iterations' 1 - (10 / 11)^4
-    assert np.isfinite(gf) and abs(gf) < abs(g0) / 2
+    # measured (local): the shift 1.2 -> 0.38 and the sensitivity 712 -> 234, both by the
+    # four iterations' 1 - (10 / 11)^4; two levels: 0.48 and 377 (the fine level's four
+    # iterations start from the coarse level's estimate, 2 x 0.05)
+    assert np.isfinite(gf) and abs(gf) < 0.6 * abs(g0)
     floors = jnp.asarray([0.0, floor, 100 * floor])
     batched = np.asarray(jax.vmap(run, (None, None, 0))(faint0, faint, floors))
     assert batched[0] > batched[1] > batched[2] > 0
-    for fn in (lambda: dn.vision.i2a_ring_local(f0, f, window=LATERAL[0], energy_floor=-1.0),
-               lambda: dn.gradient_ring(f0, f, window=LATERAL[0], energy_floor=float("nan"))):
-        with pytest.raises(ValueError, match="energy_floor must be a finite number >= 0"):
-            fn()
+    with pytest.raises(ValueError, match="energy_floor must be a finite number >= 0"):
+        est(f0, f, -1.0)
+    with pytest.raises(ValueError, match="energy_floor must be a finite number >= 0"):
+        dn.gradient_ring(f0, f, window=LATERAL[0], energy_floor=float("nan"))
 
 
 def test_local_sector_i2a_gradients_batching_and_bad_input():

@@ -169,6 +169,24 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
         rb.LateralSpeeds(energy_floor=-1e-5)
 
 
+@pytest.mark.parametrize("levels", [1, 2])
+def test_lateral_speeds_energy_floor_acts_on_both_i2a_paths(lean, levels):
+    """``LateralSpeeds.energy_floor`` reaches the local I2A (``levels=1``) and the FFT one
+    (``levels > 1``) alike: a floor far above the walls' texture energy holds the image
+    speeds near 0, one far below it changes them by under 1 %."""
+    pose, key = jnp.array([0.3, 0.08, 0.1]), jax.random.PRNGKey(0)
+
+    def speeds(floor):
+        robot = rb.corridor_robot(horizon=6, lateral=rb.LateralSpeeds(levels=levels, energy_floor=floor))
+        sig = jax.jit(lambda s, k, x: rb.rollout(robot, robot.default_params(), s, k, x))(lean, key, pose)[1]
+        return np.abs(np.asarray(sig.omega_left[1:])) + np.abs(np.asarray(sig.omega_right[1:]))
+
+    none, low, high = speeds(0.0), speeds(1e-9), speeds(10.0)
+    assert np.all(none > 0.1), none
+    np.testing.assert_allclose(low, none, rtol=1e-2)
+    assert np.all(high < 0.05 * none), (high, none)
+
+
 def test_bad_composition_and_start(corridor):
     with pytest.raises(ValueError, match="robot horizon must be an integer >= 1"):
         rb.corridor_robot(horizon=0)

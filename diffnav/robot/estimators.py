@@ -73,9 +73,9 @@ class LateralSpeeds(Part):
     moving-grating worlds the warm start hit walls less often (dampings 0.3 / 0.4 / 0.5 /
     0.6: 6 / 1 / 1 / 0 robots against 15 / 6 / 3 / 2) and settled 2-6x closer to the
     law's ratio (the task's loss 1.5e-5 against 9e-5 at damping 1). ``energy_floor``
-    (static, intensity^2 per unit^2; local I2A): ``i2a_ring_local``'s prior of no motion
-    (with a warm start: of no change from the last step) worth a window of that texture
-    energy, 0 (default): none. In faint windows the iterates then hardly move and the
+    (static, intensity^2 per unit^2): ``i2a_ring_local``'s (with ``levels > 1``:
+    ``i2a_ring``'s) prior of no motion (with a warm start: of no change from the last
+    step) worth a window of that texture energy, 0 (default): none. In faint windows the iterates then hardly move and the
     linearised derivative holds there too: on the randomised gratings, warm and
     linearised, the damping's gradient at 0.6 / 0.7 / 0.8 s was 15 / 350 / 1700 % off
     without a floor, 0.6 / 1.4 / 0.6 % with 1e-6 and 0.2 / 0.4 / 0.5 % with 1e-5 (the
@@ -136,7 +136,7 @@ class LateralSpeeds(Part):
                                  energy_floor=self.energy_floor)
         else:
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
-                           levels=self.levels)
+                           levels=self.levels, energy_floor=self.energy_floor)
         value = est.value
         # a side without texture gives no information: gated out smoothly. The gate reads the
         # texture energy relative to the rings' contrast: with an absolute threshold (1e-5)

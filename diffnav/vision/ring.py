@@ -105,8 +105,10 @@ def _ring_inputs(f0, f, window):
         raise ValueError(f"window must have shape ({n},) or (n_windows, {n}), got {window.shape}")
     return f0, f, window
 
-def _i2a_ring_step(F0, f, window, step, s0, n):
+def _i2a_ring_step(F0, f, window, step, s0, n, floor=0.0):
     """One I2A step about the reference f0 shifted by s0 (one window). Returns (ds, energy).
+    ``floor``: the prior of no motion, texture energy per unit^2 (``i2a_ring``'s
+    ``energy_floor`` at this level's units).
 
     ``F0`` is ``rfft(f0)``: the reference and its two shifted copies are made in the Fourier
     domain, ``d = W(+D) ref - W(-D) ref = irfft(F0 e^{-i k s0} (-2 i sin(2 pi k D)))``.
@@ -121,31 +123,40 @@ def _i2a_ring_step(F0, f, window, step, s0, n):
     d = jnp.fft.irfft(F0 * e * sd, n=n)
     num = jnp.sum(window * (f - ref) * d, axis=-1)
     den = jnp.sum(window * d * d, axis=-1)
-    ds = 2 * step * safe_div(num, den)
     mass = jnp.sum(window, axis=-1)
+    ds = 2 * step * safe_div(num, den + floor * mass * (2 * step) ** 2)
     return ds, safe_div(den, mass * (2 * step) ** 2)
 
 @flag_non_finite(2)
-def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int = 1) -> Estimate:
+def i2a_ring(f0, f, *, step=1.0, window=None, iterations: int = 1, levels: int = 1, energy_floor=0.0) -> Estimate:
     """Shift of ring ``f`` relative to ``f0`` by image interpolation (units of ring units).
 
     f0, f: (N,). ``step``: reference shift D (units, > 0). ``window``: (N,) weights or
     (n_windows, N) for sector estimates (see ``ring_windows``). Returns an ``Estimate``
     whose value has shape () or (n_windows,). With ``levels`` > 1 (N divisible by
     2**(levels-1)) the shift is first found on blurred half-resolution rings.
+    ``energy_floor`` (intensity^2 per unit^2 of the full ring, () or (n_windows,), may be
+    traced): a prior of no motion worth a window of that texture energy, as in
+    ``i2a_ring_local`` (on a level of half resolution, 4x as much per coarse unit^2, the
+    same texture's energy there); 0 (default): none.
     """
     f0, f, window = _ring_inputs(f0, f, window)
     check_positive("step", step)
     iterations = check_int("iterations", iterations, minimum=1)
     levels = check_int("levels", levels, minimum=1)
+    check_positive("energy_floor", energy_floor, allow_zero=True)
     n = f0.shape[0]
     if n % (2 ** (levels - 1)):
         raise ValueError(f"levels={levels} needs a ring size divisible by {2 ** (levels - 1)}, got {n}")
+    floor = jnp.asarray(energy_floor, jnp.float32)
     if window.ndim == 2:
-        return jax.vmap(lambda w: _i2a_ring(f0, f, w, step, iterations, levels))(window)
-    return _i2a_ring(f0, f, window, step, iterations, levels)
+        floor = jnp.broadcast_to(floor, window.shape[:1])
+        return jax.vmap(lambda w, e: _i2a_ring(f0, f, w, step, iterations, levels, e))(window, floor)
+    if floor.ndim:
+        raise ValueError(f"energy_floor must be a scalar for a single window, got shape {floor.shape}")
+    return _i2a_ring(f0, f, window, step, iterations, levels, floor)
 
-def _i2a_ring(f0, f, window, step, iterations, levels) -> Estimate:
+def _i2a_ring(f0, f, window, step, iterations, levels, floor=0.0) -> Estimate:
     pyr = [(f0, f, window)]
     for _ in range(levels - 1):
         a, b, w = pyr[-1]
@@ -156,7 +167,7 @@ def _i2a_ring(f0, f, window, step, iterations, levels) -> Estimate:
         a, b, w = pyr[lvl]
         A = jnp.fft.rfft(a)
         for _ in range(iterations):
-            ds, energy = _i2a_ring_step(A, b, w, step, s, a.shape[-1])
+            ds, energy = _i2a_ring_step(A, b, w, step, s, a.shape[-1], floor * 4.0 ** lvl)
             s = s + ds
         if lvl:
             s = 2 * s
