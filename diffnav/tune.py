@@ -36,8 +36,10 @@ import numpy as np
 import optax
 
 from .robot import params as P
+from .smoothed import Smoothed, smoothed_value_and_grad
 
-__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorldsWarning", "TuneResult", "bounded",
+__all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorldsWarning", "Smoothed", "TuneResult",
+           "bounded",
            "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
@@ -155,8 +157,11 @@ def bounded(setup, gradient: str):
 
 
 def _resolve_gradient(gradient, z, setup):
-    if gradient not in GRADIENTS:
-        raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)}, got {gradient!r}")
+    if isinstance(gradient, Smoothed):
+        return gradient.check()  # forward rollouts alone: any body, no derivative bounds
+    if not isinstance(gradient, str) or gradient not in GRADIENTS:
+        raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)} or a tune.Smoothed(sigma=, pairs=), "
+                         f"got {gradient!r}")
     mjx = type(getattr(setup, "body", None)).__name__ == "MJXDrive"
     if gradient == "reverse" and mjx:
         raise ValueError("gradient: reverse mode does not pass MJX's constraint solver (a while_loop); use "
@@ -192,7 +197,11 @@ def _step(z, opt_state, base, scenes, info, starts, key, max_norm, *, task, setu
         p = _params(base, zz, names, dict(ranges))
         return task.loss(task.simulate(sim, p, Worlds(scenes, info), starts, key))
 
-    loss, g = value_and_grad(f, z, gradient=gradient)
+    if isinstance(gradient, Smoothed):  # its own directions, from the batch's key
+        loss, g = smoothed_value_and_grad(f, z, jax.random.fold_in(key, 0x5300), sigma=gradient.sigma,
+                                          pairs=gradient.pairs)
+    else:
+        loss, g = value_and_grad(f, z, gradient=gradient)
     gnorm = optax.tree.norm(g)
     # a step whose gradient is not finite is skipped (parameters and optimiser state stay as
     # they were); an outlier (norm above ``max_norm``, a multiple of the recent median: a
@@ -306,7 +315,7 @@ class _Plan(NamedTuple):
     opt: optax.GradientTransformation  # the gradient's global norm clipped, then the optimiser
     opt_name: str
     opt_state: object
-    gradient: str  # "forward" or "reverse"
+    gradient: str | Smoothed  # "forward", "reverse" or a Smoothed estimate
 
 
 def _plan(base, names, setup, *, optimizer, learning_rate, clip_norm, gradient) -> _Plan:
@@ -342,7 +351,7 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
          learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
          horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
          every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True,
-         outlier: float = 10.0, val_every: int = 1, gradient: str = "auto") -> TuneResult:
+         outlier: float = 10.0, val_every: int = 1, gradient: str | Smoothed = "auto") -> TuneResult:
     """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
 
     ``optimizer``: any optax transformation, or a name of ``OPTIMIZERS`` at
@@ -364,7 +373,10 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     body (whose solver reverse mode cannot pass), reverse mode beyond. Each robot's
     state tangent (forward mode) or cotangent (reverse mode) is bounded at
     ``TANGENT_BOUND`` every step (``bounded``): a chaotic run's derivative stays finite
-    instead of overflowing.
+    instead of overflowing. ``Smoothed(sigma=, pairs=)``: no pathwise derivative, the
+    smoothed loss's gradient from ``2 pairs`` forward rollouts of each batch
+    (``diffnav.smoothed``: for a chaotic loss or one that jumps, whose pathwise gradient
+    misleads); ``history["loss"]`` then holds the mean over those rollouts.
     """
     from tasks.base import Task
 

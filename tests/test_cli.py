@@ -84,6 +84,9 @@ def test_run_prints_one_json_object_and_writes_results(tmp_path, capsys):
     (["run", "obstacle", "--option", "randomise=1"], "randomise must be True or False"),
     (["run", "obstacle", "--option", "x_spread=inf"], "--option x_spread: the value must be a finite number"),
     (["tune", "obstacle", "--option", "offset_spread=0.5", "--random", "2"], "offset_spread must be a number in"),
+    (["tune", "surface", "--sigma", "0.1"], "--sigma and --pairs need --gradient smoothed"),
+    (["tune", "surface", "--gradient", "smoothed", "--pairs", "0"], "--pairs must be an integer >= 1"),
+    (["tune", "surface", "--gradient", "smoothed", "--sigma", "-1"], "--sigma must be"),
 ])
 def test_bad_arguments_get_one_line_and_exit_status_2(argv, message, capsys, tmp_path, monkeypatch):
     """... and leave no folder behind (``runs/...`` in the working directory)."""
@@ -120,6 +123,26 @@ def test_tune_writes_params_a_loss_curve_and_resumes(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert res["iterations"] == 3 and len(json.loads((out / "history.json").read_text())["loss"]) == 3
     assert main(["--no-cache", "run", "surface", "--quick", "--no-files", "--params-file", str(out / "params.json")]) == 0
+
+
+@pytest.mark.slow  # about 10 s
+def test_tune_by_the_smoothed_gradient_saves_its_options_and_resumes(tmp_path, capsys):
+    """``--gradient smoothed --sigma S --pairs K``: saved in config.json, taken again by
+    --resume (the same fingerprint: the checkpoint continues)."""
+    import json
+
+    out = tmp_path / "tune"
+    argv = ["--no-cache", "tune", "surface", "--quick", "--iters", "2", "--every", "1", "--no-progress", "--out",
+            str(out), "--gradient", "smoothed", "--sigma", "0.1", "--pairs", "2"]
+    assert main(argv) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["gradient"], cfg["sigma"], cfg["pairs"]) == ("smoothed", 0.1, 2)
+    capsys.readouterr()
+    assert main(["--no-cache", "tune", "--resume", str(out), "--iters", "3", "--no-progress", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    import math
+
+    assert res["iterations"] == 3 and all(map(math.isfinite, json.loads((out / "history.json").read_text())["grad_norm"]))
 
 
 def test_video_of_a_short_closed_loop_run(tmp_path):

@@ -34,9 +34,11 @@ def _surface():
     return tasks.get("surface", **SURFACE)
 
 
-def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("gradient", ["auto", T.Smoothed(sigma=0.1, pairs=2)], ids=["pathwise", "smoothed"])
+def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path, gradient):
     task = _surface()
-    kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False)
+    kw = dict(names=("peering.baseline",), learning_rate=0.3, robots=2, val_robots=2, seed=3, progress=False,
+              gradient=gradient)
     start = tasks.get("surface").robot()[1]
     before = dict(T.TRACES)  # other tests in this process traced other steps
     full = T.tune(task, iterations=4, checkpoint=str(tmp_path / "a"), every=2, **kw)
@@ -164,6 +166,10 @@ def test_bad_arguments():
         T.tune("surface", iterations=1)
     with pytest.raises(ValueError, match="resume=True needs checkpoint"):
         T.tune(task, resume=True, iterations=1, progress=False)
+    with pytest.raises(ValueError, match="gradient must be one of auto, forward, reverse or a tune.Smoothed"):
+        T.tune(task, gradient="smooth", iterations=1, progress=False)
+    with pytest.raises(ValueError, match="Smoothed.pairs must be an integer >= 1"):
+        T.tune(task, gradient=T.Smoothed(pairs=0), iterations=1, progress=False)
 
 
 def test_a_failing_first_start_raises_while_the_step_compiles(monkeypatch):
@@ -198,13 +204,15 @@ def test_jax_key_folding_is_deterministic():
     assert np.array_equal(np.asarray(a), np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 5)))
 
 
-def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss():
+@pytest.mark.parametrize("gradient", ["auto", T.Smoothed(sigma=0.05, pairs=1)], ids=["pathwise", "smoothed"])
+def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss(gradient):
     task = tasks.get("centring")
     _, p = task.robot()
     poor = p.replace(centring=p.centring.replace(gain=0.2))  # a tenth of the default
     res = T.tune(task, names=("centring.gain",), params=poor, learning_rate=0.5, iterations=8, robots=4,
-                 val_robots=4, horizon=60, progress=False)
-    # measured: gain 0.2 -> 3.77, validation loss 0.0354 -> 0.0173, no step skipped
+                 val_robots=4, horizon=60, progress=False, gradient=gradient)
+    # measured: gain 0.2 -> 3.77, validation loss 0.0354 -> 0.0173, no step skipped (pathwise);
+    # smoothed (one number: the central difference at +-5 % of the gain)
     assert float(res.params.centring.gain) > 1.0
     assert res.best_val_loss < 0.6 * res.start_val_loss
     assert all(np.isfinite(res.history["loss"]))

@@ -29,7 +29,8 @@ from ._common import (
 __all__ = ["add_parser", "command", "default_names"]
 
 _RESUMABLE = ("name", "params", "iters", "optimizer", "lr", "robots", "val_robots", "steps", "seed", "quick", "set",
-              "params_file", "every", "gradient", "dynamics", "option", "grid", "random", "bounds", "budget")
+              "params_file", "every", "gradient", "dynamics", "option", "grid", "random", "bounds", "budget",
+              "sigma", "pairs")
 
 
 def add_parser(sub):
@@ -53,8 +54,15 @@ def add_parser(sub):
     p.add_argument("--every", type=positive_int("--every"), default=5, help="checkpoint every N iterations")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/tune-TASK-<time>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
-    p.add_argument("--gradient", choices=["auto", "forward", "reverse"], default="auto",
-                   help="forward or reverse mode (auto: forward for up to 8 tuned numbers or with MJX)")
+    p.add_argument("--gradient", choices=["auto", "forward", "reverse", "smoothed"], default="auto",
+                   help="forward or reverse mode (auto: forward for up to 8 tuned numbers or with MJX); smoothed: "
+                        "the smoothed loss's gradient from --pairs antithetic pairs of forward rollouts at "
+                        "--sigma (for a chaotic loss, e.g. obstacle, clutter)")
+    p.add_argument("--sigma", type=finite_float("--sigma", positive=True), default=None,
+                   help="--gradient smoothed: the perturbation in unconstrained coordinates (default 0.05: "
+                        "about 5 %% of a log-scaled gain)")
+    p.add_argument("--pairs", type=positive_int("--pairs"), default=None,
+                   help="--gradient smoothed: antithetic pairs of rollouts per iteration (default 4)")
     p.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                    help="a task option, e.g. randomise=true or soft_edges=true (repeatable; see the task's docs)")
     p.add_argument("--dynamics", choices=["kinematic", "mjx"], default="kinematic",
@@ -161,6 +169,8 @@ def command(a) -> int:
     unknown = [n for n in names if n not in flat]
     if unknown:
         raise UsageError(f"--params: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
+    if cfg.get("gradient") != "smoothed" and (cfg.get("sigma") is not None or cfg.get("pairs") is not None):
+        raise UsageError("--sigma and --pairs need --gradient smoothed")
     iters = cfg["iters"] or (10 if quick else 100)
     robots = cfg["robots"] or (task.n_quick if quick else task.n_default)
     if cfg["optimizer"] not in OPTIMIZERS:
@@ -184,6 +194,17 @@ def _in_run_folder(a, cfg, names, stem, run):
         raise
 
 
+def _gradient(cfg):
+    """``tune``'s ``gradient`` from the settings: a mode's name or a ``Smoothed``."""
+    from diffnav.smoothed import Smoothed
+
+    g = cfg.get("gradient") or "auto"
+    if g != "smoothed":
+        return g
+    d = Smoothed()
+    return Smoothed(cfg.get("sigma") or d.sigma, cfg.get("pairs") or d.pairs)
+
+
 def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out) -> int:
     from diffnav import tune as T
 
@@ -198,7 +219,7 @@ def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out) -> int
                       iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
                       seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
                       progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
-                      gradient=cfg.get("gradient") or "auto")
+                      gradient=_gradient(cfg))
 
     res = _guarded(lambda: _noting(T.FixedWorldsWarning, descend),
                    f"the last whole iteration is saved; continue with: diffnav tune --resume {out}")
