@@ -111,7 +111,8 @@ class Obstacle(_corridor.MidlineStarts, Task):
     tunable = ("centring.gain", "centring.damping")
     horizon = 330
     gradient_note = ("the loss is nearly flat in the gains and its pathwise gradient scatters 60x its trend "
-                     "(README, Tuning): search it instead, e.g. --random 24 --bounds centring.gain=0.5:5")
+                     "(README, Tuning): search it instead, e.g. --random 24 --bounds centring.gain=0.5:5, or descend "
+                     "the smoothed loss (--gradient smoothed --sigma 0.1 --pairs 2)")
 
     def __init__(self, *, width=0.6, depths=(0.2, 0.3), length_obstacle=1.0, x=2.5, avoid: bool = True,
                  soft_edges: bool = False, randomise: bool = False, x_spread: float = 0.3,
