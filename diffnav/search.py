@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from .coordinates import tuning_ranges
 from .robot import params as P
 from .tune import _fingerprint, _load, _save, validation
 
@@ -67,30 +68,15 @@ def random_points(ranges: Mapping[str, P.Range], n: int, *, seed: int = 0, start
     return out
 
 
-def _draw_ranges(names, ranges, bounds):
-    """The ranges the random points are drawn from: ``bounds[name]`` (inside the declared
-    range) where given, else the declared range, which must then be finite."""
-    bounds = dict(bounds or {})
-    extra = [n for n in bounds if n not in names]
-    if extra:
-        raise ValueError(f"bounds: {extra[0]!r} is not among the searched names {', '.join(names)}")
-    out = {}
-    for n in names:
-        r = ranges[n]
-        if n in bounds:
-            try:
-                lo, hi = (float(x) for x in bounds[n])
-            except (TypeError, ValueError):
-                raise ValueError(f"bounds: {n} must be (low, high), got {bounds[n]!r}") from None
-            if not (lo < hi and r.contains(np.asarray(lo)) and r.contains(np.asarray(hi))):
-                raise ValueError(f"bounds: {n} must be (low, high) with low < high, both in {r.describe()}, "
-                                 f"got {bounds[n]!r}")
-            out[n] = r._replace(low=lo, high=hi, low_open=False, high_open=False)
-        elif r.low is None or r.high is None or not (math.isfinite(r.low) and math.isfinite(r.high)):
+def _draw_ranges(task, names, ranges, bounds):
+    """The ranges the random points are drawn from: ``task.bounds`` updated by ``bounds``
+    (inside the declared ranges: ``tuning_ranges``), else the declared range, which must
+    then be finite."""
+    out = tuning_ranges(task, names, ranges, bounds, what="searched")
+    for n, r in out.items():
+        if r.low is None or r.high is None or not (math.isfinite(r.low) and math.isfinite(r.high)):
             raise ValueError(f"points: {n} has no finite declared range ({r.describe()}); give bounds={{{n!r}: "
                              f"(low, high)}} or search it on a grid (values=...)")
-        else:
-            out[n] = r
     return out
 
 
@@ -102,8 +88,9 @@ def search(task, *, values: Mapping[str, Sequence[float]] | None = None, points:
            progress: bool = True) -> SearchResult:
     """The best of ``task``'s parameters over a grid (``values``: name -> the values to
     try, every combination) or ``points`` random draws of ``names`` (default: the task's
-    ``tunable``) inside their declared ranges, or inside ``bounds`` (name -> (low, high)
-    within them: a wide range such as a gain's 0-20 is drawn uniformly), each point's
+    ``tunable``) inside their declared ranges, or inside the task's ``bounds`` updated by
+    ``bounds`` (name -> (low, high) within them: a wide range such as a gain's 0-20 is
+    drawn uniformly), each point's
     loss measured on the validation worlds of ``tune(task, val_robots=..., seed=...,
     quick=..., horizon=...)`` (so the two compare directly). ``params``: the start
     (default: the task's; also measured, and returned if no point beats it); the other
@@ -150,7 +137,7 @@ def search(task, *, values: Mapping[str, Sequence[float]] | None = None, points:
         unknown = [n for n in names if n not in ranges]
         if unknown:
             raise ValueError(f"names: unknown parameter {unknown[0]!r}; known: {', '.join(ranges)}")
-        draw = _draw_ranges(names, ranges, bounds)
+        draw = _draw_ranges(task, names, ranges, bounds)
         todo = None  # drawn as needed
         kind = ("random", json.dumps({n: [r.low, r.high] for n, r in draw.items()}))
     val_robots = val_robots or (task.n_quick if quick else task.n_default)

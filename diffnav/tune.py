@@ -27,6 +27,7 @@ import pickle
 import tempfile
 import time
 import warnings
+from collections.abc import Mapping
 from typing import Any, NamedTuple, Sequence
 
 import jax
@@ -36,6 +37,7 @@ import numpy as np
 import optax
 
 from .robot import params as P
+from .coordinates import from_unconstrained, to_unconstrained, tuning_ranges
 from .smoothed import Smoothed, smoothed_value_and_grad
 
 __all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorldsWarning", "Smoothed", "TuneResult",
@@ -43,35 +45,7 @@ __all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorl
            "from_unconstrained", "to_unconstrained", "tune", "validation", "value_and_grad"]
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lion")  # by name: ``tune(optimizer="sgd")``
-_EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
 TRACES = collections.Counter()  # how often each compiled function was traced (tests count them)
-
-
-def to_unconstrained(x, rng: P.Range):
-    """``x`` inside ``rng`` to the real line: a logit between two bounds, a log above a
-    lower bound (below an upper bound), the identity without bounds."""
-    x = jnp.asarray(x, jnp.float32)
-    if rng.low is not None and rng.high is not None:
-        u = ((x - rng.low) / (rng.high - rng.low) - _EDGE) / (1 - 2 * _EDGE)
-        u = jnp.clip(u, 1e-7, 1 - 1e-7)
-        return jnp.log(u) - jnp.log1p(-u)
-    if rng.low is not None:
-        return jnp.log(jnp.maximum(x - rng.low, 1e-12))
-    if rng.high is not None:
-        return -jnp.log(jnp.maximum(rng.high - x, 1e-12))
-    return x
-
-
-def from_unconstrained(z, rng: P.Range):
-    """The inverse of ``to_unconstrained``; open bounds are never reached."""
-    if rng.low is not None and rng.high is not None:
-        u = _EDGE + (1 - 2 * _EDGE) * jax.nn.sigmoid(z)
-        return rng.low + (rng.high - rng.low) * u
-    if rng.low is not None:
-        return rng.low + jnp.exp(z)
-    if rng.high is not None:
-        return rng.high - jnp.exp(-z)
-    return z
 
 
 class TuneResult(NamedTuple):
@@ -318,17 +292,23 @@ class _Plan(NamedTuple):
     gradient: str | Smoothed  # "forward", "reverse" or a Smoothed estimate
 
 
-def _plan(base, names, setup, *, optimizer, learning_rate, clip_norm, gradient) -> _Plan:
-    """The tuned ``names`` (None: every parameter) of ``base``, their ranges and
-    unconstrained starting point, the clipped optimiser and its state, and the gradient
-    mode: what ``tune`` and ``diffnav bench step`` compile ``_step`` with."""
+def _plan(base, names, setup, *, optimizer, learning_rate, clip_norm, gradient, task=None, bounds=None) -> _Plan:
+    """The tuned ``names`` (None: every parameter) of ``base``, their ranges (``task``'s
+    ``bounds`` updated by ``bounds``: ``tuning_ranges``) and unconstrained starting point,
+    the clipped optimiser and its state, and the gradient mode: what ``tune`` and
+    ``diffnav bench step`` compile ``_step`` with. A start outside its range is refused."""
     names = _subset(base, names)
-    ranges_all = P.ranges(base)
-    ranges = tuple((n, ranges_all[n]) for n in names)
+    narrowed = tuning_ranges(task, names, P.ranges(base), bounds)
+    ranges = tuple((n, narrowed[n]) for n in names)
+    flat = P.flatten(base)
+    for n, r in ranges:
+        if not r.contains(np.asarray(flat[n])):
+            raise ValueError(f"{n} = {float(np.asarray(flat[n])):g} starts outside its tuning range {r.describe()} "
+                             f"(the task's bounds, or bounds=: give bounds={{{n!r}: (low, high)}} to widen it, "
+                             f"within its declared range)")
     inner, opt_name = _optimizer(optimizer, learning_rate)
     opt = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
-    flat = P.flatten(base)
-    z = {n: to_unconstrained(flat[n], ranges_all[n]) for n in names}
+    z = {n: to_unconstrained(flat[n], r) for n, r in ranges}
     return _Plan(names, ranges, z, opt, opt_name, opt.init(z), _resolve_gradient(gradient, z, setup))
 
 
@@ -351,7 +331,8 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
          learning_rate: float = 0.05, iterations: int = 100, robots: int | None = None, val_robots: int | None = None,
          horizon: int | None = None, seed: int = 0, clip_norm: float = 1.0, checkpoint: str | None = None,
          every: int = 10, resume: bool = False, progress: bool = True, quick: bool = True,
-         outlier: float = 10.0, val_every: int = 1, gradient: str | Smoothed = "auto") -> TuneResult:
+         outlier: float = 10.0, val_every: int = 1, gradient: str | Smoothed = "auto",
+         bounds: Mapping[str, tuple[float, float]] | None = None) -> TuneResult:
     """Tune ``names`` (dotted paths, default: every parameter) of ``task``'s parameters.
 
     ``optimizer``: any optax transformation, or a name of ``OPTIMIZERS`` at
@@ -377,6 +358,9 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     smoothed loss's gradient from ``2 pairs`` forward rollouts of each batch
     (``diffnav.smoothed``: for a chaotic loss or one that jumps, whose pathwise gradient
     misleads); ``history["loss"]`` then holds the mean over those rollouts.
+    ``bounds`` (name -> (low, high), inside the declared range): where each tuned number
+    may move, updating the task's own ``bounds`` (the useful ranges it declares, e.g.
+    frontal's blur from 1 px, below which its views alias); the start must lie inside.
     """
     from tasks.base import Task
 
@@ -391,11 +375,14 @@ def tune(task, *, names: Sequence[str] | None = None, params=None,
     base = P.as_arrays(default if params is None else params)
     P.check(base)
     names, ranges, z, opt, opt_name, opt_state, gradient = _plan(
-        base, names, setup, optimizer=optimizer, learning_rate=learning_rate, clip_norm=clip_norm, gradient=gradient)
+        base, names, setup, optimizer=optimizer, learning_rate=learning_rate, clip_norm=clip_norm, gradient=gradient,
+        task=task, bounds=bounds)
+    declared = P.ranges(base)
+    narrowed = tuple((n, r.low, r.high) for n, r in ranges if r != declared[n])  # none: the fingerprint as before
     robots = robots or (task.n_quick if quick else task.n_default)
     val_robots = val_robots or robots
-    fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick, outlier, val_every, gradient),
-                      robots, val_robots, seed, base)
+    fp = _fingerprint(task, names, (opt_name, learning_rate, clip_norm, horizon, quick, outlier, val_every, gradient)
+                      + ((narrowed,) if narrowed else ()), robots, val_robots, seed, base)
     statics = dict(task=task, setup=setup, names=names, ranges=ranges)
     history = {"loss": [], "val_loss": [], "grad_norm": [], "skipped": [], "rescaled": [], "seconds": [],
                "params": []}

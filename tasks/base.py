@@ -254,6 +254,10 @@ class Task:
     horizon: int = 200  # steps of the full experiment's rollouts
     horizon_quick: int | None = None  # and of the quick one (None: the same)
     tunable: tuple[str, ...] | None = None  # what ``diffnav tune`` tunes by default (None: every parameter)
+    #: the useful ranges of tunable numbers, name -> (low, high) inside the declared range:
+    #: where the task's gradients were measured to hold; ``tune`` and ``search``'s random
+    #: points stay inside them unless given other ``bounds`` (``diffnav.coordinates``)
+    bounds: dict[str, tuple[float, float]] = {}
     #: where the task's pathwise gradient is measured unreliable: why, in a sentence, and
     #: what to use instead (``diffnav tune`` prints it before descending); None: reliable
     gradient_note: str | None = None

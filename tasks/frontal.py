@@ -49,6 +49,11 @@ class Frontal(_corridor.MidlineStarts, Task):
     n_default, n_quick = 2, 2
     horizon = 260
     tunable = ("stop.softness", "frontal.blur")  # the stop distance is each world's
+    # where the gradients hold on random stops (tests/test_gradients.py, 2026-12-24/25):
+    # below 1 px of blur the end wall's squares alias (0.9 px: 19 % off, false ranges of
+    # 1.2-1.6 m); a 1 m softness starts slowing 1.3-1.6 m away, where the range is
+    # unresolved (24 % off)
+    bounds = {"frontal.blur": (1.0, 3.0), "stop.softness": (0.05, 0.5)}
 
     def __init__(self, *, stop_distances=(0.3, 0.5), length: float = 3.0, randomise: bool = False,
                  stop_range=(0.3, 0.6), offset_spread: float = 0.05, heading_spread: float = 0.05):

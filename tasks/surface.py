@@ -77,6 +77,15 @@ class Surface(OpenLoopTask):
                  "max_range_error": Ref.at_most(0.02, "Fig. 3: 40 cm mean range")}
     n_default, n_quick = 4, 2
 
+    @property
+    def bounds(self):
+        """The peering baseline's useful range: from 1 mm to 1.05 texture periods (the
+        texture's motion stays under its period). Measured with the 1 cm default, four
+        planes at 0.4 m, two levels (``tests/test_gradients.py``, slow): the gradient
+        within 2.2 % of differences at 10.5 mm, then 90 / 8.9 / 144 % off at 11 / 11.5 /
+        12.5 mm, as the loss rises from 9e-5 to 1e-3 (2.2 at 15 mm)."""
+        return {"peering.baseline": (min(0.001, 0.5 * self.period), min(1.05 * self.period, 0.1))}
+
     def __init__(self, *, cases=CASES, distance: float = 0.4, texture_period: float = 0.01, levels: int = 2,
                  randomise: bool = False, max_slope: float = 60.0, max_tilt: float = 60.0,
                  distance_spread: float = 0.1):

@@ -229,7 +229,8 @@ def test_surface_baseline_sweep_matches_finite_differences():
     0.07, 0.2, 0.5, 1.0 and 0.5 % at 1, 2, 3, 5, 7.5 and 10 mm. Beyond it the 1 cm texture
     moves by more than its period and the estimate fails (the loss 2.2 at 1.5 cm, 76 at 3
     cm, 8300 at 8 cm, against under 0.07 within it): 2 % at 1.5 cm, 4.4 % at 2 cm, 12 % at
-    3 cm, 81 % at 8 cm."""
+    3 cm, 81 % at 8 cm. Between (2026-12-25): 2.2 % at 10.5 mm, then 90 / 8.9 / 144 % at 11 /
+    11.5 / 12.5 mm, the loss rising from 9e-5 to 1e-3: the task's ``bounds`` end at 10.5 mm."""
     task = tasks.get("surface")
     for p in gradcheck.sweep(task, "peering.baseline", [0.001, 0.002, 0.003, 0.005, 0.0075, 0.01], samples=4,
                              quick=False):

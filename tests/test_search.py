@@ -41,8 +41,8 @@ def test_random_search_draws_inside_the_ranges_and_resumes_exactly(tmp_path):
     task = _surface()
     kw = dict(names=("peering.baseline",), val_robots=2, seed=2, progress=False)
     full = S.search(task, points=4, **kw)
-    r = P.ranges(task.setup(quick=True)[1])["peering.baseline"]
-    drawn = [p["peering.baseline"] for p in full.history["values"]]
+    r = P.ranges(task.setup(quick=True)[1])["peering.baseline"]._replace(low=0.001, high=0.0105, low_open=False)
+    drawn = [p["peering.baseline"] for p in full.history["values"]]  # inside the task's bounds, 1-10.5 mm
     assert len(set(drawn)) == 4 and all(r.contains(np.asarray(x)) for x in drawn)
     assert drawn == [p["peering.baseline"] for p in S.random_points({"peering.baseline": r}, 4, seed=2)]
     # stopped after 2 points, then resumed to 4: the same points, losses and best

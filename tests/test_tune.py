@@ -388,3 +388,59 @@ def test_randomised_worlds_differ_by_key():
     assert not np.allclose(np.asarray(a.info.width), np.asarray(b.info.width)) and not np.allclose(sa, sb)
     w = np.asarray(a.info.width)
     assert np.all((w >= 0.4) & (w <= 0.9))
+
+
+@pytest.mark.parametrize("name", tasks.list_tasks())
+def test_every_tasks_bounds_lie_inside_the_declared_ranges_and_hold_the_defaults(name):
+    """``Task.bounds``: the useful ranges a task declares name tunable numbers, lie inside
+    their declared ranges and hold the defaults (``tune`` starts there)."""
+    from diffnav.coordinates import tuning_ranges
+    from diffnav.robot import params as P
+
+    task = tasks.get(name)
+    _, p = task.robot()
+    flat, declared = P.flatten(p), P.ranges(p)
+    names = tuple(task.tunable or flat)
+    assert set(task.bounds) <= set(names), task.bounds
+    for n, r in tuning_ranges(task, names, declared).items():
+        assert r.contains(np.asarray(flat[n])), (n, r)
+        if n in task.bounds:
+            assert (r.low, r.high) == tuple(task.bounds[n]) and declared[n].contains(np.asarray([r.low, r.high]))
+
+
+def test_tuning_ranges_merge_the_tasks_bounds_with_the_callers():
+    from diffnav.coordinates import tuning_ranges
+    from diffnav.robot import params as P
+    from diffnav.search import _draw_ranges
+
+    task = tasks.get("frontal")
+    _, p = task.robot()
+    names, declared = task.tunable, P.ranges(p)
+    r = tuning_ranges(task, names, declared)
+    assert (r["frontal.blur"].low, r["frontal.blur"].high, r["stop.softness"].high) == (1.0, 3.0, 0.5)
+    r = tuning_ranges(task, names, declared, {"frontal.blur": (0.5, 2.0)})  # the caller's replaces the task's
+    assert (r["frontal.blur"].low, r["frontal.blur"].high, r["stop.softness"].high) == (0.5, 2.0, 0.5)
+    assert r["frontal.blur"].unit == "px"
+    assert _draw_ranges(task, names, declared, None)["frontal.blur"].low == 1.0  # search draws inside them too
+    for bounds, match in (({"frontal.blur": (2.0, 1.0)}, r"bounds: frontal.blur must be \(low, high\) with low < high"),
+                          ({"frontal.blur": (1.0, 9.0)}, r"both in \[0, 8\] px"),
+                          ({"frontal.blur": 3.0}, r"bounds: frontal.blur must be \(low, high\), got 3.0"),
+                          ({"ring.blur": (1.0, 2.0)}, "'ring.blur' is not among the tuned names"),
+                          ([("frontal.blur", (1, 2))], "bounds must map parameter names")):
+        with pytest.raises(ValueError, match=match):
+            tuning_ranges(task, names, declared, bounds)
+
+
+def test_tune_stays_inside_its_bounds_and_a_start_outside_is_refused(tmp_path):
+    """With ``bounds`` and a learning rate that would leave them, every iteration's value
+    stays inside; the bounds are part of the run (a checkpoint of other bounds is refused);
+    a start outside them is refused before anything compiles."""
+    task = _surface()
+    kw = dict(names=("peering.baseline",), learning_rate=3.0, iterations=3, robots=2, val_robots=2, progress=False)
+    res = T.tune(task, bounds={"peering.baseline": (0.004, 0.006)}, checkpoint=str(tmp_path / "a"), every=1, **kw)
+    values = [h["peering.baseline"] for h in res.history["params"]]
+    assert all(0.004 <= v <= 0.006 for v in values) and len(set(values)) > 1, values
+    with pytest.raises(ValueError, match="belongs to another run"):
+        T.tune(task, bounds={"peering.baseline": (0.003, 0.006)}, checkpoint=str(tmp_path / "a"), resume=True, **kw)
+    with pytest.raises(ValueError, match=r"peering.baseline = 0.005 starts outside its tuning range \[0.02, 0.03\] m"):
+        T.tune(task, bounds={"peering.baseline": (0.02, 0.03)}, **kw)

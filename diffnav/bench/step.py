@@ -37,7 +37,7 @@ def measure(task, *, names=None, robots: int = 8, learning_rate: float = 0.05, r
     setup, p0 = task.setup(quick=True)
     p0 = P.as_arrays(p0)
     plan = T._plan(p0, names or task.tunable, setup, optimizer=None, learning_rate=learning_rate, clip_norm=1.0,
-                   gradient="auto")  # as ``tune``'s defaults
+                   gradient="auto", task=task)  # as ``tune``'s defaults
     names, z, state, gradient = plan.names, plan.z, plan.opt_state, plan.gradient
     key = jax.random.PRNGKey(0)
     if task.fixed_robots:  # the bee tunnel's 13

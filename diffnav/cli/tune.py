@@ -76,7 +76,8 @@ def add_parser(sub):
     p.add_argument("--random", type=positive_int("--random"), default=None, metavar="N",
                    help="search N random points of --params (declared ranges, or --bounds) instead of descending")
     p.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
-                   help="--random: draw NAME in [LO, HI] (log-uniform if LO > 0; repeatable)")
+                   help="keep NAME in [LO, HI] while descending or drawing --random points (log-uniform if "
+                        "LO > 0), updating the task's own bounds; repeatable")
     p.add_argument("--budget", type=finite_float("--budget", positive=True), default=None, metavar="S",
                    help="--grid/--random: stop after S seconds")
     return p
@@ -153,12 +154,13 @@ def _guarded(run, saved: str):
 
 
 def command(a) -> int:
+    from diffnav.coordinates import tuning_ranges
     from diffnav.robot import params as P
 
     from .run import load_params
 
     cfg = _settings(a)
-    if cfg.get("grid") or cfg.get("random") or cfg.get("bounds") or cfg.get("budget"):
+    if cfg.get("grid") or cfg.get("random") or cfg.get("budget"):
         return _search(a, cfg)
     task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic", option_items=cfg.get("option") or ())
     quick = bool(cfg["quick"])
@@ -169,6 +171,15 @@ def command(a) -> int:
     unknown = [n for n in names if n not in flat]
     if unknown:
         raise UsageError(f"--params: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
+    bounds = _bounds(cfg, flat)
+    try:
+        ranges = tuning_ranges(task, names, P.ranges(start), bounds or None)
+    except ValueError as exc:  # its messages start "bounds: "
+        raise UsageError(f"--{exc}") from None
+    for n in names:  # before anything is written or compiled
+        if not ranges[n].contains(np.asarray(flat[n])):
+            raise UsageError(f"{n} = {float(np.asarray(flat[n])):g} starts outside its tuning range "
+                             f"{ranges[n].describe()} (the task's bounds; --bounds {n}=LO:HI widens it)")
     if cfg.get("gradient") != "smoothed" and (cfg.get("sigma") is not None or cfg.get("pairs") is not None):
         raise UsageError("--sigma and --pairs need --gradient smoothed")
     iters = cfg["iters"] or (10 if quick else 100)
@@ -176,7 +187,7 @@ def command(a) -> int:
     if cfg["optimizer"] not in OPTIMIZERS:
         raise UsageError(f"--optimizer must be one of {', '.join(OPTIMIZERS)}, got {cfg['optimizer']!r}")
     return _in_run_folder(a, cfg, names, f"tune-{task.name}",
-                          lambda out: _descend(a, cfg, task, names, flat, start, iters, robots, quick, out))
+                          lambda out: _descend(a, cfg, task, names, flat, start, iters, robots, quick, out, bounds))
 
 
 def _in_run_folder(a, cfg, names, stem, run):
@@ -194,6 +205,18 @@ def _in_run_folder(a, cfg, names, stem, run):
         raise
 
 
+def _bounds(cfg, flat) -> dict:
+    """``--bounds NAME=LO:HI ...`` as name -> [low, high], each name known and each pair
+    inside its declared range."""
+    bounds = dict(_number_list("--bounds", b) for b in cfg.get("bounds") or [])
+    if any(len(v) != 2 for v in bounds.values()):
+        raise UsageError("--bounds must be NAME=LO:HI, two numbers")
+    unknown = [n for n in bounds if n not in flat]
+    if unknown:
+        raise UsageError(f"--bounds: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
+    return bounds
+
+
 def _gradient(cfg):
     """``tune``'s ``gradient`` from the settings: a mode's name or a ``Smoothed``."""
     from diffnav.smoothed import Smoothed
@@ -205,7 +228,7 @@ def _gradient(cfg):
     return Smoothed(cfg.get("sigma") or d.sigma, cfg.get("pairs") or d.pairs)
 
 
-def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out) -> int:
+def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out, bounds) -> int:
     from diffnav import tune as T
 
     log(f"tune {task.name}: {', '.join(names)}; {iters} iterations of {robots} robots, {cfg['optimizer']} "
@@ -219,7 +242,7 @@ def _descend(a, cfg, task, names, flat, start, iters, robots, quick, out) -> int
                       iterations=iters, robots=robots, val_robots=cfg["val_robots"], horizon=cfg["steps"],
                       seed=cfg["seed"], checkpoint=out, every=cfg["every"], resume=bool(a.resume),
                       progress=not a.no_progress, quick=quick, val_every=1 if quick else 5,
-                      gradient=_gradient(cfg))
+                      gradient=_gradient(cfg), bounds=bounds or None)
 
     res = _guarded(lambda: _noting(T.FixedWorldsWarning, descend),
                    f"the last whole iteration is saved; continue with: diffnav tune --resume {out}")
@@ -275,8 +298,8 @@ def _search(a, cfg) -> int:
 
     if cfg.get("grid") and cfg.get("random"):
         raise UsageError("--grid and --random: give one (a grid's values, or a number of random points)")
-    if cfg.get("bounds") and not cfg.get("random"):
-        raise UsageError("--bounds applies to --random only")
+    if cfg.get("bounds") and cfg.get("grid"):
+        raise UsageError("--bounds applies to --random and to descending, not to --grid (its values are its bounds)")
     if not (cfg.get("grid") or cfg.get("random")):
         raise UsageError("--budget applies to --grid or --random only")
     task = get_task(cfg["name"], dynamics=cfg.get("dynamics") or "kinematic", option_items=cfg.get("option") or ())
@@ -285,12 +308,10 @@ def _search(a, cfg) -> int:
     start = load_params(default, params_file=cfg["params_file"], sets=cfg["set"])
     flat = P.flatten(start)
     grid = dict(_number_list("--grid", g) for g in cfg.get("grid") or [])
-    bounds = dict(_number_list("--bounds", b) for b in cfg.get("bounds") or [])
-    if any(len(v) != 2 for v in bounds.values()):
-        raise UsageError("--bounds must be NAME=LO:HI, two numbers")
+    bounds = _bounds(cfg, flat)
     names = (tuple(grid) if grid else tuple(n.strip() for n in cfg["params"].split(",")) if cfg["params"]
              else default_names(task, start))
-    unknown = [n for n in [*names, *bounds] if n not in flat]
+    unknown = [n for n in names if n not in flat]
     if unknown:
         raise UsageError(f"{'--grid' if grid else '--params'}: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
     ranges = P.ranges(start)
