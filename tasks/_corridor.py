@@ -34,7 +34,7 @@ def lean(*, walls: int = 2, boxes: int = 0, textures: int = 3) -> R.Capacity:
 _side_depths = jax.jit(lambda scene, pose: R.render_depth(scene, R.Ring(n_units=4), pose).depth)
 
 
-def linearised(robot: rb.Robot, *, warm_start: bool = False, energy_floor: float = 0.0) -> rb.Robot:
+def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     """``robot`` with its lateral image speeds' local I2A differentiated through the last
     iteration alone (``LateralSpeeds(derivative="linearised")``): a tuning step of the
     centring, speed and cruise tasks 1.3-1.5x cheaper, their gradient sweeps within 5 % of
@@ -54,8 +54,8 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False, energy_floor: float
     references as before (ratio errors 0.0099 / 0.0074 both ways), a tuning step 3.6x
     its forward rollouts against 5.0x exact (``diffnav bench step``, 8 robots).
 
-    ``energy_floor``: ``LateralSpeeds``' (a prior of no change in faint windows). The
-    moving grating takes warm, linearised and a floor of 1e-5 (2026-12-25): all its slow
+    With a warm start, faint windows want ``params.lateral.energy_floor`` (a prior of no
+    change there). The moving grating takes warm, linearised and a floor of 1e-5 (2026-12-25): all its slow
     sweeps within 5 % (fixed worlds; random gratings by the gain 0.5-3 and the damping
     0.5 / 3 / 6 s), its reference error 0.0069 against 0.011, a tuning step 2.9-3.4x its
     forward rollouts against 4.0-4.8x exact. Without the floor its random gratings'
@@ -66,8 +66,7 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False, energy_floor: float
     floor 0.2 / 0.4 / 0.5 % (1e-6: 0.6 / 1.4 / 0.6 %)."""
     import dataclasses
 
-    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start,
-                                                         energy_floor=energy_floor)
+    return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start)
                                      if p.name == "lateral" else p for p in robot.parts))
 
 

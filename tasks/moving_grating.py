@@ -77,9 +77,9 @@ class MovingGrating(_corridor.MidlineStarts, Task):
                                      period=to_device(per, np.float32), width=to_device(width, np.float32)))
 
     def robot(self):
-        robot = _corridor.linearised(rb.corridor_robot(), warm_start=True, energy_floor=1e-5)
-        p = robot.default_params()
-        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed))
+        robot = _corridor.linearised(rb.corridor_robot(), warm_start=True)
+        p = robot.default_params()  # faint gratings' windows: a prior of no change (see _corridor.linearised)
+        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed), lateral=p.lateral.replace(energy_floor=1e-5))
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

@@ -137,7 +137,7 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
     the ring; in a textured corridor (about 1.5 units a step) the image speeds are those
     of the cold start within 0.5 %, and the linearised derivative's rollout gradient by the
     centring gain within 2 % of the exact one's; ``levels > 1`` and a negative
-    ``energy_floor`` are refused."""
+    ``params.lateral.energy_floor`` are refused."""
     pose = jnp.array([0.3, 0.08, 0.1])
     key = jax.random.PRNGKey(0)
 
@@ -165,26 +165,30 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
     assert abs(lin - exact) < 0.02 * abs(exact), (lin, exact)
     with pytest.raises(ValueError, match="warm_start needs levels=1"):
         rb.LateralSpeeds(warm_start=True, levels=2)
-    with pytest.raises(ValueError, match="LateralSpeeds.energy_floor must be a finite number >= 0"):
-        rb.LateralSpeeds(energy_floor=-1e-5)
 
 
 @pytest.mark.parametrize("levels", [1, 2])
 def test_lateral_speeds_energy_floor_acts_on_both_i2a_paths(lean, levels):
-    """``LateralSpeeds.energy_floor`` reaches the local I2A (``levels=1``) and the FFT one
+    """``params.lateral.energy_floor`` reaches the local I2A (``levels=1``) and the FFT one
     (``levels > 1``) alike: a floor far above the walls' texture energy holds the image
-    speeds near 0, one far below it changes them by under 1 %."""
+    speeds under a tenth, one far below it changes them by under 1 %; a negative one is refused
+    before anything compiles."""
     pose, key = jnp.array([0.3, 0.08, 0.1]), jax.random.PRNGKey(0)
 
-    def speeds(floor):
-        robot = rb.corridor_robot(horizon=6, lateral=rb.LateralSpeeds(levels=levels, energy_floor=floor))
-        sig = jax.jit(lambda s, k, x: rb.rollout(robot, robot.default_params(), s, k, x))(lean, key, pose)[1]
+    robot = rb.corridor_robot(horizon=6, lateral=rb.LateralSpeeds(levels=levels))
+    p = robot.default_params()
+    run = jax.jit(lambda f, s, k, x: rb.rollout(robot, P.replace(p, {"lateral.energy_floor": f}), s, k, x)[1])
+
+    def speeds(floor):  # a traced parameter: one compilation for every floor
+        sig = run(jnp.float32(floor), lean, key, pose)
         return np.abs(np.asarray(sig.omega_left[1:])) + np.abs(np.asarray(sig.omega_right[1:]))
 
-    none, low, high = speeds(0.0), speeds(1e-9), speeds(10.0)
+    none, low, high = speeds(0.0), speeds(1e-9), speeds(1.0)
     assert np.all(none > 0.1), none
     np.testing.assert_allclose(low, none, rtol=1e-2)
-    assert np.all(high < 0.05 * none), (high, none)
+    assert np.all(high < 0.1 * none), (high, none)  # measured: under 5.8 % (local), 8.4 % (two levels), each side
+    with pytest.raises(ValueError, match=r"lateral.energy_floor must be in \[0, 1\]"):
+        P.check(P.replace(p, {"lateral.energy_floor": -1e-5}))
 
 
 def test_bad_composition_and_start(corridor):

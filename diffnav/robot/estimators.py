@@ -45,6 +45,9 @@ class LateralParams:
     min_texture: float = param(3e-4, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
                                doc="texture energy relative to the rings' contrast (vision.relative_texture) "
                                    "below which a side's image speed is gated out")
+    energy_floor: float = param(0.0, low=0.0, high=1.0, unit="intensity^2/unit^2",
+                                doc="I2A's prior of no motion (with a warm start: of no change from the last step) "
+                                    "worth a window of this texture energy (vision.i2a_ring_local); 0: none")
 
 
 @part
@@ -72,11 +75,12 @@ class LateralSpeeds(Part):
     different paths (the warm one into the wall at a damping of 0.48). Over 128 random
     moving-grating worlds the warm start hit walls less often (dampings 0.3 / 0.4 / 0.5 /
     0.6: 6 / 1 / 1 / 0 robots against 15 / 6 / 3 / 2) and settled 2-6x closer to the
-    law's ratio (the task's loss 1.5e-5 against 9e-5 at damping 1). ``energy_floor``
-    (static, intensity^2 per unit^2): ``i2a_ring_local``'s (with ``levels > 1``:
-    ``i2a_ring``'s) prior of no motion (with a warm start: of no change from the last
-    step) worth a window of that texture energy, 0 (default): none. In faint windows the iterates then hardly move and the
-    linearised derivative holds there too: on the randomised gratings, warm and
+    law's ratio (the task's loss 1.5e-5 against 9e-5 at damping 1). The parameter
+    ``energy_floor`` (intensity^2 per unit^2; traced and tunable): ``i2a_ring_local``'s
+    (with ``levels > 1``: ``i2a_ring``'s) prior of no motion (with a warm start: of no
+    change from the last step) worth a window of that texture energy, 0 (default): none.
+    In faint windows the iterates then hardly move and the linearised derivative holds
+    there too. On the randomised gratings, warm and
     linearised, the damping's gradient at 0.6 / 0.7 / 0.8 s was 15 / 350 / 1700 % off
     without a floor, 0.6 / 1.4 / 0.6 % with 1e-6 and 0.2 / 0.4 / 0.5 % with 1e-5 (the
     faint grating's windows 3e-7, a textured wall's 1e-4)."""
@@ -88,7 +92,6 @@ class LateralSpeeds(Part):
     max_shift: float = 6.0
     derivative: str = "exact"
     warm_start: bool = False
-    energy_floor: float = 0.0
 
     name = "lateral"
     Params = LateralParams
@@ -102,7 +105,6 @@ class LateralSpeeds(Part):
         check_int("LateralSpeeds.iterations", self.iterations, minimum=1)
         check_int("LateralSpeeds.levels", self.levels, minimum=1)
         check_positive("LateralSpeeds.max_shift", self.max_shift)
-        check_positive("LateralSpeeds.energy_floor", self.energy_floor, allow_zero=True)
         if self.warm_start and self.levels != 1:
             raise ValueError(f"LateralSpeeds.warm_start needs levels=1 (the local I2A), got levels={self.levels}")
         if self.derivative not in DERIVATIVES:
@@ -133,10 +135,10 @@ class LateralSpeeds(Part):
         if self.levels == 1:
             est = i2a_ring_local(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
                                  max_shift=self.max_shift, derivative=self.derivative, guess=last,
-                                 energy_floor=self.energy_floor)
+                                 energy_floor=params.energy_floor)
         else:
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
-                           levels=self.levels, energy_floor=self.energy_floor)
+                           levels=self.levels, energy_floor=params.energy_floor)
         value = est.value
         # a side without texture gives no information: gated out smoothly. The gate reads the
         # texture energy relative to the rings' contrast: with an absolute threshold (1e-5)
