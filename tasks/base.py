@@ -220,9 +220,11 @@ def check_range_pair(name: str, value, lo: float, hi: float, *, unit: str = "") 
 def first_crossing(values, along, level):
     """Per row of ``values`` (n, T), ``along`` (n, T) interpolated linearly where ``values``
     first reaches ``level`` (scalar or (n,)): an odometer's stop distance. A row that never
-    reaches it is extrapolated in proportion, ``along[-1] * level / values[-1]`` (``inf``
-    if ``values[-1] <= 0``), so that losses stay finite. Differentiable in ``values``,
-    ``along`` and ``level``."""
+    reaches it is extrapolated in proportion, ``along[-1] * level / values[-1]``, one that
+    has not moved (``values[-1] <= 1e-6``) as if it had moved ``1e-6``: far, but finite, so
+    that losses and their gradients stay finite (an odometer whose image speeds are all
+    gated out or held at 0 by a large I2A prior read ``inf`` before, and a loss of the
+    ratio of two such stops NaN). Differentiable in ``values``, ``along`` and ``level``."""
     values, along = jnp.asarray(values), jnp.asarray(along)
     level = jnp.broadcast_to(jnp.asarray(level, values.dtype), values.shape[:1])[:, None]
     above = values >= level
@@ -236,8 +238,7 @@ def first_crossing(values, along, level):
     ok = (i > 0) & (jnp.abs(den) > 1e-12)
     f = jnp.where(ok, (level[:, 0] - o0) / jnp.where(ok, den, 1.0), 1.0)
     last, end = values[:, -1], along[:, -1]
-    moved = last > 1e-12
-    beyond = jnp.where(moved, end * level[:, 0] / jnp.where(moved, last, 1.0), jnp.inf)
+    beyond = end * level[:, 0] / jnp.maximum(last, 1e-6)
     return jnp.where(reached, d0 + f * (d1 - d0), beyond)
 
 

@@ -105,7 +105,8 @@ class BeeTunnel(_corridor.MidlineStarts, Task):
         cal = slice(ic * k, (ic + 1) * k)
         setv = jnp.stack([jnp.interp(self.target, tr[i], d2[i]) for i in range(cal.start, cal.stop)])
         ratio = {}
-        stop_cal = first_crossing(d2[cal], tr[cal], setv)
+        # at least 1 mm: a calibration whose odometer never moved stops at 0 (set value 0)
+        stop_cal = jnp.maximum(first_crossing(d2[cal], tr[cal], setv), 1e-3)
         width = signals.world.width
         for j, w in enumerate(self.widths):
             rows = slice(j * k, (j + 1) * k)

@@ -161,6 +161,10 @@ def test_first_crossing_interpolates_and_extrapolates():
     d = np.array([[0.0, 0.1, 0.2, 0.3], [0.0, 0.1, 0.2, 0.3]], np.float32)
     out = np.asarray(first_crossing(o, d, 2.5))
     np.testing.assert_allclose(out, [0.25, 0.5], rtol=1e-6)  # the second never reaches 2.5: in proportion
+    # an odometer that never moved: far, finite, and so is its gradient
+    still = jnp.zeros((1, 4), jnp.float32)
+    value, grad = jax.value_and_grad(lambda v: first_crossing(v, d[:1], 2.5)[0])(still)
+    assert np.isfinite(float(value)) and float(value) >= 1e5 and np.all(np.isfinite(np.asarray(grad)))
 
 
 @pytest.mark.slow
