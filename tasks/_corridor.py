@@ -63,7 +63,11 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     1.7e-4 to 0.25), and at 0.6 / 0.7 / 0.8 s the gradient was 15 / 350 / 1700 % off, near
     the loss's minimum, where a 4.5 cm grating's windows are faint (texture energy 3e-7
     against a textured wall's 1e-4) and the iterates there do not converge; with the
-    floor 0.2 / 0.4 / 0.5 % (1e-6: 0.6 / 1.4 / 0.6 %)."""
+    floor 0.2 / 0.4 / 0.5 % (1e-6: 0.6 / 1.4 / 0.6 %). Those floors were absolute
+    (intensity^2 per unit^2); the parameter is now relative to the rings' contrast, as the
+    texture gate's ``min_texture``, and the task takes 3e-4 (over its gratings' ring
+    variances of 0.0015-0.043: 4.5e-7 to 1.3e-5 absolute): its slow sweeps pass again,
+    its reference error 0.0069."""
     import dataclasses
 
     return robot.replace(parts=tuple(dataclasses.replace(p, derivative="linearised", warm_start=warm_start)

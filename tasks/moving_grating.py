@@ -79,7 +79,7 @@ class MovingGrating(_corridor.MidlineStarts, Task):
     def robot(self):
         robot = _corridor.linearised(rb.corridor_robot(), warm_start=True)
         p = robot.default_params()  # faint gratings' windows: a prior of no change (see _corridor.linearised)
-        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed), lateral=p.lateral.replace(energy_floor=1e-5))
+        return robot, p.replace(cruise=p.cruise.replace(speed=self.speed), lateral=p.lateral.replace(energy_floor=3e-4))
 
     check_start = staticmethod(_corridor.check_in_corridor)
 

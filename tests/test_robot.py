@@ -169,10 +169,11 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
 
 @pytest.mark.parametrize("levels", [1, 2])
 def test_lateral_speeds_energy_floor_acts_on_both_i2a_paths(lean, levels):
-    """``params.lateral.energy_floor`` reaches the local I2A (``levels=1``) and the FFT one
-    (``levels > 1``) alike: a floor far above the walls' texture energy holds the image
-    speeds under a tenth, one far below it changes them by under 1 %; a negative one is refused
-    before anything compiles."""
+    """``params.lateral.energy_floor`` (relative to the rings' contrast) reaches the local
+    I2A (``levels=1``) and the FFT one (``levels > 1``) alike: the largest floor (1, above
+    these walls' relative texture) holds the image speeds well below the free ones, one far
+    below the texture changes them by under 1 %; a negative one is refused before
+    anything compiles."""
     pose, key = jnp.array([0.3, 0.08, 0.1]), jax.random.PRNGKey(0)
 
     robot = rb.corridor_robot(horizon=6, lateral=rb.LateralSpeeds(levels=levels))
@@ -186,7 +187,7 @@ def test_lateral_speeds_energy_floor_acts_on_both_i2a_paths(lean, levels):
     none, low, high = speeds(0.0), speeds(1e-9), speeds(1.0)
     assert np.all(none > 0.1), none
     np.testing.assert_allclose(low, none, rtol=1e-2)
-    assert np.all(high < 0.1 * none), (high, none)  # measured: under 5.8 % (local), 8.4 % (two levels), each side
+    assert np.all(high < 0.85 * none), (high, none)  # measured: 0.71-0.73 of them (local), 0.77-0.78 (two levels)
     with pytest.raises(ValueError, match=r"lateral.energy_floor must be in \[0, 1\]"):
         P.check(P.replace(p, {"lateral.energy_floor": -1e-5}))
 

@@ -22,7 +22,7 @@ from rendering.checks import safe_div
 from ..vision import egomotion as ego
 from ..vision.dense import patch_origins
 from ..vision.range import virtual_peering
-from ..vision.ring import DERIVATIVES, i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
+from ..vision.ring import DERIVATIVES, contrast_energy, i2a_ring, i2a_ring_local, ring_windows, shift_ring, texture_gate
 from .params import param, params_dataclass
 from .part import Part, part
 
@@ -45,9 +45,11 @@ class LateralParams:
     min_texture: float = param(3e-4, low=0.0, high=1.0, low_open=True, unit="1/unit^2",
                                doc="texture energy relative to the rings' contrast (vision.relative_texture) "
                                    "below which a side's image speed is gated out")
-    energy_floor: float = param(0.0, low=0.0, high=1.0, unit="intensity^2/unit^2",
+    energy_floor: float = param(0.0, low=0.0, high=1.0, unit="1/unit^2",
                                 doc="I2A's prior of no motion (with a warm start: of no change from the last step) "
-                                    "worth a window of this texture energy (vision.i2a_ring_local); 0: none")
+                                    "worth a window of this texture energy relative to the rings' contrast, as "
+                                    "min_texture (vision.i2a_ring_local's energy_floor times "
+                                    "vision.contrast_energy); 0: none")
 
 
 @part
@@ -76,14 +78,17 @@ class LateralSpeeds(Part):
     moving-grating worlds the warm start hit walls less often (dampings 0.3 / 0.4 / 0.5 /
     0.6: 6 / 1 / 1 / 0 robots against 15 / 6 / 3 / 2) and settled 2-6x closer to the
     law's ratio (the task's loss 1.5e-5 against 9e-5 at damping 1). The parameter
-    ``energy_floor`` (intensity^2 per unit^2; traced and tunable): ``i2a_ring_local``'s
-    (with ``levels > 1``: ``i2a_ring``'s) prior of no motion (with a warm start: of no
-    change from the last step) worth a window of that texture energy, 0 (default): none.
+    ``energy_floor`` (per unit^2, relative to the rings' contrast as ``min_texture``:
+    times ``vision.contrast_energy``, so that a photograph's low contrast does not
+    read as faint texture; traced and tunable): ``i2a_ring_local``'s (with ``levels >
+    1``: ``i2a_ring``'s) prior of no motion (with a warm start: of no change from the
+    last step) worth a window of that texture energy, 0 (default): none.
     In faint windows the iterates then hardly move and the linearised derivative holds
     there too. On the randomised gratings, warm and
     linearised, the damping's gradient at 0.6 / 0.7 / 0.8 s was 15 / 350 / 1700 % off
-    without a floor, 0.6 / 1.4 / 0.6 % with 1e-6 and 0.2 / 0.4 / 0.5 % with 1e-5 (the
-    faint grating's windows 3e-7, a textured wall's 1e-4)."""
+    without a floor, 0.6 / 1.4 / 0.6 % with an absolute floor of 1e-6 and 0.2 / 0.4 /
+    0.5 % with 1e-5 (the faint grating's windows 3e-7, a textured wall's 1e-4); the task
+    takes 3e-4 relative (``tasks/_corridor.linearised``)."""
 
     window_deg: float = 30.0
     window: str = "box"
@@ -132,13 +137,14 @@ class LateralSpeeds(Part):
         # pathwise gradient growing several-fold a step at gains of 3 and more.
         rot = -bus["turn"] * dt / unit
         derotated = shift_ring(ring, -rot)
+        floor = params.energy_floor * contrast_energy(prev, derotated)  # relative -> intensity^2 per unit^2
         if self.levels == 1:
             est = i2a_ring_local(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
                                  max_shift=self.max_shift, derivative=self.derivative, guess=last,
-                                 energy_floor=params.energy_floor)
+                                 energy_floor=floor)
         else:
             est = i2a_ring(prev, derotated, step=params.ref_step, window=windows, iterations=self.iterations,
-                           levels=self.levels, energy_floor=params.energy_floor)
+                           levels=self.levels, energy_floor=floor)
         value = est.value
         # a side without texture gives no information: gated out smoothly. The gate reads the
         # texture energy relative to the rings' contrast: with an absolute threshold (1e-5)

@@ -23,11 +23,12 @@ from .filters import blur_image, blur_ring, gaussian_kernel
 from .gradient import gradient_flow, gradient_ring
 from .range import RangeMap, Surface, peering_range, range_from_motion, surface_orientation, virtual_peering
 from .stereo import Disparity, disparity
-from .ring import i2a_ring, i2a_ring_local, relative_texture, ring_windows, shift_ring, texture_gate
+from .ring import contrast_energy, i2a_ring, i2a_ring_local, relative_texture, ring_windows, shift_ring, texture_gate
 
 __all__ = [
     "COMPRESSION", "DEFORMATIONS", "Deformation", "Disparity", "disparity", "EXPANSION", "Egomotion", "Estimate", "LANCZOS_RADIUS", "ROTATION",
     "RangeMap", "SHEAR", "Surface", "TX", "TY", "affine", "blur_image", "blur_ring", "coarse_motion", "coarse_rotation",
+    "contrast_energy",
     "dense",
     "egomotion", "egomotion_step", "filters", "flow_field", "flow_translation", "gaussian_kernel", "gradient",
     "gradient_flow", "gradient_ring", "i2a", "i2a_ring", "i2a_ring_local", "i2a_translation", "median3x3",

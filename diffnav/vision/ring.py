@@ -39,9 +39,17 @@ def relative_texture(energy, f0, f) -> jax.Array:
     gate on it passes weak but real texture and still shuts a blank side (measured on
     corridor walls: textured sides 7e-3 to 10 at any lateral position, blank sides 1e-12).
     """
-    var = 0.5 * (jnp.var(f0, axis=-1) + jnp.var(f, axis=-1))
+    var = contrast_energy(f0, f)
     var = jnp.reshape(var, jnp.shape(var) + (1,) * (jnp.ndim(energy) - jnp.ndim(var)))
-    return energy / (var + CONTRAST_FLOOR)
+    return energy / var
+
+
+def contrast_energy(f0, f) -> jax.Array:
+    """The rings' contrast, ``relative_texture``'s normaliser: their mean variance plus
+    ``CONTRAST_FLOOR`` (intensity^2), shape ``f0.shape[:-1]``. A relative texture energy
+    times it is an absolute one (e.g. ``LateralSpeeds``' relative ``energy_floor`` as
+    ``i2a_ring_local``'s)."""
+    return 0.5 * (jnp.var(f0, axis=-1) + jnp.var(f, axis=-1)) + CONTRAST_FLOOR
 
 
 def texture_gate(energy, f0, f, min_texture) -> jax.Array:
