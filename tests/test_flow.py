@@ -94,7 +94,7 @@ ESTIMATORS = {  # one window's shift with a prior of no motion: the local I2A an
 }
 
 
-@pytest.mark.parametrize("method", sorted(ESTIMATORS))
+@pytest.mark.parametrize("method", ["local", pytest.param("fft", marks=pytest.mark.slow), "fft levels=2"])
 def test_sector_i2a_energy_floor_shrinks_faint_texture_only(method):
     """A prior of no motion worth ``energy_floor``: on a textured ring one of 1 % of the
     window's energy changes nothing measurable; on a faint one (amplitude 1e-3, energy

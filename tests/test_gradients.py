@@ -424,6 +424,10 @@ def test_gradients_hold_on_randomised_worlds(name, param, values, options):
     a contact that slides along the wall instead of stopping, tried, read 2.8e4), frontal's blur
     below 1 px (0.9 px 19 %: aliased false ranges read 1.2-1.6 m from the end wall) and a
     1 m softness (24 %: its ramp starts 1.3-1.6 m away, where the range is unresolved), the
-    locust's 8 robots at 1.5 cm (27 %, the loss's minimum: the gradient 4e-4 against 5e-4)."""
+    locust's 8 robots at 1.5 cm (27 %, the loss's minimum: 2026-12-25, 0.5 / 1 / 1.5 / 2 cm
+    0.7 / 0.8 / 27 / 1.0 % off, at 1.5 cm the gradient -3.9e-4 against -5.4e-4, a
+    difference of 0.4 % of the sweep's largest slope, 0.034 at 0.5 cm). Frontal's blur
+    below 1 px and its softness beyond 0.5 m are outside its ``bounds`` now: ``tune``
+    stays inside them."""
     for p in gradcheck.sweep(tasks.get(name, randomise=True), param, values, **options):
         assert p.error < 0.05, (name, param, p)

@@ -132,19 +132,21 @@ def test_params_paths_ranges_and_wrong_structure(corridor):
         rb.rollout(robot, {"centring": 1.0}, corridor, jax.random.PRNGKey(0), jnp.zeros(3))
 
 
+def _warm(**k):
+    return rb.corridor_robot(horizon=20, lateral=rb.LateralSpeeds(window_deg=40.0, window="hann", **k))
+
+
+WARM_POSE = (0.3, 0.08, 0.1)
+
+
 def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corridor(lean):
     """``LateralSpeeds(warm_start=True)``: the state holds the last step's shifts beside
     the ring; in a textured corridor (about 1.5 units a step) the image speeds are those
-    of the cold start within 0.5 %, and the linearised derivative's rollout gradient by the
-    centring gain within 2 % of the exact one's; ``levels > 1`` and a negative
-    ``params.lateral.energy_floor`` are refused."""
-    pose = jnp.array([0.3, 0.08, 0.1])
+    of the cold start within 0.5 %; ``levels > 1`` is refused. (The linearised
+    derivative's rollout gradient: the slow test below.)"""
+    pose = jnp.array(WARM_POSE)
     key = jax.random.PRNGKey(0)
-
-    def build(**k):
-        return rb.corridor_robot(horizon=20, lateral=rb.LateralSpeeds(window_deg=40.0, window="hann", **k))
-
-    cold, warm = build(), build(warm_start=True)
+    cold, warm = _warm(), _warm(warm_start=True)
     p = cold.default_params()
     fc, sc = jax.jit(lambda s, k, x: rb.rollout(cold, p, s, k, x))(lean, key, pose)
     fw, sw = jax.jit(lambda s, k, x: rb.rollout(warm, p, s, k, x))(lean, key, pose)
@@ -154,20 +156,27 @@ def test_warm_started_lateral_speeds_carry_their_shifts_and_read_the_same_corrid
     assert ring.shape == (250,) and shifts.shape == (2,)
     unit, sin2 = 2 * math.pi / 250, E._lateral_windows(250, 40.0, "hann")[1]
     np.testing.assert_allclose(float(shifts[0]) * unit / warm.dt / sin2, float(sw.omega_left[-1]), rtol=1e-5)
+    with pytest.raises(ValueError, match="warm_start needs levels=1"):
+        rb.LateralSpeeds(warm_start=True, levels=2)
+
+
+@pytest.mark.slow  # about 30 s: two rollout gradients' compiles
+def test_warm_started_linearised_rollout_gradient_is_the_exact_ones(lean):
+    """Warm-started, the linearised derivative's rollout gradient by the centring gain is
+    within 2 % of the exact one's in a textured corridor."""
+    pose, key = jnp.array(WARM_POSE), jax.random.PRNGKey(0)
+    p = _warm().default_params()
 
     def grad(robot):
         return float(jax.jit(jax.grad(lambda g, s, x: jnp.mean(rb.rollout(
             robot, P.replace(p, {"centring.gain": g}), s, key, x)[1].pose[:, 1] ** 2)))(jnp.float32(2.0), lean, pose))
 
-    exact = grad(warm)
-    lin = grad(rb.corridor_robot(horizon=20, lateral=rb.LateralSpeeds(window_deg=40.0, window="hann",
-                                                                      warm_start=True, derivative="linearised")))
+    exact = grad(_warm(warm_start=True))
+    lin = grad(_warm(warm_start=True, derivative="linearised"))
     assert abs(lin - exact) < 0.02 * abs(exact), (lin, exact)
-    with pytest.raises(ValueError, match="warm_start needs levels=1"):
-        rb.LateralSpeeds(warm_start=True, levels=2)
 
 
-@pytest.mark.parametrize("levels", [1, 2])
+@pytest.mark.parametrize("levels", [pytest.param(1, marks=pytest.mark.slow), 2])  # 1: the moving grating's path
 def test_lateral_speeds_energy_floor_acts_on_both_i2a_paths(lean, levels):
     """``params.lateral.energy_floor`` (relative to the rings' contrast) reaches the local
     I2A (``levels=1``) and the FFT one (``levels > 1``) alike: the largest floor (1, above

@@ -56,6 +56,10 @@ def test_tune_compiles_once_and_checkpoints_resume_bit_for_bit(tmp_path, gradien
     timing = lambda h: {k: v for k, v in h.items() if k != "seconds"}  # noqa: E731
     assert timing(resumed.history) == timing(full.history)
     assert float(resumed.params.peering.baseline) == float(full.params.peering.baseline)
+    # the bounds are part of the run: narrowed otherwise, the checkpoint belongs to another
+    with pytest.raises(ValueError, match="belongs to another run"):
+        T.tune(task, iterations=4, checkpoint=str(tmp_path / "b"), every=2, resume=True,
+               bounds={"peering.baseline": (0.003, 0.006)}, **kw)
 
 
 def test_bench_step_times_the_program_tune_compiles():
@@ -204,7 +208,8 @@ def test_jax_key_folding_is_deterministic():
     assert np.array_equal(np.asarray(a), np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 5)))
 
 
-@pytest.mark.parametrize("gradient", ["auto", T.Smoothed(sigma=0.05, pairs=1)], ids=["pathwise", "smoothed"])
+@pytest.mark.parametrize("gradient", ["auto", pytest.param(T.Smoothed(sigma=0.05, pairs=1), marks=pytest.mark.slow)],
+                         ids=["pathwise", "smoothed"])  # smoothed: about 10 s more, slow (notebook 9 runs it too)
 def test_tuning_the_centring_gain_from_a_poor_start_lowers_the_validation_loss(gradient):
     task = tasks.get("centring")
     _, p = task.robot()
@@ -431,16 +436,27 @@ def test_tuning_ranges_merge_the_tasks_bounds_with_the_callers():
             tuning_ranges(task, names, declared, bounds)
 
 
-def test_tune_stays_inside_its_bounds_and_a_start_outside_is_refused(tmp_path):
-    """With ``bounds`` and a learning rate that would leave them, every iteration's value
-    stays inside; the bounds are part of the run (a checkpoint of other bounds is refused);
-    a start outside them is refused before anything compiles."""
+def test_tune_stays_inside_its_bounds_and_a_start_outside_is_refused():
+    """With ``bounds``, the plan ``tune`` compiles maps every unconstrained value, however
+    far a learning rate takes it, inside them; a start outside them is refused before
+    anything compiles. (That a checkpoint of other bounds is refused: the compile-once
+    test.)"""
+    from diffnav.robot import params as P
+
     task = _surface()
-    kw = dict(names=("peering.baseline",), learning_rate=3.0, iterations=3, robots=2, val_robots=2, progress=False)
-    res = T.tune(task, bounds={"peering.baseline": (0.004, 0.006)}, checkpoint=str(tmp_path / "a"), every=1, **kw)
-    values = [h["peering.baseline"] for h in res.history["params"]]
-    assert all(0.004 <= v <= 0.006 for v in values) and len(set(values)) > 1, values
-    with pytest.raises(ValueError, match="belongs to another run"):
-        T.tune(task, bounds={"peering.baseline": (0.003, 0.006)}, checkpoint=str(tmp_path / "a"), resume=True, **kw)
+    setup, p0 = task.setup(quick=True)
+    base = P.as_arrays(p0)
+    plan = T._plan(base, ("peering.baseline",), setup, optimizer=None, learning_rate=3.0, clip_norm=1.0,
+                   gradient="auto", task=task, bounds={"peering.baseline": (0.004, 0.006)})
+    (name, r), = plan.ranges
+    assert (name, r.low, r.high) == ("peering.baseline", 0.004, 0.006)
+    for z in (-1e3, -30.0, float(plan.z[name]), 30.0, 1e3):
+        assert 0.004 <= float(T.from_unconstrained(jnp.float32(z), r)) <= 0.006
+    assert dict(plan.ranges) == {"peering.baseline": r}
+    # without bounds of its own: the task's (surface: 1 mm to 1.05 texture periods)
+    (_, r0), = T._plan(base, ("peering.baseline",), setup, optimizer=None, learning_rate=3.0, clip_norm=1.0,
+                       gradient="auto", task=task).ranges
+    assert (r0.low, r0.high) == (0.001, 0.0105)
     with pytest.raises(ValueError, match=r"peering.baseline = 0.005 starts outside its tuning range \[0.02, 0.03\] m"):
-        T.tune(task, bounds={"peering.baseline": (0.02, 0.03)}, **kw)
+        T.tune(task, names=("peering.baseline",), bounds={"peering.baseline": (0.02, 0.03)}, iterations=1,
+               progress=False)
