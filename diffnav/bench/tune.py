@@ -1,6 +1,6 @@
 """Gradient tuning against grid and random search, measured in the same run.
 
-Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
+Run: ``diffnav bench tune`` (``--json``, ``--quick``). Four cases:
 
 - ``cruise`` (centring with speed control, ``tasks.get("cruise")``): from a poor start
   (centring gain a tenth of the default, ring blur four times the default, speed set
@@ -16,6 +16,11 @@ Run: ``diffnav bench tune`` (``--json``, ``--quick``). Three cases:
 - ``many`` (the cruise task, 8 parameters at once: gains, set point, blur, reference
   step, texture gate, initial speed), where a grid is out of reach: tuning against random
   search given the same wall time, both in this run.
+- ``chaotic`` (``tasks.get("obstacle", randomise=True)``, whose pathwise gradient
+  scatters 60x its loss's trend): the centring gain and damping from 0.3 and 6 s by the
+  smoothed gradient (``tune.Smoothed(0.1, 2)``) and by the pathwise one, 20 iterations
+  of 8 robots each, and random search for the smoothed run's time (``smoothed_val_loss``,
+  ``pathwise_val_loss``, ``random_val_loss`` and their times).
 
 Each case reports ``start_val_loss``, ``tuned_val_loss``, ``grid_val_loss`` (or
 ``random_val_loss``), ``loss_ratio`` (tuned / grid), ``time_ratio`` (tuning / grid wall
@@ -53,7 +58,7 @@ def _grid(task, base, axes: dict, *, val_robots, seed):
     return res.best_val_loss, _found(res, axes), time.perf_counter() - t0, res.points
 
 
-def _random(task, base, names, budget_s, *, val_robots, seed):
+def _random(task, base, names, budget_s, *, val_robots, seed, bounds=None):
     """Random search (``diffnav.search``: log-uniform within each parameter's range, or
     uniform where a range includes 0) for ``budget_s`` seconds of wall time, compilation
     included."""
@@ -61,7 +66,7 @@ def _random(task, base, names, budget_s, *, val_robots, seed):
 
     t0 = time.perf_counter()
     res = search(task, points=10**9, names=names, params=base, budget_s=budget_s, val_robots=val_robots, seed=seed,
-                 progress=False)
+                 bounds=bounds, progress=False)
     return res.best_val_loss, _found(res, names), time.perf_counter() - t0, res.points + 1  # and the start
 
 
@@ -72,13 +77,14 @@ def _found(res, names):
     return {n: float(flat[n]) for n in names}
 
 
-def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed, val_every=None):
+def _tune(task, base, names, *, iterations, robots, val_robots, lr, seed, val_every=None, gradient="auto"):
     from diffnav.robot import params as P
     from diffnav.tune import tune
 
     t0 = time.perf_counter()
     res = tune(task, names=names, params=base, iterations=iterations, robots=robots, val_robots=val_robots,
-               learning_rate=lr, seed=seed, val_every=val_every or max(1, iterations // 10), progress=False)
+               learning_rate=lr, seed=seed, val_every=val_every or max(1, iterations // 10), progress=False,
+               gradient=gradient)
     dt = time.perf_counter() - t0
     flat = P.flatten(res.params)
     return res, {n: float(flat[n]) for n in names}, dt
@@ -97,6 +103,35 @@ def _case_grid(name, task, base, axes, *, iterations, robots, val_robots, lr, se
                 iterations=res.iterations, iterations_to_fivefold=fivefold, first_validation=first + 1,
                 skipped=int(sum(res.history["skipped"])), rescaled=int(sum(res.history["rescaled"])), tune_s=t_tune, grid_s=t_grid, grid_points=n_grid,
                 time_ratio=t_tune / t_grid, tuned=tuned, grid_best=g_best, robots=robots, val_robots=val_robots)
+
+
+def _case_chaotic(*, quick, seed):
+    """The obstacle task (random approaches), whose pathwise gradient scatters 60x its
+    loss's trend: its gains from a poor start (0.3, 6 s) by the smoothed gradient
+    (``Smoothed(0.1, 2)``) and the pathwise one, and random search for the smoothed run's
+    time, all on the same validation worlds."""
+    import tasks
+    from diffnav.robot import params as P
+    from diffnav.tune import Smoothed
+
+    task = tasks.get("obstacle", randomise=True)
+    _, p0 = task.setup()
+    start = P.replace(P.as_arrays(p0), {"centring.gain": 0.3, "centring.damping": 6.0})
+    names = task.tunable
+    kw = dict(iterations=6 if quick else 20, robots=8, val_robots=16, lr=0.1, seed=seed, val_every=2)
+    out = {"task": "obstacle", "names": list(names), "iterations": kw["iterations"]}
+    for label, gradient in (("smoothed", Smoothed(0.1, 2)), ("pathwise", "auto")):
+        res, tuned, t = _tune(task, start, names, gradient=gradient, **kw)
+        out.update({f"{label}_val_loss": res.best_val_loss, f"{label}_s": t, label: tuned})
+        out["start_val_loss"] = res.start_val_loss
+        _log(f"chaotic ({label}): {res.start_val_loss:.4g} -> {res.best_val_loss:.4g} in {t:.1f} s  {tuned}")
+    r_loss, r_best, t_rand, n_rand = _random(task, start, names, out["smoothed_s"], val_robots=16, seed=seed,
+                                             bounds={"centring.gain": (0.2, 5.0), "centring.damping": (0.5, 10.0)})
+    _log(f"chaotic: random search of {n_rand} in {t_rand:.1f} s: {r_loss:.4g}")
+    out.update(random_val_loss=r_loss, random_s=t_rand, random_points=n_rand, random_best=r_best,
+               smoothed_vs_pathwise=out["smoothed_val_loss"] / out["pathwise_val_loss"],
+               smoothed_vs_random=out["smoothed_val_loss"] / r_loss)
+    return out
 
 
 def _gradient_check(cases, *, samples):
@@ -174,6 +209,8 @@ def run(quick: bool = False) -> dict:
                        random_val_loss=r_loss, loss_ratio=res.best_val_loss / r_loss, random_points=n_rand,
                        tune_s=t_tune, random_s=t_rand, tuned=tuned, random_best=r_best)
 
+    out["chaotic"] = _case_chaotic(quick=quick, seed=seed)
+
     sweeps = {"centring.gain": [0.2, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0], "ring.blur": [0.5, 1.0, 1.5, 3.0, 4.0],
               "speed.setpoint": [0.5, 0.75, 1.0, 1.5, 2.0]}
     if quick:
@@ -206,6 +243,10 @@ def _summary(res: dict) -> str:
     m = res["many"]
     lines.append(f"{'many':10s} start {m['start_val_loss']:.4g}  tuned {m['tuned_val_loss']:.4g}  random "
                  f"{m['random_val_loss']:.4g} ({m['random_points']} points, same time)  ratio {m['loss_ratio']:.3f}")
+    c = res["chaotic"]
+    lines.append(f"{'chaotic':10s} {c['task']} start {c['start_val_loss']:.4g}  smoothed {c['smoothed_val_loss']:.4g} "
+                 f"({c['smoothed_s']:.0f} s)  pathwise {c['pathwise_val_loss']:.4g} ({c['pathwise_s']:.0f} s)  random "
+                 f"{c['random_val_loss']:.4g} ({c['random_points']} points, the smoothed run's time)")
     gc = res["gradient_check"]
     lines.append(f"gradient check: largest relative error {gc['max_relative_error']:.3g} (averaged over "
                  f"{gc['samples']} points of each 1 % interval; at the points alone {gc['max_point_error']:.3g})")
