@@ -206,8 +206,8 @@ def _in_run_folder(a, cfg, names, stem, run):
 
 
 def _bounds(cfg, flat) -> dict:
-    """``--bounds NAME=LO:HI ...`` as name -> [low, high], each name known and each pair
-    inside its declared range."""
+    """``--bounds NAME=LO:HI ...`` as name -> [low, high], each name known (whether each
+    pair lies inside the declared range: ``tuning_ranges``, or ``_search``'s check)."""
     bounds = dict(_number_list("--bounds", b) for b in cfg.get("bounds") or [])
     if any(len(v) != 2 for v in bounds.values()):
         raise UsageError("--bounds must be NAME=LO:HI, two numbers")
