@@ -19,7 +19,7 @@ import numpy as np
 
 from .robot import params as P
 
-__all__ = ["from_unconstrained", "to_unconstrained", "tuning_ranges"]
+__all__ = ["check_start", "from_unconstrained", "to_unconstrained", "tuning_ranges"]
 
 _EDGE = 1e-4  # unconstrained values keep this fraction of a bounded range from its ends
 
@@ -81,3 +81,13 @@ def tuning_ranges(task, names, ranges, bounds: Mapping | None = None, *, what: s
                              f"got {merged[n]!r}")
         out[n] = r._replace(low=lo, high=hi, low_open=False, high_open=False)
     return out
+
+
+def check_start(flat, ranges, *, hint: str) -> None:
+    """Refuse (``ValueError``) a start ``flat[name]`` outside ``ranges[name]`` (a
+    ``tuning_ranges`` result), naming the number, its range and how to widen it
+    (``hint``)."""
+    for n, r in ranges.items():
+        if not r.contains(np.asarray(flat[n])):
+            raise ValueError(f"{n} = {float(np.asarray(flat[n])):g} starts outside its tuning range {r.describe()} "
+                             f"({hint})")

@@ -37,7 +37,7 @@ import numpy as np
 import optax
 
 from .robot import params as P
-from .coordinates import from_unconstrained, to_unconstrained, tuning_ranges
+from .coordinates import check_start, from_unconstrained, to_unconstrained, tuning_ranges
 from .smoothed import Smoothed, smoothed_value_and_grad
 
 __all__ = ["FORWARD_MAX", "GRADIENTS", "OPTIMIZERS", "TANGENT_BOUND", "FixedWorldsWarning", "Smoothed", "TuneResult",
@@ -301,11 +301,8 @@ def _plan(base, names, setup, *, optimizer, learning_rate, clip_norm, gradient, 
     narrowed = tuning_ranges(task, names, P.ranges(base), bounds)
     ranges = tuple((n, narrowed[n]) for n in names)
     flat = P.flatten(base)
-    for n, r in ranges:
-        if not r.contains(np.asarray(flat[n])):
-            raise ValueError(f"{n} = {float(np.asarray(flat[n])):g} starts outside its tuning range {r.describe()} "
-                             f"(the task's bounds, or bounds=: give bounds={{{n!r}: (low, high)}} to widen it, "
-                             f"within its declared range)")
+    check_start(flat, narrowed, hint="the task's bounds, or bounds=: give bounds={name: (low, high)} to widen it, "
+                                     "within its declared range")
     inner, opt_name = _optimizer(optimizer, learning_rate)
     opt = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
     z = {n: to_unconstrained(flat[n], r) for n, r in ranges}

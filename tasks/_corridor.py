@@ -55,7 +55,7 @@ def linearised(robot: rb.Robot, *, warm_start: bool = False) -> rb.Robot:
     its forward rollouts against 5.0x exact (``diffnav bench step``, 8 robots).
 
     With a warm start, faint windows want ``params.lateral.energy_floor`` (a prior of no
-    change there). The moving grating takes warm, linearised and a floor of 1e-5 (2026-12-25): all its slow
+    change there). The moving grating took warm, linearised and an absolute floor of 1e-5 (2026-12-25): all its slow
     sweeps within 5 % (fixed worlds; random gratings by the gain 0.5-3 and the damping
     0.5 / 3 / 6 s), its reference error 0.0069 against 0.011, a tuning step 2.9-3.4x its
     forward rollouts against 4.0-4.8x exact. Without the floor its random gratings'

@@ -119,7 +119,7 @@ def test_sector_i2a_energy_floor_shrinks_faint_texture_only(method):
     # measured (local): the shift 1.2 -> 0.38 and the sensitivity 712 -> 234, both by the
     # four iterations' 1 - (10 / 11)^4; two levels: 0.48 and 377 (the fine level's four
     # iterations start from the coarse level's estimate, 2 x 0.05)
-    assert np.isfinite(gf) and abs(gf) < 0.6 * abs(g0)
+    assert np.isfinite(gf) and abs(gf) < (0.6 if method == "fft levels=2" else 0.5) * abs(g0)
     floors = jnp.asarray([0.0, floor, 100 * floor])
     batched = np.asarray(jax.vmap(run, (None, None, 0))(faint0, faint, floors))
     assert batched[0] > batched[1] > batched[2] > 0

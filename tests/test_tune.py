@@ -452,7 +452,6 @@ def test_tune_stays_inside_its_bounds_and_a_start_outside_is_refused():
     assert (name, r.low, r.high) == ("peering.baseline", 0.004, 0.006)
     for z in (-1e3, -30.0, float(plan.z[name]), 30.0, 1e3):
         assert 0.004 <= float(T.from_unconstrained(jnp.float32(z), r)) <= 0.006
-    assert dict(plan.ranges) == {"peering.baseline": r}
     # without bounds of its own: the task's (surface: 1 mm to 1.05 texture periods)
     (_, r0), = T._plan(base, ("peering.baseline",), setup, optimizer=None, learning_rate=3.0, clip_norm=1.0,
                        gradient="auto", task=task).ranges

@@ -154,7 +154,7 @@ def _guarded(run, saved: str):
 
 
 def command(a) -> int:
-    from diffnav.coordinates import tuning_ranges
+    from diffnav.coordinates import check_start
     from diffnav.robot import params as P
 
     from .run import load_params
@@ -172,14 +172,11 @@ def command(a) -> int:
     if unknown:
         raise UsageError(f"--params: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
     bounds = _bounds(cfg, flat)
-    try:
-        ranges = tuning_ranges(task, names, P.ranges(start), bounds or None)
-    except ValueError as exc:  # its messages start "bounds: "
-        raise UsageError(f"--{exc}") from None
-    for n in names:  # before anything is written or compiled
-        if not ranges[n].contains(np.asarray(flat[n])):
-            raise UsageError(f"{n} = {float(np.asarray(flat[n])):g} starts outside its tuning range "
-                             f"{ranges[n].describe()} (the task's bounds; --bounds {n}=LO:HI widens it)")
+    ranges = _tuning_ranges(task, names, start, bounds)
+    try:  # before anything is written or compiled
+        check_start(flat, ranges, hint="the task's bounds; --bounds NAME=LO:HI widens it")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if cfg.get("gradient") != "smoothed" and (cfg.get("sigma") is not None or cfg.get("pairs") is not None):
         raise UsageError("--sigma and --pairs need --gradient smoothed")
     iters = cfg["iters"] or (10 if quick else 100)
@@ -207,7 +204,7 @@ def _in_run_folder(a, cfg, names, stem, run):
 
 def _bounds(cfg, flat) -> dict:
     """``--bounds NAME=LO:HI ...`` as name -> [low, high], each name known (whether each
-    pair lies inside the declared range: ``tuning_ranges``, or ``_search``'s check)."""
+    pair lies inside the declared range: ``_tuning_ranges``)."""
     bounds = dict(_number_list("--bounds", b) for b in cfg.get("bounds") or [])
     if any(len(v) != 2 for v in bounds.values()):
         raise UsageError("--bounds must be NAME=LO:HI, two numbers")
@@ -215,6 +212,18 @@ def _bounds(cfg, flat) -> dict:
     if unknown:
         raise UsageError(f"--bounds: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
     return bounds
+
+
+def _tuning_ranges(task, names, start, bounds, what="tuned"):
+    """``diffnav.coordinates.tuning_ranges`` of the start's declared ranges, its errors
+    as usage errors (``--bounds: ...``)."""
+    from diffnav.coordinates import tuning_ranges
+    from diffnav.robot import params as P
+
+    try:
+        return tuning_ranges(task, names, P.ranges(start), bounds or None, what=what)
+    except ValueError as exc:  # its messages start "bounds: "
+        raise UsageError(f"--{exc}") from None
 
 
 def _gradient(cfg):
@@ -315,10 +324,11 @@ def _search(a, cfg) -> int:
     if unknown:
         raise UsageError(f"{'--grid' if grid else '--params'}: unknown parameter {unknown[0]!r}; known: {', '.join(flat)}")
     ranges = P.ranges(start)
-    for opt, spec in (("--grid", grid), ("--bounds", bounds)):  # before anything is written or compiled
-        for n, vs in spec.items():
-            if not all(ranges[n].contains(np.asarray(v)) for v in vs):
-                raise UsageError(f"{opt}: {n} must be values in {ranges[n].describe()}, got {vs}")
+    for n, vs in grid.items():  # before anything is written or compiled
+        if not all(ranges[n].contains(np.asarray(v)) for v in vs):
+            raise UsageError(f"--grid: {n} must be values in {ranges[n].describe()}, got {vs}")
+    if not grid:
+        _tuning_ranges(task, names, start, bounds, what="searched")
     return _in_run_folder(a, cfg, names, f"search-{task.name}",
                           lambda out: _searching(a, cfg, task, names, flat, start, grid, bounds, quick, out))
 
